@@ -1,0 +1,779 @@
+r"""Primal–dual interior-point LP solver on the homogeneous self-dual embedding.
+
+One instance of
+
+.. math::
+
+    \min_x\; c^\top x \quad\text{s.t.}\quad A x = b,\quad G x \le h,\quad l \le x \le u
+
+is solved in the canonical form :math:`A x = b,\; \hat G x + s = \hat h,\; s \ge 0`
+with :math:`\hat G = [G; -I; I]` (rows whose bound is infinite are masked). The
+homogeneous self-dual embedding (Ye–Todd–Mizuno; the ECOS/Clarabel variant)
+
+.. math::
+
+    \begin{bmatrix}0\\0\\s\\\kappa\end{bmatrix} =
+    \begin{bmatrix} 0 & A^\top & \hat G^\top & c\\ -A & 0 & 0 & b\\
+    -\hat G & 0 & 0 & \hat h\\ -c^\top & -b^\top & -\hat h^\top & 0\end{bmatrix}
+    \begin{bmatrix}x\\y\\z\\\tau\end{bmatrix},\qquad s, z, \tau, \kappa \ge 0
+
+always has a solution; τ > 0 gives the optimum (x/τ, y/τ, z/τ), κ > 0 a certificate of
+primal (bᵀy + ĥᵀz < 0) or dual (cᵀx < 0) infeasibility. Each iteration takes a
+Mehrotra predictor–corrector step; the Newton system is reduced to the quasi-definite
+
+.. math::  \begin{bmatrix} \hat G^\top W^{-2} \hat G + \delta I & A^\top\\ A & -\delta I\end{bmatrix}
+
+(W² = diag(s/z)), factorised once and refined against the unregularised matrix.
+Data are Ruiz-equilibrated first; every claimed optimum is re-checked on the original
+data and downgraded to NUMERICAL_ERROR if the re-check fails.
+
+Gradients (``jax.grad``/``jax.vjp``) come from implicit differentiation of the KKT
+conditions at the returned point (custom VJP, no unrolling). At a non-degenerate optimum
+they are the exact derivatives; at a degenerate one (a constraint both active and with
+zero multiplier) the LP solution map is not differentiable and the gradient returned is
+that of the central-path point at the final barrier parameter μ — a one-sided
+derivative in the limit μ → 0. Elements that are not SOLVED get zero gradients.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array, lax
+
+from . import _linalg
+from ._status import RUNNING, LPStatus
+
+INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
+
+
+@dataclasses.dataclass(frozen=True)
+class LPOptions:
+    """Static solver settings. ``None`` tolerances are chosen from the dtype.
+
+    Attributes:
+      max_iter: iteration cap; reaching it gives MAX_ITERATIONS.
+      tol_feas: relative primal and dual residual tolerance (1e-9 float64, 1e-5 float32).
+      tol_gap: relative duality-gap tolerance (same defaults).
+      tol_infeas: relative tolerance of infeasibility certificates (1e-9 / 1e-6).
+      kkt: ``"ldl"`` (unrolled quasi-definite LDLᵀ), ``"lu"`` (LAPACK/cuSOLVER LU on the
+        same reduced system) or ``"auto"`` (ldl for n + p ≤ 24, else lu).
+      refine: iterative-refinement passes per KKT solve.
+      ruiz_iters: Ruiz equilibration passes over [A; G].
+      step_fraction: fraction of the step to the boundary that is taken.
+    """
+
+    max_iter: int = 50
+    tol_feas: float | None = None
+    tol_gap: float | None = None
+    tol_infeas: float | None = None
+    kkt: str = "auto"
+    refine: int = 1
+    ruiz_iters: int = 8
+    step_fraction: float = 0.99
+
+    def resolved(self, dtype) -> _Tols:
+        f64 = jnp.dtype(dtype) == jnp.float64
+        return _Tols(
+            feas=self.tol_feas if self.tol_feas is not None else (1e-9 if f64 else 1e-5),
+            gap=self.tol_gap if self.tol_gap is not None else (1e-9 if f64 else 1e-5),
+            infeas=self.tol_infeas if self.tol_infeas is not None else (1e-9 if f64 else 1e-6),
+            static_reg=1e-11 if f64 else 1e-6,
+            dyn_reg=1e-13 if f64 else 1e-7,
+            tiny=1e-300 if f64 else 1e-30,
+        )
+
+
+class _Tols(NamedTuple):
+    feas: float
+    gap: float
+    infeas: float
+    static_reg: float
+    dyn_reg: float
+    tiny: float
+
+
+class LPSolution(NamedTuple):
+    """Result of :func:`solve_lp` (leading batch axes on every field).
+
+    The duals satisfy, at an optimum,
+    ``c + A_eqᵀ y + Gᵀ z − z_lower + z_upper = 0`` with ``z, z_lower, z_upper ≥ 0``
+    (so ``∂objective/∂b_eq = −y`` and ``∂objective/∂h = −z``).
+
+    For PRIMAL_INFEASIBLE, ``x = 0`` and (y, z, z_lower, z_upper) is a Farkas
+    certificate scaled so that ``b_eqᵀy + hᵀz − lᵀz_lower + uᵀz_upper = −1``;
+    ``objective = +inf``. For DUAL_INFEASIBLE, ``x`` is a recession direction with
+    ``cᵀx = −1``, the duals are 0 and ``objective = −inf``. For MAX_ITERATIONS and
+    NUMERICAL_ERROR the last iterate is returned. For INVALID_INPUT everything is 0 and
+    ``objective = nan``.
+    """
+
+    x: Array
+    y: Array
+    z: Array
+    z_lower: Array
+    z_upper: Array
+    objective: Array
+    status: Array
+    iterations: Array
+    primal_residual: Array
+    dual_residual: Array
+    gap: Array
+
+
+class _Problem(NamedTuple):
+    """Scaled canonical data of one instance (all arrays)."""
+
+    c: Array  # (n,)  cs · E c
+    A: Array  # (p, n) D_A A E
+    b: Array  # (p,)
+    G: Array  # (m, n) D_G G E, inactive rows zeroed
+    h: Array  # (M,) = [D_G h ; -l/E ; u/E], inactive rows = 1
+    row_on: Array  # (M,) 1.0 for real constraints, 0.0 for masked ones
+    ml: Array  # (n,) lower bound present (float mask)
+    mu: Array  # (n,) upper bound present (float mask)
+    dA: Array  # (p,) row scaling of A
+    dG: Array  # (m,) row scaling of G
+    E: Array  # (n,) column scaling
+    cs: Array  # () cost scaling
+
+
+class IPMState(NamedTuple):
+    x: Array
+    y: Array
+    z: Array  # (M,)
+    s: Array  # (M,)
+    tau: Array
+    kappa: Array
+    iteration: Array
+    status: Array
+
+
+# ----------------------------------------------------------------------------
+# Canonical operators
+
+
+def _g_apply(P: _Problem, x: Array) -> Array:
+    """Ĝ x for Ĝ = [G; −I (masked); I (masked)]."""
+    return jnp.concatenate([P.G @ x, -x * P.ml, x * P.mu])
+
+
+def _g_apply_t(P: _Problem, z: Array) -> Array:
+    m = P.G.shape[0]
+    n = P.c.shape[0]
+    return P.G.T @ z[:m] - z[m : m + n] * P.ml + z[m + n :] * P.mu
+
+
+def _g_normal(P: _Problem, d: Array) -> Array:
+    """Ĝᵀ diag(d) Ĝ, using that the bound rows are ±unit vectors."""
+    m = P.G.shape[0]
+    n = P.c.shape[0]
+    dg, dl, du = d[:m], d[m : m + n], d[m + n :]
+    H = (P.G * dg[:, None]).T @ P.G if m else jnp.zeros((n, n), P.c.dtype)
+    return H + jnp.diag(dl * P.ml + du * P.mu)
+
+
+# ----------------------------------------------------------------------------
+# Ruiz equilibration
+
+
+def _ruiz(A: Array, G: Array, iters: int) -> tuple[Array, Array, Array]:
+    """Row scalings (dA, dG) and column scaling E so D [A; G] E has unit ∞-norms."""
+    p, n = A.shape
+    M = jnp.concatenate([A, G], axis=0)
+    dr = jnp.ones(M.shape[0], M.dtype)
+    dc = jnp.ones(n, M.dtype)
+
+    def one(k, carry):
+        dr, dc = carry
+        S = jnp.abs(M) * dr[:, None] * dc[None, :]
+        rn = jnp.max(S, axis=1) if n else jnp.zeros(M.shape[0], M.dtype)
+        cn = jnp.max(S, axis=0) if M.shape[0] else jnp.zeros(n, M.dtype)
+        dr = dr / jnp.sqrt(jnp.where(rn > 0, rn, 1.0))
+        dc = dc / jnp.sqrt(jnp.where(cn > 0, cn, 1.0))
+        return dr, dc
+
+    if M.shape[0] and n:
+        dr, dc = lax.fori_loop(0, iters, one, (dr, dc))
+    return dr[:p], dr[p:], dc
+
+
+# ----------------------------------------------------------------------------
+# KKT system
+
+
+class _KKT(NamedTuple):
+    fac: tuple
+    Kred: Array  # unregularised reduced matrix, for refinement
+    d: Array  # W^{-2} = z/s
+
+
+def _kkt_factor(P: _Problem, d: Array, kind: str, t: _Tols) -> _KKT:
+    n = P.c.shape[0]
+    p = P.A.shape[0]
+    H = _g_normal(P, d)
+    Kred = jnp.block([[H, P.A.T], [P.A, jnp.zeros((p, p), H.dtype)]]) if p else H
+    reg = jnp.concatenate(
+        [jnp.full((n,), t.static_reg, H.dtype), jnp.full((p,), -t.static_reg, H.dtype)]
+    )
+    Kreg = Kred + jnp.diag(reg)
+    if kind == "ldl":
+        signs = (1,) * n + (-1,) * p
+        fac = _linalg.ldl_factor(Kreg, signs, t.dyn_reg)
+    else:
+        fac = _linalg.lu_factor(Kreg)
+    return _KKT(fac, Kred, d)
+
+
+def _kkt_solve(P: _Problem, K: _KKT, r1: Array, r2: Array, r3: Array, kind: str, refine: int):
+    """Solve [[0, Aᵀ, Ĝᵀ], [A, 0, 0], [Ĝ, 0, −W²]] (dx, dy, dz) = (r1, r2, r3).
+
+    r1, r2, r3 may carry a trailing axis of right-hand sides.
+    """
+    n = P.c.shape[0]
+    multi = r1.ndim == 2
+    d = K.d[:, None] if multi else K.d
+    Gt = jax.vmap(lambda v: _g_apply_t(P, v), in_axes=1, out_axes=1) if multi else (
+        lambda v: _g_apply_t(P, v)
+    )
+    Gx = jax.vmap(lambda v: _g_apply(P, v), in_axes=1, out_axes=1) if multi else (
+        lambda v: _g_apply(P, v)
+    )
+    rhs = jnp.concatenate([r1 + Gt(d * r3), r2], axis=0)
+    solve = (
+        (lambda b: _linalg.ldl_solve(*K.fac, b))
+        if kind == "ldl"
+        else (lambda b: _linalg.lu_solve(K.fac, b))
+    )
+    u = solve(rhs)
+    for _ in range(refine):
+        u = u + solve(rhs - K.Kred @ u)
+    dx, dy = u[:n], u[n:]
+    dz = d * (Gx(dx) - r3)
+    return dx, dy, dz
+
+
+# ----------------------------------------------------------------------------
+# Residuals in the original units
+
+
+class _Metrics(NamedTuple):
+    pres: Array
+    dres: Array
+    gap: Array
+    pobj: Array
+    dobj: Array
+    pinf: Array  # bool: primal infeasibility certificate holds
+    dinf: Array  # bool: dual infeasibility certificate holds
+
+
+def _split_rows(P: _Problem, v: Array):
+    m = P.G.shape[0]
+    n = P.c.shape[0]
+    return v[:m], v[m : m + n], v[m + n :]
+
+
+def _unscale_primal_rows(P: _Problem, r: Array) -> Array:
+    """Scaled inequality-row residual → original units (masked rows zeroed)."""
+    rg, rl, ru = _split_rows(P, r)
+    return jnp.concatenate([rg / P.dG, rl * P.E, ru * P.E]) * P.row_on
+
+
+def _metrics(P: _Problem, st: IPMState, t: _Tols, norms: tuple) -> _Metrics:
+    x, y, z, s, tau, kappa = st.x, st.y, st.z, st.s, st.tau, st.kappa
+    bnorm, cnorm = norms
+    tau_safe = jnp.maximum(tau, t.tiny)
+    hz = P.h * P.row_on  # masked rows carry no data
+    # Optimality, at (x, y, z, s) / τ.
+    rp_eq = (P.A @ x - P.b * tau) / P.dA / tau_safe if P.A.shape[0] else jnp.zeros(0, x.dtype)
+    rp_in = _unscale_primal_rows(P, _g_apply(P, x) + s - P.h * tau) / tau_safe
+    rd = (P.c * tau + P.A.T @ y + _g_apply_t(P, z)) / P.E / P.cs / tau_safe
+    pres = jnp.max(jnp.abs(jnp.concatenate([rp_eq, rp_in, jnp.zeros(1, x.dtype)]))) / (1 + bnorm)
+    dres = jnp.max(jnp.abs(jnp.concatenate([rd, jnp.zeros(1, x.dtype)]))) / (1 + cnorm)
+    pobj = (P.c @ x) / P.cs / tau_safe
+    dobj = -(P.b @ y + hz @ z) / P.cs / tau_safe
+    gap = jnp.abs(pobj - dobj) / (1 + jnp.abs(pobj) + jnp.abs(dobj))
+    # Infeasibility certificates, on the unnormalised iterate.
+    byhz = P.b @ y + hz @ z
+    aty = (P.A.T @ y + _g_apply_t(P, z * P.row_on)) / P.E
+    pinf = (byhz < 0) & (
+        jnp.max(jnp.abs(jnp.concatenate([aty, jnp.zeros(1, x.dtype)]))) <= -t.infeas * byhz
+    )
+    ctx = P.c @ x / P.cs
+    ax = P.A @ x / P.dA if P.A.shape[0] else jnp.zeros(0, x.dtype)
+    gxs = _unscale_primal_rows(P, _g_apply(P, x) + s)
+    dinf = (ctx < 0) & (
+        jnp.max(jnp.abs(jnp.concatenate([ax, gxs, jnp.zeros(1, x.dtype)]))) <= -t.infeas * ctx
+    )
+    return _Metrics(pres, dres, gap, pobj, dobj, pinf, dinf)
+
+
+def _classify(mt: _Metrics, st: IPMState, t: _Tols) -> Array:
+    solved = (mt.pres <= t.feas) & (mt.dres <= t.feas) & (mt.gap <= t.gap)
+    finite = jnp.all(jnp.isfinite(jnp.concatenate([st.x, st.y, st.z, st.s]))) & jnp.isfinite(
+        st.tau + st.kappa
+    )
+    return jnp.select(
+        [~finite, solved, mt.pinf, mt.dinf],
+        [LPStatus.NUMERICAL_ERROR, LPStatus.SOLVED, LPStatus.PRIMAL_INFEASIBLE,
+         LPStatus.DUAL_INFEASIBLE],
+        RUNNING,
+    ).astype(jnp.int32)
+
+
+# ----------------------------------------------------------------------------
+# Iteration
+
+
+def _max_step(v: Array, dv: Array) -> Array:
+    """Largest α ∈ [0, ∞) with v + α dv ≥ 0 (inf if dv ≥ 0)."""
+    ratio = jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
+    return jnp.min(jnp.concatenate([ratio.ravel(), jnp.array([jnp.inf], v.dtype)]))
+
+
+def _initial_point(P: _Problem, kind: str, t: _Tols, refine: int) -> IPMState:
+    n, p, M = P.c.shape[0], P.A.shape[0], P.h.shape[0]
+    dt = P.c.dtype
+    K = _kkt_factor(P, jnp.ones(M, dt), kind, t)
+    # Primal: min ‖s‖ s.t. Ax = b, Ĝx + s = ĥ.   Dual: min ‖z‖ s.t. Aᵀy + Ĝᵀz + c = 0.
+    r1 = jnp.stack([jnp.zeros(n, dt), -P.c], axis=1)
+    r2 = jnp.stack([P.b, jnp.zeros(p, dt)], axis=1)
+    r3 = jnp.stack([P.h, jnp.zeros(M, dt)], axis=1)
+    ux, uy, uz = _kkt_solve(P, K, r1, r2, r3, kind, refine)
+    x, s = ux[:, 0], -uz[:, 0]
+    y, z = uy[:, 1], uz[:, 1]
+
+    def shift(v):
+        a = -jnp.min(v) if v.shape[0] else jnp.zeros((), dt)
+        return jnp.where(a < 0, v, v + 1 + a)
+
+    return IPMState(
+        x=x,
+        y=y,
+        z=shift(z),
+        s=shift(s),
+        tau=jnp.ones((), dt),
+        kappa=jnp.ones((), dt),
+        iteration=jnp.zeros((), jnp.int32),
+        status=jnp.array(RUNNING, jnp.int32),
+    )
+
+
+def _ipm_step(P: _Problem, st: IPMState, kind: str, t: _Tols, opts: LPOptions) -> IPMState:
+    x, y, z, s, tau, kappa = st.x, st.y, st.z, st.s, st.tau, st.kappa
+    M = s.shape[0]
+    mu = (s @ z + tau * kappa) / (M + 1)
+    r1 = P.A.T @ y + _g_apply_t(P, z) + P.c * tau
+    r2 = -(P.A @ x) + P.b * tau
+    r3 = s + _g_apply(P, x) - P.h * tau
+    r4 = kappa + P.c @ x + P.b @ y + P.h @ z
+
+    K = _kkt_factor(P, z / s, kind, t)
+
+    def direction(eta, rsz, rtk, u1):
+        """Newton direction for residual reduction η and complementarity rhs."""
+        u2 = _kkt_solve(P, K, -eta * r1, eta * r2, -eta * r3 - rsz / z, kind, opts.refine)
+        cbh1 = P.c @ u1[0] + P.b @ u1[1] + P.h @ u1[2]
+        cbh2 = P.c @ u2[0] + P.b @ u2[1] + P.h @ u2[2]
+        den = cbh1 - kappa / tau
+        den = jnp.where(jnp.abs(den) > t.tiny, den, -t.tiny)
+        dtau = (-eta * r4 - rtk / tau - cbh2) / den
+        dx, dy, dz = (a + dtau * b for a, b in zip(u2, u1))
+        ds = (rsz - s * dz) / z
+        dkappa = (rtk - kappa * dtau) / tau
+        return dx, dy, dz, ds, dtau, dkappa
+
+    def step_length(dz, ds, dtau, dkappa):
+        return jnp.minimum(
+            jnp.minimum(_max_step(z, dz), _max_step(s, ds)),
+            jnp.minimum(_max_step(tau[None], dtau[None]), _max_step(kappa[None], dkappa[None])),
+        )
+
+    u1 = _kkt_solve(P, K, -P.c, P.b, P.h, kind, opts.refine)
+    # Predictor (affine scaling): η = 1, target complementarity 0.
+    aff = direction(1.0, -s * z, -tau * kappa, u1)
+    a_aff = jnp.minimum(1.0, step_length(aff[2], aff[3], aff[4], aff[5]))
+    sigma = jnp.clip((1.0 - a_aff) ** 3, 0.0, 1.0)
+    # Corrector: centring σμ plus Mehrotra's second-order term.
+    rsz = -s * z + sigma * mu - aff[3] * aff[2]
+    rtk = -tau * kappa + sigma * mu - aff[4] * aff[5]
+    dx, dy, dz, ds, dtau, dkappa = direction(1.0 - sigma, rsz, rtk, u1)
+    alpha = jnp.minimum(1.0, opts.step_fraction * step_length(dz, ds, dtau, dkappa))
+
+    new = IPMState(
+        x=x + alpha * dx,
+        y=y + alpha * dy,
+        z=z + alpha * dz,
+        s=s + alpha * ds,
+        tau=tau + alpha * dtau,
+        kappa=kappa + alpha * dkappa,
+        iteration=st.iteration + 1,
+        status=st.status,
+    )
+    stalled = ~(alpha > 1e-10)
+    return new, stalled
+
+
+# ----------------------------------------------------------------------------
+# One instance, end to end
+
+
+class _Raw(NamedTuple):
+    x: Array
+    y: Array
+    zhat: Array  # (M,) duals of [G; lower; upper] in original units
+    shat: Array  # (M,) slacks ĥ − Ĝx in original units
+    status: Array
+    iterations: Array
+
+
+def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions):
+    """Mask infinite rows/bounds, flag invalid data, equilibrate."""
+    n = c.shape[0]
+    dt = c.dtype
+    orig, valid = _orig_from_data(c, A, b, G, h, lb, ub)
+    c, A, b, G, h, lbf, ubf, g_on, has_lb, has_ub = orig
+
+    dA, dG, E = _ruiz(A, G, opts.ruiz_iters)
+    As = A * dA[:, None] * E[None, :]
+    Gs = G * dG[:, None] * E[None, :]
+    cE = c * E
+    cmax = jnp.max(jnp.abs(cE)) if n else jnp.zeros((), dt)
+    cs = 1.0 / jnp.clip(cmax, 1e-6, 1e6)
+    ml = has_lb.astype(dt)
+    mu = has_ub.astype(dt)
+    hs = jnp.concatenate(
+        [dG * h, jnp.where(has_lb, -lbf / E, 1.0), jnp.where(has_ub, ubf / E, 1.0)]
+    )
+    row_on = jnp.concatenate([g_on.astype(dt), ml, mu])
+    P = _Problem(cE * cs, As, dA * b, Gs, hs, row_on, ml, mu, dA, dG, E, cs)
+    return P, valid, orig
+
+
+def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
+    n, p, m = c.shape[0], A.shape[0], G.shape[0]
+    t = opts.resolved(c.dtype)
+    kind = opts.kkt if opts.kkt != "auto" else ("ldl" if n + p <= 24 else "lu")
+    P, valid, orig = _canonicalise(c, A, b, G, h, lb, ub, opts)
+    oc, oA, ob, oG, oh, olb, oub, g_on, has_lb, has_ub = orig
+    bnorm = jnp.max(
+        jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, jnp.zeros(1, c.dtype)]))
+    )
+    cnorm = jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, c.dtype)])))
+    norms = (bnorm, cnorm)
+
+    st0 = _initial_point(P, kind, t, opts.refine)
+    st0 = st0._replace(
+        status=jnp.where(valid, _classify(_metrics(P, st0, t, norms), st0, t), LPStatus.INVALID_INPUT)
+    )
+
+    def cond(st):
+        return (st.status == RUNNING) & (st.iteration < opts.max_iter)
+
+    def body(st):
+        new, stalled = _ipm_step(P, st, kind, t, opts)
+        status = _classify(_metrics(P, new, t, norms), new, t)
+        status = jnp.where((status == RUNNING) & stalled, LPStatus.NUMERICAL_ERROR, status)
+        return new._replace(status=status.astype(jnp.int32))
+
+    st = lax.while_loop(cond, body, st0)
+    status = jnp.where(st.status == RUNNING, LPStatus.MAX_ITERATIONS, st.status).astype(jnp.int32)
+
+    # Back to original units.
+    tau = jnp.maximum(st.tau, t.tiny)
+    E, cs = P.E, P.cs
+    dhat = jnp.concatenate([P.dG, 1.0 / E, 1.0 / E])  # ĥ_orig = ĥ_scaled / dhat
+    x_opt = E * st.x / tau
+    y_opt = P.dA * st.y / (cs * tau)
+    z_opt = dhat * st.z / (cs * tau) * P.row_on
+    s_opt = st.s / dhat / tau * P.row_on
+
+    # Certificates, normalised.
+    hz_orig = jnp.concatenate([oh * g_on, -olb, oub])
+    y_c = P.dA * st.y
+    z_c = dhat * st.z * P.row_on
+    nrm = -(ob @ y_c + hz_orig @ z_c)
+    nrm = jnp.where(nrm > 0, nrm, 1.0)
+    x_r = E * st.x
+    cx = oc @ x_r
+    cx = jnp.where(cx < 0, -cx, 1.0)
+
+    is_ = lambda s_: status == s_  # noqa: E731
+    zero_n = jnp.zeros(n, c.dtype)
+    x = jnp.select([is_(LPStatus.PRIMAL_INFEASIBLE), is_(LPStatus.DUAL_INFEASIBLE),
+                    is_(LPStatus.INVALID_INPUT)], [zero_n, x_r / cx, zero_n], x_opt)
+    y = jnp.select([is_(LPStatus.PRIMAL_INFEASIBLE), is_(LPStatus.DUAL_INFEASIBLE) |
+                    is_(LPStatus.INVALID_INPUT)], [y_c / nrm, jnp.zeros(p, c.dtype)], y_opt)
+    zh = jnp.select([is_(LPStatus.PRIMAL_INFEASIBLE), is_(LPStatus.DUAL_INFEASIBLE) |
+                     is_(LPStatus.INVALID_INPUT)], [z_c / nrm, jnp.zeros_like(z_c)], z_opt)
+    sh = jnp.where(is_(LPStatus.SOLVED), s_opt, jnp.zeros_like(s_opt))
+    raw = _Raw(x, y, zh, sh, status, st.iteration)
+    return raw, orig
+
+
+def _recheck(raw: _Raw, orig, t: _Tols):
+    """Independent residuals of the returned point on the original data."""
+    oc, oA, ob, oG, oh, olb, oub, g_on, has_lb, has_ub = orig
+    n, m = oc.shape[0], oG.shape[0]
+    x, y, zh = raw.x, raw.y, raw.zhat
+    z, zl, zu = zh[:m], zh[m : m + n], zh[m + n :]
+    zero = jnp.zeros(1, x.dtype)
+    bnorm = jnp.max(jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, zero])))
+    cnorm = jnp.max(jnp.abs(jnp.concatenate([oc, zero])))
+    viol = jnp.concatenate([
+        jnp.abs(oA @ x - ob),
+        jnp.maximum(oG @ x - oh, 0.0) * g_on,
+        jnp.maximum(olb - x, 0.0) * has_lb,
+        jnp.maximum(x - oub, 0.0) * has_ub,
+        zero,
+    ])
+    pres = jnp.max(viol) / (1 + bnorm)
+    rd = oc + oA.T @ y + oG.T @ z - zl + zu
+    dres = jnp.max(jnp.abs(jnp.concatenate([rd, zero]))) / (1 + cnorm)
+    pobj = oc @ x
+    dobj = -(ob @ y) - (oh * g_on) @ z + olb @ zl - oub @ zu
+    gap = jnp.abs(pobj - dobj) / (1 + jnp.abs(pobj) + jnp.abs(dobj))
+    return pres, dres, gap, pobj
+
+
+def _finish(raw: _Raw, orig, opts: LPOptions) -> LPSolution:
+    t = opts.resolved(raw.x.dtype)
+    n = raw.x.shape[0]
+    m = orig[3].shape[0]
+    pres, dres, gap, pobj = _recheck(raw, orig, t)
+    status = raw.status
+    ok = (pres <= 10 * t.feas) & (dres <= 10 * t.feas) & (gap <= 10 * t.gap)
+    status = jnp.where((status == LPStatus.SOLVED) & ~ok, LPStatus.NUMERICAL_ERROR, status)
+    objective = jnp.select(
+        [status == LPStatus.PRIMAL_INFEASIBLE, status == LPStatus.DUAL_INFEASIBLE,
+         status == LPStatus.INVALID_INPUT],
+        [jnp.inf, -jnp.inf, jnp.nan],
+        pobj,
+    ).astype(raw.x.dtype)
+    zh = raw.zhat
+    return LPSolution(
+        x=raw.x,
+        y=raw.y,
+        z=zh[:m],
+        z_lower=zh[m : m + n],
+        z_upper=zh[m + n :],
+        objective=objective,
+        status=status.astype(jnp.int32),
+        iterations=raw.iterations,
+        primal_residual=pres,
+        dual_residual=dres,
+        gap=gap,
+    )
+
+
+# ----------------------------------------------------------------------------
+# Implicit differentiation
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(7,))
+def _solve_diff(c, A, b, G, h, lb, ub, opts: LPOptions):
+    raw, _ = _solve_one(c, A, b, G, h, lb, ub, opts)
+    return raw
+
+
+def _solve_diff_fwd(c, A, b, G, h, lb, ub, opts):
+    raw, orig = _solve_one(c, A, b, G, h, lb, ub, opts)
+    return raw, (raw, orig)
+
+
+def _solve_diff_bwd(opts, res, g):
+    raw, orig = res
+    oc, oA, ob, oG, oh, olb, oub, g_on, has_lb, has_ub = orig
+    n, p, m = oc.shape[0], oA.shape[0], oG.shape[0]
+    M = m + 2 * n
+    dt = oc.dtype
+    x, y, zh, sh = raw.x, raw.y, raw.zhat, raw.shat
+    I = jnp.eye(n, dtype=dt)
+    Ghat = jnp.concatenate([oG * g_on[:, None], -I * has_lb[:, None], I * has_ub[:, None]])
+    on = jnp.concatenate([g_on, has_lb, has_ub])
+    # Masked rows: z = 0, s = 1 keeps the system nonsingular and decoupled.
+    zh = jnp.where(on, zh, 0.0)
+    sh = jnp.where(on, sh, 1.0)
+    eps = 1e-13 if dt == jnp.float64 else 1e-7
+    # Jᵀ λ = −g for F = [c + Aᵀy + Ĝᵀz ; Ax − b ; z∘(Ĝx − ĥ)].
+    JT = jnp.block([
+        [jnp.zeros((n, n), dt), oA.T, Ghat.T * zh[None, :]],
+        [oA, -eps * jnp.eye(p, dtype=dt), jnp.zeros((p, M), dt)],
+        [Ghat, jnp.zeros((M, p), dt), -jnp.diag(sh)],
+    ])
+    gz = jnp.where(on, g.zhat, 0.0)
+    rhs = -jnp.concatenate([g.x, g.y, gz])
+    lam = jnp.linalg.solve(JT, rhs)
+    l1, l2, l3 = lam[:n], lam[n : n + p], lam[n + p :]
+    ok = raw.status == LPStatus.SOLVED
+    mask = lambda a: jnp.where(ok & jnp.all(jnp.isfinite(lam)), a, jnp.zeros_like(a))  # noqa: E731
+    g_c = l1
+    g_b = -l2
+    g_hhat = -zh * l3
+    g_A = jnp.outer(y, l1) + jnp.outer(l2, x)
+    g_Ghat = jnp.outer(zh, l1) + jnp.outer(zh * l3, x)
+    g_G = g_Ghat[:m] * g_on[:, None]
+    g_h = g_hhat[:m] * g_on
+    g_lb = -g_hhat[m : m + n] * has_lb
+    g_ub = g_hhat[m + n :] * has_ub
+    return tuple(mask(a) for a in (g_c, g_A, g_b, g_G, g_h, g_lb, g_ub))
+
+
+_solve_diff.defvjp(_solve_diff_fwd, _solve_diff_bwd)
+
+
+def _solve_single(c, A, b, G, h, lb, ub, opts: LPOptions) -> LPSolution:
+    raw = _solve_diff(c, A, b, G, h, lb, ub, opts)
+    # The re-check and the objective are ordinary differentiable functions of (x, data).
+    orig, _ = _orig_from_data(c, A, b, G, h, lb, ub)
+    return _finish(raw, orig, opts)
+
+
+def _orig_from_data(c, A, b, G, h, lb, ub):
+    """The masked original data, as :func:`_canonicalise` builds it (differentiable)."""
+    valid = (
+        jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(A)) & jnp.all(jnp.isfinite(b))
+        & jnp.all(jnp.isfinite(G)) & jnp.all(~jnp.isnan(h) & (h > -jnp.inf))
+        & jnp.all(~jnp.isnan(lb) & (lb < jnp.inf)) & jnp.all(~jnp.isnan(ub) & (ub > -jnp.inf))
+    )
+    z0 = lambda a: jnp.where(valid, a, jnp.zeros_like(a))  # noqa: E731
+    c, A, b, G = z0(c), z0(A), z0(b), z0(G)
+    g_on = (h < INF_BOUND) & valid
+    G = G * g_on[:, None]
+    h = jnp.where(g_on, h, 1.0)
+    has_lb = (lb > -INF_BOUND) & valid
+    has_ub = (ub < INF_BOUND) & valid
+    lbf = jnp.where(has_lb, lb, 0.0)
+    ubf = jnp.where(has_ub, ub, 0.0)
+    return (c, A, b, G, h, lbf, ubf, g_on, has_lb, has_ub), valid
+
+
+# ----------------------------------------------------------------------------
+# Public entry point
+
+
+def _core_ndim() -> dict[str, int]:
+    return {"c": 1, "A_eq": 2, "b_eq": 1, "G": 2, "h": 1, "lb": 1, "ub": 1}
+
+
+@functools.partial(jax.jit, static_argnames=("opts", "axes"))
+def _solve_batched(arrays, opts: LPOptions, axes):
+    fn = lambda *a: _solve_single(*a, opts)  # noqa: E731
+    if all(ax is None for ax in axes):
+        return fn(*arrays)
+    return jax.vmap(fn, in_axes=axes)(*arrays)
+
+
+def solve_lp(
+    c,
+    A_eq=None,
+    b_eq=None,
+    G=None,
+    h=None,
+    lb=None,
+    ub=None,
+    *,
+    max_iter: int = 50,
+    tol_feas: float | None = None,
+    tol_gap: float | None = None,
+    tol_infeas: float | None = None,
+    kkt: str = "auto",
+    refine: int = 1,
+    ruiz_iters: int = 8,
+    validate: bool = False,
+) -> LPSolution:
+    r"""Solve ``min cᵀx s.t. A_eq x = b_eq, G x ≤ h, lb ≤ x ≤ ub`` (batched).
+
+    Args:
+      c: (..., n) cost.
+      A_eq, b_eq: (..., p, n) and (..., p) equality constraints (omit both for none).
+      G, h: (..., m, n) and (..., m) inequality constraints (omit both for none);
+        ``h ≥ 1e20`` drops the row.
+      lb, ub: (..., n) bounds; ``±inf`` or ``|bound| ≥ 1e20`` means none. Default free.
+      max_iter, tol_feas, tol_gap, tol_infeas, kkt, refine, ruiz_iters: see
+        :class:`LPOptions`.
+      validate: if True and the data are concrete (not traced), raise
+        :class:`LPInputError` naming the first non-finite entry instead of returning
+        INVALID_INPUT for it.
+
+    Leading batch axes broadcast against each other; an array without them is shared by
+    every element. Works under ``jit``, ``vmap`` and ``grad``; never raises for bad values
+    inside a transformation: each element carries its own ``status``.
+
+    Returns:
+      :class:`LPSolution`.
+    """
+    arrays, axes, batch_shape = _prepare(c, A_eq, b_eq, G, h, lb, ub)
+    if validate:
+        from ._validate import validate_lp
+
+        validate_lp(c=c, A_eq=A_eq, b_eq=b_eq, G=G, h=h, lb=lb, ub=ub)
+    if kkt not in ("auto", "ldl", "lu"):
+        raise ValueError(f"kkt must be 'auto', 'ldl' or 'lu', got {kkt!r}")
+    if max_iter < 0:
+        raise ValueError(f"max_iter must be ≥ 0, got {max_iter}")
+    opts = LPOptions(max_iter=max_iter, tol_feas=tol_feas, tol_gap=tol_gap,
+                     tol_infeas=tol_infeas, kkt=kkt, refine=refine, ruiz_iters=ruiz_iters)
+    sol = _solve_batched(tuple(arrays), opts, tuple(axes))
+    if batch_shape and len(batch_shape) != 1:
+        sol = jax.tree.map(lambda a: a.reshape(batch_shape + a.shape[1:]), sol)
+    return sol
+
+
+def _prepare(c, A_eq, b_eq, G, h, lb, ub):
+    """Shape checks, defaults for omitted blocks, batch broadcasting (static only)."""
+    c = jnp.asarray(c)
+    if c.ndim < 1:
+        raise ValueError(f"c must have shape (..., n), got {c.shape}")
+    dt = jnp.result_type(c, *(a for a in (A_eq, b_eq, G, h, lb, ub) if a is not None), jnp.float32)
+    if not jnp.issubdtype(dt, jnp.floating):
+        dt = jnp.float32
+    n = c.shape[-1]
+    if (A_eq is None) != (b_eq is None):
+        raise ValueError("A_eq and b_eq must be given together")
+    if (G is None) != (h is None):
+        raise ValueError("G and h must be given together")
+    A_eq = jnp.zeros((0, n), dt) if A_eq is None else jnp.asarray(A_eq, dt)
+    b_eq = jnp.zeros((0,), dt) if b_eq is None else jnp.asarray(b_eq, dt)
+    G = jnp.zeros((0, n), dt) if G is None else jnp.asarray(G, dt)
+    h = jnp.zeros((0,), dt) if h is None else jnp.asarray(h, dt)
+    lb = jnp.full((n,), -jnp.inf, dt) if lb is None else jnp.asarray(lb, dt)
+    ub = jnp.full((n,), jnp.inf, dt) if ub is None else jnp.asarray(ub, dt)
+    c = c.astype(dt)
+    named = {"c": c, "A_eq": A_eq, "b_eq": b_eq, "G": G, "h": h, "lb": lb, "ub": ub}
+    core = _core_ndim()
+    for k, a in named.items():
+        if a.ndim < core[k]:
+            raise ValueError(f"{k} must have at least {core[k]} dimension(s), got shape {a.shape}")
+    p = A_eq.shape[-2]
+    m = G.shape[-2]
+    expect = {"c": (n,), "A_eq": (p, n), "b_eq": (p,), "G": (m, n), "h": (m,), "lb": (n,),
+              "ub": (n,)}
+    for k, a in named.items():
+        if a.shape[a.ndim - core[k]:] != expect[k]:
+            raise ValueError(
+                f"{k} has core shape {a.shape[a.ndim - core[k]:]}, expected {expect[k]} "
+                f"(n={n} variables, p={p} equalities, m={m} inequalities)"
+            )
+    leads = {k: a.shape[: a.ndim - core[k]] for k, a in named.items()}
+    try:
+        batch_shape = np.broadcast_shapes(*leads.values())
+    except ValueError as e:
+        raise ValueError(f"batch axes do not broadcast: {leads}") from e
+    batch_shape = tuple(batch_shape)
+    B = int(np.prod(batch_shape)) if batch_shape else 0
+    arrays, axes = [], []
+    for k, a in named.items():
+        if not leads[k]:
+            arrays.append(a)
+            axes.append(None)
+        else:
+            a = jnp.broadcast_to(a, batch_shape + expect[k]).reshape((B,) + expect[k])
+            arrays.append(a)
+            axes.append(0)
+    return arrays, axes, batch_shape
