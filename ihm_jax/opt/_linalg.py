@@ -1,20 +1,12 @@
 """Small dense factorisations written for batches of tiny systems.
 
 Everything here works on one instance (a static-size matrix) and is meant to be
-batched with ``jax.vmap``. Two families are offered so the KKT solve can pick the
-faster for the problem size and backend (see ``docs/benchmarks.md``):
-
-* ``ldl_*`` — a quasi-definite LDLᵀ factorisation unrolled over the static size:
-  every operation is a scalar operation, so under ``vmap`` the whole factorisation is
-  element-wise over the batch and XLA fuses it into a few loops (no batched GEMM,
-  no LAPACK call per matrix). Best for N ≲ 24.
-* ``lu_*`` — ``jax.scipy.linalg`` LU with partial pivoting, for larger systems.
-
-Quasi-definite matrices ``[[H + δI, Aᵀ], [A, −δI]]`` (H ⪰ 0) have an LDLᵀ
-factorisation for every symmetric permutation (Vanderbei, 1995), so no pivoting is
-needed; pivots of the wrong sign (rank deficiency, round-off) are replaced by
-``sign·δ_dyn`` (dynamic regularisation, as QDLDL/Clarabel do) and the caller refines
-iteratively against the unregularised matrix.
+batched with ``jax.vmap``. The Cholesky factorisation is unrolled over the static size
+with whole-column (rank-1) updates and static slices: under ``vmap`` every operation is
+element-wise over the batch, XLA fuses the loop, and nothing calls LAPACK per matrix.
+The LU pair wraps ``jax.scipy.linalg`` (LAPACK getrf on CPU, cuSOLVER/cuBLAS batched on
+GPU) for the general, pivoted path. Which is faster where is measured in
+``docs/benchmarks.md``.
 """
 
 from __future__ import annotations
@@ -24,61 +16,42 @@ import jax.scipy.linalg as jsl
 from jax import Array
 
 
-def ldl_factor(K: Array, signs: tuple[int, ...], dyn_reg: float) -> tuple[Array, Array]:
-    """LDLᵀ of a symmetric quasi-definite matrix, unrolled.
+def chol_factor(K: Array, min_pivot: float) -> Array:
+    """Lower Cholesky factor of a symmetric positive-definite (N, N) matrix.
 
-    Args:
-      K: (N, N) symmetric; only the lower triangle is read.
-      signs: static tuple of ±1, the expected sign of each pivot.
-      dyn_reg: magnitude used for a pivot whose sign is wrong or that is tiny.
+    Pivots below ``min_pivot`` (round-off on a nearly singular matrix) are raised to
+    it, so the factor is always finite; callers refine against the true matrix.
 
     Returns:
-      L: (N, N) unit lower-triangular; d: (N,) pivots, with ``K ≈ L diag(d) Lᵀ``.
+      L: (N, N) lower-triangular with ``K ≈ L Lᵀ``.
     """
     n = K.shape[-1]
-    rows = [[K[i, j] for j in range(i + 1)] for i in range(n)]
-    L: list[list[Array]] = [[None] * n for _ in range(n)]  # type: ignore[list-item]
-    d: list[Array] = []
-    # w[i][k] = L[i][k] * d[k], reused in every later column.
-    w: list[list[Array]] = [[None] * n for _ in range(n)]  # type: ignore[list-item]
+    idx = jnp.arange(n)
+    S = K
+    cols = []
     for j in range(n):
-        dj = rows[j][j]
-        for k in range(j):
-            dj = dj - L[j][k] * w[j][k]
-        sgn = signs[j]
-        dj = jnp.where(sgn * dj > dyn_reg, dj, sgn * dyn_reg)
-        d.append(dj)
-        inv = 1.0 / dj
-        for i in range(j + 1, n):
-            acc = rows[i][j]
-            for k in range(j):
-                acc = acc - L[i][k] * w[j][k]
-            L[i][j] = acc * inv
-            w[i][j] = acc  # = L[i][j] * d[j]
-    one = jnp.ones((), K.dtype)
-    zero = jnp.zeros((), K.dtype)
-    Lmat = jnp.stack(
-        [jnp.stack([L[i][j] if j < i else (one if i == j else zero) for j in range(n)]) for i in range(n)]
-    )
-    return Lmat, jnp.stack(d)
+        piv = jnp.sqrt(jnp.maximum(S[j, j], min_pivot))
+        col = jnp.where(idx >= j, S[:, j] / piv, 0.0)
+        col = col.at[j].set(piv)
+        below = jnp.where(idx > j, col, 0.0)
+        S = S - below[:, None] * below[None, :]
+        cols.append(col)
+    return jnp.stack(cols, axis=1)
 
 
-def ldl_solve(L: Array, d: Array, b: Array) -> Array:
-    """Solve ``L diag(d) Lᵀ x = b`` for b of shape (N,) or (N, r), unrolled."""
+def chol_solve(L: Array, b: Array) -> Array:
+    """Solve ``L Lᵀ x = b`` for b of shape (N,), unrolled substitutions."""
     n = L.shape[-1]
-    y: list[Array] = []
+    idx = jnp.arange(n)
+    y = b
     for i in range(n):
-        acc = b[i]
-        for k in range(i):
-            acc = acc - L[i, k] * y[k]
-        y.append(acc)
-    x: list[Array] = [None] * n  # type: ignore[list-item]
+        yi = y[i] / L[i, i]
+        y = jnp.where(idx > i, y - L[:, i] * yi, y).at[i].set(yi)
+    x = y
     for i in reversed(range(n)):
-        acc = y[i] / d[i]
-        for k in range(i + 1, n):
-            acc = acc - L[k, i] * x[k]
-        x[i] = acc
-    return jnp.stack(x)
+        xi = x[i] / L[i, i]
+        x = jnp.where(idx < i, x - L[i, :] * xi, x).at[i].set(xi)
+    return x
 
 
 def lu_factor(K: Array) -> tuple[Array, Array]:

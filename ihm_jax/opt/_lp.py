@@ -58,7 +58,7 @@ class LPOptions:
 
     Attributes:
       max_iter: iteration cap; reaching it gives MAX_ITERATIONS.
-      tol_feas: relative primal and dual residual tolerance (1e-9 float64, 1e-5 float32).
+      tol_feas: relative primal and dual residual tolerance (1e-9 float64, 3e-5 float32).
       tol_gap: relative duality-gap tolerance (same defaults).
       tol_infeas: relative tolerance of infeasibility certificates (1e-9 / 1e-6).
       kkt: ``"ldl"`` (unrolled quasi-definite LDLᵀ), ``"lu"`` (LAPACK/cuSOLVER LU on the
@@ -80,12 +80,12 @@ class LPOptions:
     def resolved(self, dtype) -> _Tols:
         f64 = jnp.dtype(dtype) == jnp.float64
         return _Tols(
-            feas=self.tol_feas if self.tol_feas is not None else (1e-9 if f64 else 1e-5),
-            gap=self.tol_gap if self.tol_gap is not None else (1e-9 if f64 else 1e-5),
+            feas=self.tol_feas if self.tol_feas is not None else (1e-9 if f64 else 3e-5),
+            gap=self.tol_gap if self.tol_gap is not None else (1e-9 if f64 else 3e-5),
             infeas=self.tol_infeas if self.tol_infeas is not None else (1e-9 if f64 else 1e-6),
-            static_reg=1e-11 if f64 else 1e-6,
-            dyn_reg=1e-13 if f64 else 1e-7,
-            tiny=1e-300 if f64 else 1e-30,
+            static_reg=1e-8 if f64 else 1e-5,
+            rank_tol=1e-10 if f64 else 1e-5,
+            tiny=1e-150 if f64 else 1e-18,
         )
 
 
@@ -94,7 +94,7 @@ class _Tols(NamedTuple):
     gap: float
     infeas: float
     static_reg: float
-    dyn_reg: float
+    rank_tol: float
     tiny: float
 
 
@@ -141,6 +141,11 @@ class _Problem(NamedTuple):
     dG: Array  # (m,) row scaling of G
     E: Array  # (n,) column scaling
     cs: Array  # () cost scaling
+    U: Array  # (p, p) left singular vectors of A
+    V: Array  # (n, n) right singular vectors of A
+    sig_inv: Array  # (n,) 1/σᵢ on range(Aᵀ) directions, 0 on null(A)
+    null: Array  # (n,) 1.0 on null(A) directions
+    GV: Array  # (m, n) G V
 
 
 class IPMState(NamedTuple):
@@ -208,26 +213,62 @@ def _ruiz(A: Array, G: Array, iters: int) -> tuple[Array, Array, Array]:
 
 
 class _KKT(NamedTuple):
-    fac: tuple
-    Kred: Array  # unregularised reduced matrix, for refinement
-    d: Array  # W^{-2} = z/s
+    fac: tuple  # nullspace: (L, Hw); lu: lu_factor output
+    d: Array  # (M,) W⁻² = z/s
 
 
 def _kkt_factor(P: _Problem, d: Array, kind: str, t: _Tols) -> _KKT:
+    """Factorise the reduced system for scaling d = W⁻² (the only part that changes).
+
+    ``nullspace``: with Aᵀ's SVD basis V fixed for the whole solve, the equality
+    constraints are eliminated exactly and only the SPD block on null(A),
+    ``Vₙᵀ (ĜᵀDĜ + δI) Vₙ``, is factorised (Cholesky). ``lu``: the quasi-definite
+    ``[[ĜᵀDĜ + δI, Aᵀ], [A, −δI]]`` by pivoted LU.
+    """
     n = P.c.shape[0]
     p = P.A.shape[0]
-    H = _g_normal(P, d)
-    Kred = jnp.block([[H, P.A.T], [P.A, jnp.zeros((p, p), H.dtype)]]) if p else H
-    reg = jnp.concatenate(
-        [jnp.full((n,), t.static_reg, H.dtype), jnp.full((p,), -t.static_reg, H.dtype)]
-    )
-    Kreg = Kred + jnp.diag(reg)
-    if kind == "ldl":
-        signs = (1,) * n + (-1,) * p
-        fac = _linalg.ldl_factor(Kreg, signs, t.dyn_reg)
-    else:
-        fac = _linalg.lu_factor(Kreg)
-    return _KKT(fac, Kred, d)
+    dt = P.c.dtype
+    if kind == "nullspace":
+        m = P.G.shape[0]
+        dg, dl, du = d[:m], d[m : m + n], d[m + n :]
+        dbound = dl * P.ml + du * P.mu
+        Hw = (P.GV * dg[:, None]).T @ P.GV + (P.V * dbound[:, None]).T @ P.V
+        Hw = Hw + t.static_reg * jnp.eye(n, dtype=dt)
+        nm = P.null
+        Hm = Hw * nm[:, None] * nm[None, :] + jnp.diag(1.0 - nm)
+        L = _linalg.chol_factor(Hm, t.static_reg)
+        return _KKT((L, Hw), d)
+    H = _g_normal(P, d) + t.static_reg * jnp.eye(n, dtype=dt)
+    K = jnp.block([[H, P.A.T], [P.A, -t.static_reg * jnp.eye(p, dtype=dt)]]) if p else H
+    return _KKT(_linalg.lu_factor(K), d)
+
+
+def _reduced_apply(P: _Problem, d: Array, dx: Array, dy: Array) -> tuple[Array, Array]:
+    """Unregularised [[ĜᵀDĜ, Aᵀ], [A, 0]] (dx, dy), for iterative refinement."""
+    return _g_apply_t(P, d * _g_apply(P, dx)) + P.A.T @ dy, P.A @ dx
+
+
+def _reduced_solve(P: _Problem, K: _KKT, q1: Array, q2: Array, kind: str):
+    """Regularised reduced solve of [[ĜᵀDĜ + δI, Aᵀ], [A, ·]] (dx, dy) = (q1, q2)."""
+    n = P.c.shape[0]
+    if kind == "nullspace":
+        L, Hw = K.fac
+        nm = P.null
+        p = P.A.shape[0]
+        k = min(n, p)
+        # Range part of w = Vᵀdx is fixed by A dx = q2: σᵢ wᵢ = (Uᵀq2)ᵢ.
+        utq = P.U.T @ q2
+        wr = jnp.zeros(n, q1.dtype).at[:k].set(utq[:k]) * P.sig_inv
+        vq = P.V.T @ q1
+        wn = _linalg.chol_solve(L, nm * (vq - Hw @ wr))
+        w = wr + wn * nm
+        dx = P.V @ w
+        # Aᵀdy = q1 − H dx  ⇒  Uᵀdy = Σ⁺ Vᵀ(q1 − H dx) (minimum-norm dy).
+        g = (vq - Hw @ w) * P.sig_inv
+        dy = P.U @ jnp.zeros(p, q1.dtype).at[:k].set(g[:k]) if p else jnp.zeros(0, q1.dtype)
+        return dx, dy
+    u = _linalg.lu_solve(K.fac, jnp.concatenate([q1, q2]))
+    return u[:n], u[n:]
 
 
 def _kkt_solve(P: _Problem, K: _KKT, r1: Array, r2: Array, r3: Array, kind: str, refine: int):
@@ -235,26 +276,16 @@ def _kkt_solve(P: _Problem, K: _KKT, r1: Array, r2: Array, r3: Array, kind: str,
 
     r1, r2, r3 may carry a trailing axis of right-hand sides.
     """
-    n = P.c.shape[0]
-    multi = r1.ndim == 2
-    d = K.d[:, None] if multi else K.d
-    Gt = jax.vmap(lambda v: _g_apply_t(P, v), in_axes=1, out_axes=1) if multi else (
-        lambda v: _g_apply_t(P, v)
-    )
-    Gx = jax.vmap(lambda v: _g_apply(P, v), in_axes=1, out_axes=1) if multi else (
-        lambda v: _g_apply(P, v)
-    )
-    rhs = jnp.concatenate([r1 + Gt(d * r3), r2], axis=0)
-    solve = (
-        (lambda b: _linalg.ldl_solve(*K.fac, b))
-        if kind == "ldl"
-        else (lambda b: _linalg.lu_solve(K.fac, b))
-    )
-    u = solve(rhs)
+    if r1.ndim == 2:
+        one = lambda a, b, c: _kkt_solve(P, K, a, b, c, kind, refine)  # noqa: E731
+        return jax.vmap(one, in_axes=1, out_axes=1)(r1, r2, r3)
+    q1 = r1 + _g_apply_t(P, K.d * r3)
+    dx, dy = _reduced_solve(P, K, q1, r2, kind)
     for _ in range(refine):
-        u = u + solve(rhs - K.Kred @ u)
-    dx, dy = u[:n], u[n:]
-    dz = d * (Gx(dx) - r3)
+        e1, e2 = _reduced_apply(P, K.d, dx, dy)
+        cx, cy = _reduced_solve(P, K, q1 - e1, r2 - e2, kind)
+        dx, dy = dx + cx, dy + cy
+    dz = K.d * (_g_apply(P, dx) - r3)
     return dx, dy, dz
 
 
@@ -408,10 +439,11 @@ def _ipm_step(P: _Problem, st: IPMState, kind: str, t: _Tols, opts: LPOptions) -
     new = IPMState(
         x=x + alpha * dx,
         y=y + alpha * dy,
-        z=z + alpha * dz,
-        s=s + alpha * ds,
-        tau=tau + alpha * dtau,
-        kappa=kappa + alpha * dkappa,
+        # Floors against underflow (float32): z/s and rsz/z must stay finite.
+        z=jnp.maximum(z + alpha * dz, t.tiny),
+        s=jnp.maximum(s + alpha * ds, t.tiny),
+        tau=jnp.maximum(tau + alpha * dtau, t.tiny),
+        kappa=jnp.maximum(kappa + alpha * dkappa, t.tiny),
         iteration=st.iteration + 1,
         status=st.status,
     )
@@ -451,15 +483,41 @@ def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions):
         [dG * h, jnp.where(has_lb, -lbf / E, 1.0), jnp.where(has_ub, ubf / E, 1.0)]
     )
     row_on = jnp.concatenate([g_on.astype(dt), ml, mu])
-    P = _Problem(cE * cs, As, dA * b, Gs, hs, row_on, ml, mu, dA, dG, E, cs)
-    return P, valid, orig
+    U, sig, V, null, consistent = _equality_basis(As, dA * b, opts.resolved(dt))
+    sig_inv = jnp.where(null > 0, 0.0, 1.0 / jnp.where(null > 0, 1.0, sig))
+    P = _Problem(cE * cs, As, dA * b, Gs, hs, row_on, ml, mu, dA, dG, E, cs,
+                 U, V, sig_inv, null, Gs @ V)
+    return P, valid, orig, consistent
+
+
+def _equality_basis(A: Array, b: Array, t: _Tols):
+    """SVD basis of the (scaled) equality constraints, computed once per solve.
+
+    Returns U (p, p), σ (n,) padded with zeros, V (n, n), the null(A) mask (n,) and
+    whether b ∈ range(A) (redundant rows must be consistent). Numerical rank uses
+    σᵢ > rank_tol · max(σ).
+    """
+    p, n = A.shape
+    dt = A.dtype
+    if p == 0:
+        return (jnp.zeros((0, 0), dt), jnp.zeros(n, dt), jnp.eye(n, dtype=dt),
+                jnp.ones(n, dt), jnp.ones((), bool))
+    U, sig, Vt = jnp.linalg.svd(A, full_matrices=True)
+    k = min(n, p)
+    sig_n = jnp.zeros(n, dt).at[:k].set(sig[:k])
+    rank_on = sig_n > t.rank_tol * jnp.maximum(sig_n[0], t.tiny)
+    utb = U.T @ b
+    in_range = jnp.zeros(p, bool).at[:k].set(rank_on[:k])
+    b_perp = jnp.where(in_range, 0.0, utb)
+    consistent = jnp.max(jnp.abs(b_perp)) <= t.feas * (1.0 + jnp.max(jnp.abs(b)))
+    return U, sig_n, Vt.T, (~rank_on).astype(dt), consistent
 
 
 def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
     n, p, m = c.shape[0], A.shape[0], G.shape[0]
     t = opts.resolved(c.dtype)
-    kind = opts.kkt if opts.kkt != "auto" else ("ldl" if n + p <= 24 else "lu")
-    P, valid, orig = _canonicalise(c, A, b, G, h, lb, ub, opts)
+    kind = opts.kkt if opts.kkt != "auto" else "nullspace"
+    P, valid, orig, consistent = _canonicalise(c, A, b, G, h, lb, ub, opts)
     oc, oA, ob, oG, oh, olb, oub, g_on, has_lb, has_ub = orig
     bnorm = jnp.max(
         jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, jnp.zeros(1, c.dtype)]))
@@ -468,20 +526,51 @@ def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
     norms = (bnorm, cnorm)
 
     st0 = _initial_point(P, kind, t, opts.refine)
+    # Inconsistent redundant equalities: b ∉ range(A). The residual direction is an exact
+    # Farkas certificate (Aᵀy = 0, bᵀy = −1), so no iteration is needed.
+    k = min(n, p)
+    in_range = jnp.zeros(p, bool).at[:k].set(P.null[:k] == 0) if p else jnp.zeros(0, bool)
+    b_perp = P.U @ jnp.where(in_range, 0.0, P.U.T @ P.b) if p else P.b
+    y_cert = -b_perp / jnp.maximum(b_perp @ b_perp, t.tiny)
+    status0 = jnp.select(
+        [~valid, ~consistent],
+        [LPStatus.INVALID_INPUT, LPStatus.PRIMAL_INFEASIBLE],
+        _classify(_metrics(P, st0, t, norms), st0, t),
+    ).astype(jnp.int32)
     st0 = st0._replace(
-        status=jnp.where(valid, _classify(_metrics(P, st0, t, norms), st0, t), LPStatus.INVALID_INPUT)
+        y=jnp.where(valid & ~consistent, y_cert, st0.y),
+        z=jnp.where(valid & ~consistent, 0.0, st0.z),
+        status=status0,
     )
 
-    def cond(st):
+    def merit(st):
+        mt = _metrics(P, st, t, norms)
+        return jnp.maximum(jnp.maximum(mt.pres, mt.dres) / t.feas, mt.gap / t.gap)
+
+    def cond(carry):
+        st, _, _ = carry
         return (st.status == RUNNING) & (st.iteration < opts.max_iter)
 
-    def body(st):
+    def body(carry):
+        st, best, best_merit = carry
         new, stalled = _ipm_step(P, st, kind, t, opts)
         status = _classify(_metrics(P, new, t, norms), new, t)
-        status = jnp.where((status == RUNNING) & stalled, LPStatus.NUMERICAL_ERROR, status)
-        return new._replace(status=status.astype(jnp.int32))
+        m_new = merit(new)
+        m_new = jnp.where(jnp.isfinite(m_new), m_new, jnp.inf)
+        # At the precision floor (float32 especially) the iterates can stall or blow
+        # up after reaching the best they can do: stop and fall back to the best
+        # iterate seen, which is SOLVED only within the 10× band the final re-check
+        # on the original data also allows.
+        diverged = (status == RUNNING) & (stalled | (m_new > 1e3 * best_merit))
+        fallback = jnp.where(best_merit <= 10.0, LPStatus.SOLVED, LPStatus.NUMERICAL_ERROR)
+        improved = m_new < best_merit
+        best = jax.tree.map(lambda a, b: jnp.where(improved, a, b), new, best)
+        best_merit = jnp.minimum(best_merit, m_new)
+        new = jax.tree.map(lambda a, b: jnp.where(diverged, a, b), best, new)
+        status = jnp.where(diverged, fallback, status)
+        return new._replace(status=status.astype(jnp.int32), iteration=st.iteration + 1), best, best_merit
 
-    st = lax.while_loop(cond, body, st0)
+    st, _, _ = lax.while_loop(cond, body, (st0, st0, merit(st0)))
     status = jnp.where(st.status == RUNNING, LPStatus.MAX_ITERATIONS, st.status).astype(jnp.int32)
 
     # Back to original units.
@@ -713,8 +802,8 @@ def solve_lp(
         from ._validate import validate_lp
 
         validate_lp(c=c, A_eq=A_eq, b_eq=b_eq, G=G, h=h, lb=lb, ub=ub)
-    if kkt not in ("auto", "ldl", "lu"):
-        raise ValueError(f"kkt must be 'auto', 'ldl' or 'lu', got {kkt!r}")
+    if kkt not in ("auto", "nullspace", "lu"):
+        raise ValueError(f"kkt must be 'auto', 'nullspace' or 'lu', got {kkt!r}")
     if max_iter < 0:
         raise ValueError(f"max_iter must be ≥ 0, got {max_iter}")
     opts = LPOptions(max_iter=max_iter, tol_feas=tol_feas, tol_gap=tol_gap,

@@ -1,0 +1,19 @@
+"""Batched, differentiable convex solvers in JAX. They know nothing of fingers."""
+
+from ._lp import INF_BOUND as INF_BOUND
+from ._lp import LPOptions as LPOptions
+from ._lp import LPSolution as LPSolution
+from ._lp import solve_lp as solve_lp
+from ._status import LPStatus as LPStatus
+from ._validate import LPInputError as LPInputError
+from ._validate import validate_lp as validate_lp
+
+__all__ = [
+    "INF_BOUND",
+    "LPInputError",
+    "LPOptions",
+    "LPSolution",
+    "LPStatus",
+    "solve_lp",
+    "validate_lp",
+]
