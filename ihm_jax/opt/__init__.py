@@ -17,3 +17,8 @@ __all__ = [
     "solve_lp",
     "validate_lp",
 ]
+
+from ._line import LineSolution as LineSolution  # noqa: E402
+from ._line import solve_line_lp as solve_line_lp  # noqa: E402
+
+__all__ += ["LineSolution", "solve_line_lp"]

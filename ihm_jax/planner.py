@@ -1,0 +1,284 @@
+"""Motion primitive → per-step mechanism LPs → a plan of torques and forces.
+
+Data flow: SVAJ path of the primitive's coordinate → object pose (x, y, θ) → contact
+point → finger joint motion (IK, exact or finite-difference derivatives) → link
+kinematics → one LP per time step (:mod:`ihm_jax.dynamics.mechanism`) → solved, all
+steps at once, by the exact line solver or the interior-point LP → :class:`Plan`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from .dynamics import mechanism as mech
+from .dynamics.finger import forward_kinematics, inverse_kinematics, joint_rates, link_kinematics
+from .dynamics.objects import body_point_kinematics
+from .opt import LPStatus, solve_line_lp, solve_lp
+from .trajectory import sample_svaj, svaj_coefficients, time_grid
+
+
+class StepStatus(enum.IntEnum):
+    """Outcome of one time step of a plan."""
+
+    OK = 0
+    INFEASIBLE = 1  # no torques satisfy the cones, signs and limits
+    UNREACHABLE = 2  # the contact point is outside the finger's workspace
+    SINGULAR = 3  # the finger is straight or folded (J not invertible)
+    SOLVER_FAILED = 4  # the LP solver did not converge (IPM path)
+    PADDING = 5  # past the end of a shorter primitive in a padded batch
+    INVALID_INPUT = 6  # NaN/inf in this step's data
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanOptions:
+    """Static choices (hashable): every field is a Python value, not an array.
+
+    Attributes:
+      kind: "sliding", "rolling" or "tipping".
+      ground_model: sliding only; "thesis" (reaction at the COM, moment row dropped) or
+        "edges" (two corner contacts, N ≥ 0 at both: no tipping).
+      derivatives: "analytic" (from the polynomials and differentiated IK) or
+        "finite_difference" (central differences of positions, the thesis's way).
+      objective: "sum" (|T1| + |T2|) or "max" (max |Ti|).
+      cone: finger friction cone in "world" axes (thesis) or about the "contact" normal.
+      elbow: IK branch, "up" or "down".
+      actuation: sign branch of T2 for the transmission range: "positive", "negative"
+        or "either" (both solved, the better kept).
+      solver: "exact" (line LP, no iterations) or "ipm" (the general interior-point LP).
+      dt: time step [s].
+      n_steps: static grid length (padded batches); None: from the total duration.
+    """
+
+    kind: str = "sliding"
+    ground_model: str = "thesis"
+    derivatives: str = "analytic"
+    objective: str = "sum"
+    cone: str = "world"
+    elbow: str = "up"
+    actuation: str = "either"
+    solver: str = "exact"
+    dt: float = 0.01
+    n_steps: int | None = None
+
+    def __post_init__(self):
+        choices = {
+            "kind": mech.KINDS, "ground_model": mech.GROUND_MODELS,
+            "derivatives": ("analytic", "finite_difference"), "objective": ("sum", "max"),
+            "cone": mech.CONES, "elbow": ("up", "down"),
+            "actuation": ("positive", "negative", "either"), "solver": ("exact", "ipm"),
+        }
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"PlanOptions.{name} must be one of {allowed}, "
+                                 f"got {getattr(self, name)!r}")
+        if not (self.dt > 0):
+            raise ValueError(f"PlanOptions.dt must be > 0, got {self.dt!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Primitive:
+    """A motion primitive: the scene and the SVAJ path of its coordinate (a pytree).
+
+    Attributes:
+      scene: :class:`ihm_jax.dynamics.mechanism.Scene`.
+      waypoints: (S+1,) path coordinate at each waypoint (COM x for sliding/rolling,
+        tilt angle for tipping), rest to rest.
+      durations: (S,) segment durations [s].
+    """
+
+    scene: mech.Scene
+    waypoints: Array
+    durations: Array
+
+
+jax.tree_util.register_dataclass(Primitive, data_fields=["scene", "waypoints", "durations"],
+                                 meta_fields=[])
+
+
+class Plan(NamedTuple):
+    """A planned primitive, one row per time step (n steps; batch axes lead).
+
+    Forces are in the world frame; ``F_ij`` acts on body i from body j.
+    """
+
+    t: Array  # (n,)
+    valid: Array  # (n,) False on padding
+    object_pose: Array  # (n, 3) x, y, θ of the object COM
+    object_vel: Array  # (n, 3)
+    object_acc: Array  # (n, 3)
+    tip: Array  # (n, 2) contact point = fingertip
+    q: Array  # (n, 2) q1 absolute, q2 relative
+    qd: Array  # (n, 2)
+    qdd: Array  # (n, 2)
+    F14: Array  # (n, 2)
+    F12: Array  # (n, 2)
+    F23: Array  # (n, 2)
+    F34: Array  # (n, 2) total ground force on the object
+    ground_normals: Array  # (n, 2) N_L, N_R (edges sliding), else (N, N)
+    tau: Array  # (n, 2) T1, T2 (the rows of S_m, Eq 2.12)
+    c: Array  # (n,) T1/T2, NaN where undefined
+    c_defined: Array  # (n,)
+    finger_margin: Array  # (n,) μ N − |F_t| at the finger contact (≥ 0 inside the cone)
+    ground_margin: Array  # (n,) same at the ground (static), or the normal force (sliding)
+    objective: Array  # (n,)
+    ne_residual: Array  # (n,) max |A x − b| of the Newton–Euler rows
+    status: Array  # (n,) StepStatus
+
+
+def _central_diff(y: Array, dt: float) -> tuple[Array, Array]:
+    """First and second derivatives along axis 0: central inside, one-sided at the ends."""
+    v = jnp.gradient(y, dt, axis=0)
+    a = jnp.gradient(v, dt, axis=0)
+    return v, a
+
+
+def _kinematics(prim: Primitive, opts: PlanOptions, t: Array):
+    coeffs = svaj_coefficients(prim.waypoints, prim.durations)
+    path = sample_svaj(coeffs, prim.durations, t)
+    scene = prim.scene
+    motion = jax.vmap(lambda s, v, a: mech.object_motion(opts.kind, scene, s, v, a))(
+        path.s, path.v, path.a)
+    fd = opts.derivatives == "finite_difference"
+    if fd:
+        v, a = _central_diff(motion.pose, opts.dt)
+        motion = mech.ObjectMotion(motion.pose, v, a)
+    pk = jax.vmap(lambda p, v, a: body_point_kinematics(p, v, a, scene.contact))(
+        motion.pose, motion.vel, motion.acc)
+    q, reachable = jax.vmap(lambda p: inverse_kinematics(scene.finger, p, opts.elbow))(
+        pk.position)
+    qd, qdd, singular = jax.vmap(lambda q_, v, a: joint_rates(scene.finger, q_, v, a))(
+        q, pk.velocity, pk.acceleration)
+    if fd:
+        qd, qdd = _central_diff(q, opts.dt)
+    return path, motion, pk, q, qd, qdd, reachable, singular
+
+
+def _ipm_data(lp: mech.StepLP, objective: str):
+    """Add |T| auxiliaries: x̂ = [x (10), u1, u2]; minimise u1 + u2 or u1 (max)."""
+    dt = lp.A.dtype
+    z = jnp.zeros
+    A = jnp.concatenate([lp.A, z((mech.N_EQ, 2), dt)], axis=1)
+    G = jnp.concatenate([lp.G, z((mech.N_INEQ, 2), dt)], axis=1)
+    e = jnp.eye(12, dtype=dt)
+    if objective == "sum":
+        aux = jnp.stack([e[8] - e[10], -e[8] - e[10], e[9] - e[11], -e[9] - e[11]])
+        c = e[10] + e[11]
+        ub = jnp.full(12, jnp.inf, dt)
+    else:
+        aux = jnp.stack([e[8] - e[10], -e[8] - e[10], e[9] - e[10], -e[9] - e[10]])
+        c = e[10]
+        ub = jnp.full(12, jnp.inf, dt).at[11].set(0.0)
+    lb = jnp.full(12, -jnp.inf, dt).at[10:].set(0.0)
+    G = jnp.concatenate([G, aux])
+    h = jnp.concatenate([jnp.where(jnp.isfinite(lp.h), lp.h, 1e30), z(4, dt)])
+    return dict(c=c, A_eq=A, b_eq=lp.b, G=G, h=h, lb=lb, ub=ub)
+
+
+def _solve_steps(lps: mech.StepLP, opts: PlanOptions):
+    """All steps of one branch: x (n, 10), objective (n,), status (n,) as LPStatus."""
+    if opts.solver == "exact":
+        def one(lp):
+            x0, d, ok = mech.line_of_solutions(lp.A, lp.b)
+            sol = solve_line_lp(lp.G @ d, lp.h - lp.G @ x0, x0[8:10], d[8:10], opts.objective)
+            status = jnp.where(ok, sol.status, LPStatus.NUMERICAL_ERROR)
+            return x0 + sol.t * d, sol.objective, status
+        return jax.vmap(one)(lps)
+    data = jax.vmap(lambda lp: _ipm_data(lp, opts.objective))(lps)
+    sol = solve_lp(**data)
+    return sol.x[:, :10], sol.objective, sol.status
+
+
+def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
+    total = jnp.sum(prim.durations)
+    grid = time_grid(total, opts.dt, n_steps)
+    t = grid.times
+    path, motion, pk, q, qd, qdd, reachable, singular = _kinematics(prim, opts, t)
+    scene = prim.scene
+    pts = jax.vmap(lambda q_: forward_kinematics(scene.finger, q_))(q)
+    lk = jax.vmap(lambda a, b, c: link_kinematics(scene.finger, a, b, c))(q, qd, qdd)
+    tip = pts.tip  # equals the contact point where reachable
+
+    def build(sa):
+        return jax.vmap(lambda c1, c2, j2, tp, a1, a2, al1, al2, pose, vel, acc: mech.assemble(
+            opts.kind, opts.ground_model, opts.cone, scene, com1=c1, com2=c2, joint2=j2,
+            tip=tp, acc1=a1, acc2=a2, alpha1=al1, alpha2=al2,
+            motion=mech.ObjectMotion(pose, vel, acc), actuation=sa))(
+            lk.com1, lk.com2, pts.joint2, tip, lk.acc1, lk.acc2, lk.alpha1, lk.alpha2,
+            motion.pose, motion.vel, motion.acc)
+
+    branches = {"positive": (1.0,), "negative": (-1.0,), "either": (1.0, -1.0)}[opts.actuation]
+    best = None
+    for sa in branches:
+        lps = build(sa)
+        x, obj, st = _solve_steps(lps, opts)
+        obj = jnp.where(st == LPStatus.SOLVED, obj, jnp.inf)
+        if best is None:
+            best = (lps, x, obj, st)
+        else:
+            take = obj < best[2]
+            pick = lambda a, b: jnp.where(take.reshape(take.shape + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
+            best = (jax.tree.map(pick, lps, best[0]), pick(x, best[1]), jnp.minimum(obj, best[2]),
+                    jnp.where(take, st, best[3]))
+    lps, x, obj, st = best
+    F23, F34 = jax.vmap(lambda lp, xx: mech.contact_forces(opts.kind, opts.ground_model, scene,
+                                                          lp, xx))(lps, x)
+    tau = x[:, 8:10]
+    T1, T2 = tau[:, 0], tau[:, 1]
+    c_defined = jnp.abs(T2) > 1e-9 + 1e-6 * jnp.abs(T1)
+    c = jnp.where(c_defined, T1 / jnp.where(c_defined, T2, 1.0), jnp.nan)
+    n = lps.normal
+    tang = jnp.stack([n[:, 1], -n[:, 0]], axis=1)
+    finger_margin = scene.mu_finger * jnp.sum(n * F23, 1) - jnp.abs(jnp.sum(tang * F23, 1))
+    if opts.kind == "sliding":
+        ground_margin = jnp.minimum(x[:, 6], x[:, 7]) if opts.ground_model == "edges" else x[:, 7]
+        normals = x[:, 6:8] if opts.ground_model == "edges" else jnp.stack([x[:, 7]] * 2, 1)
+    else:
+        ground_margin = scene.mu_ground * F34[:, 1] - jnp.abs(F34[:, 0])
+        normals = jnp.stack([F34[:, 1]] * 2, 1)
+    resid = jnp.max(jnp.abs(jnp.einsum("nij,nj->ni", lps.A, x) - lps.b), axis=1)
+    lp_status = jnp.select(
+        [st == LPStatus.SOLVED, st == LPStatus.PRIMAL_INFEASIBLE, st == LPStatus.INVALID_INPUT],
+        [StepStatus.OK, StepStatus.INFEASIBLE, StepStatus.INVALID_INPUT], StepStatus.SOLVER_FAILED)
+    status = jnp.select([~grid.valid, ~reachable, singular], [StepStatus.PADDING,
+                        StepStatus.UNREACHABLE, StepStatus.SINGULAR], lp_status).astype(jnp.int32)
+    return Plan(t=t, valid=grid.valid, object_pose=motion.pose, object_vel=motion.vel,
+                object_acc=motion.acc, tip=pk.position, q=q, qd=qd, qdd=qdd, F14=x[:, 0:2],
+                F12=x[:, 2:4], F23=F23, F34=F34, ground_normals=normals, tau=tau, c=c,
+                c_defined=c_defined, finger_margin=finger_margin, ground_margin=ground_margin,
+                objective=obj, ne_residual=resid, status=status)
+
+
+def _n_steps(prim: Primitive, opts: PlanOptions) -> int:
+    if opts.n_steps is not None:
+        return int(opts.n_steps)
+    import numpy as np
+
+    from .trajectory import grid_size
+
+    total = np.asarray(jnp.sum(prim.durations, axis=-1)).max()
+    return grid_size(float(total), opts.dt)
+
+
+_plan_jit = jax.jit(_plan_arrays, static_argnames=("opts", "n_steps"))
+_plan_batch_jit = jax.jit(jax.vmap(_plan_arrays, in_axes=(0, None, None)),
+                          static_argnames=("opts", "n_steps"))
+
+
+def plan(prim: Primitive, opts: PlanOptions = PlanOptions()) -> Plan:
+    """Plan one primitive: every time step's LP solved in one jitted call."""
+    return _plan_jit(prim, opts, _n_steps(prim, opts))
+
+
+def plan_batch(prims: Primitive, opts: PlanOptions = PlanOptions()) -> Plan:
+    """Plan a batch of primitives (leading axis on every leaf) in one call.
+
+    Primitives of different durations share the grid of the longest (``n_steps``);
+    the tail of a shorter one is marked PADDING and ``valid = False``.
+    """
+    return _plan_batch_jit(prims, opts, _n_steps(prims, opts))
