@@ -190,7 +190,9 @@ def _solve_steps(lps: mech.StepLP, opts: PlanOptions):
             return x0 + sol.t * d, sol.objective, status
         return jax.vmap(one)(lps)
     data = jax.vmap(lambda lp: _ipm_data(lp, opts.objective))(lps)
-    sol = solve_lp(**data)
+    # Tighter than the solver default so the IPM path matches the exact one to ~1e-10.
+    tol = 1e-11 if data["c"].dtype == jnp.float64 else None
+    sol = solve_lp(**data, tol_feas=tol, tol_gap=tol)
     return sol.x[:, :10], sol.objective, sol.status
 
 
