@@ -41,6 +41,64 @@ def _cmd_lp_demo(args: argparse.Namespace) -> int:
     return 0 if summary["solved"] == args.batch else 1
 
 
+def _cmd_plan(args: argparse.Namespace) -> int:
+    """Plan a built-in thesis primitive; write plan.npz, summary.json and figures."""
+    import dataclasses
+    from pathlib import Path
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    from .io import write_json, write_npz
+    from .planner import StepStatus, plan
+    from .presets import preset
+
+    prim, opts = preset(args.preset)
+    opts = dataclasses.replace(opts, solver=args.solver, derivatives=args.derivatives,
+                               cone=args.cone, objective=args.objective,
+                               **({"ground_model": args.ground_model} if args.ground_model else {}))
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    p = plan(prim, opts)
+    p.tau.block_until_ready()
+    elapsed = time.perf_counter() - t0
+    d = {k: np.asarray(v) for k, v in p._asdict().items()}
+    status = d["status"]
+    ok = status == StepStatus.OK
+    write_npz(out / "plan.npz", t=d["t"], tau=d["tau"], c=d["c"], c_defined=d["c_defined"],
+              F14=d["F14"], F12=d["F12"], F23=d["F23"], F34=d["F34"], q=d["q"], qd=d["qd"],
+              qdd=d["qdd"], object_pose=d["object_pose"], status=status,
+              finger_margin=d["finger_margin"], ground_margin=d["ground_margin"],
+              ne_residual=d["ne_residual"])
+    cd = d["c"][d["c_defined"] & ok]
+    summary = {
+        "preset": args.preset,
+        "options": dataclasses.asdict(opts),
+        "feasible": bool(ok.all()),
+        "steps": int(status.size),
+        "status_counts": {s.name: int((status == s).sum()) for s in StepStatus},
+        "torque_min": d["tau"].min(axis=0).tolist(),
+        "torque_max": d["tau"].max(axis=0).tolist(),
+        "c_range": [float(cd.min()), float(cd.max())] if cd.size else None,
+        "friction_ok": bool((d["finger_margin"][ok] >= -1e-9).all()
+                            and (d["ground_margin"][ok] >= -1e-9).all()),
+        "max_newton_euler_residual": float(d["ne_residual"].max()),
+        "plan_seconds_including_compile": round(elapsed, 3),
+    }
+    if not args.no_figures:
+        from .plots import plan_figures
+
+        summary["figures"] = [f.name for f in plan_figures(p, prim.scene, out)]
+    write_json(out / "summary.json", summary)
+    print(json.dumps({k: summary[k] for k in ("preset", "feasible", "steps", "torque_min",
+                                               "torque_max", "c_range")}, indent=2))
+    print(f"wrote {out}/plan.npz, summary.json" + ("" if args.no_figures else " and figures"),
+          file=sys.stderr)
+    return 0 if summary["feasible"] else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ihm-jax", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -48,6 +106,17 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--batch", type=int, default=1000)
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_cmd_lp_demo)
+    pl = sub.add_parser("plan", help="plan a thesis primitive and write its results")
+    pl.add_argument("--preset", choices=("sliding", "rolling", "tipping"), default="sliding")
+    pl.add_argument("--out", default="out/plan")
+    pl.add_argument("--solver", choices=("exact", "ipm"), default="exact")
+    pl.add_argument("--derivatives", choices=("analytic", "finite_difference"),
+                    default="analytic")
+    pl.add_argument("--cone", choices=("world", "contact"), default="world")
+    pl.add_argument("--objective", choices=("sum", "max"), default="sum")
+    pl.add_argument("--ground-model", choices=("thesis", "edges"), default=None)
+    pl.add_argument("--no-figures", action="store_true")
+    pl.set_defaults(func=_cmd_plan)
     return p
 
 
