@@ -51,14 +51,21 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     jax.config.update("jax_enable_x64", True)
     import numpy as np
 
+    from .config import load_config
     from .io import write_json, write_npz
     from .planner import StepStatus, plan
-    from .presets import preset
+    from .presets import preset_config
 
-    prim, opts = preset(args.preset)
-    opts = dataclasses.replace(opts, solver=args.solver, derivatives=args.derivatives,
-                               cone=args.cone, objective=args.objective,
-                               **({"ground_model": args.ground_model} if args.ground_model else {}))
+    if args.config and args.preset:
+        raise ValueError("give a CONFIG file or --preset, not both")
+    cfg = load_config(args.config) if args.config else preset_config(args.preset or "sliding")
+    prim, opts = cfg.primitive_arrays(), cfg.options()
+    overrides = {
+        k: getattr(args, k)
+        for k in ("solver", "derivatives", "cone", "objective", "ground_model")
+        if getattr(args, k) is not None
+    }
+    opts = dataclasses.replace(opts, **overrides)
     out = Path(args.out)
     t0 = time.perf_counter()
     p = plan(prim, opts)
@@ -67,14 +74,36 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     d = {k: np.asarray(v) for k, v in p._asdict().items()}
     status = d["status"]
     ok = status == StepStatus.OK
-    write_npz(out / "plan.npz", t=d["t"], tau=d["tau"], c=d["c"], c_defined=d["c_defined"],
-              F14=d["F14"], F12=d["F12"], F23=d["F23"], F34=d["F34"], q=d["q"], qd=d["qd"],
-              qdd=d["qdd"], object_pose=d["object_pose"], status=status,
-              finger_margin=d["finger_margin"], ground_margin=d["ground_margin"],
-              ne_residual=d["ne_residual"])
+    bad = np.flatnonzero(status == StepStatus.UNREACHABLE)
+    if bad.size:
+        raise ValueError(
+            f"object.position {list(cfg.object.position)} / contact.position "
+            f"{list(cfg.contact.position)}: the contact leaves the finger's workspace "
+            f"(|L1 − L2| ≤ r ≤ L1 + L2) at {bad.size} of {status.size} steps, first at "
+            f"t = {d['t'][bad[0]]:.3f} s; move the object"
+        )
+    write_npz(
+        out / "plan.npz",
+        t=d["t"],
+        tau=d["tau"],
+        c=d["c"],
+        c_defined=d["c_defined"],
+        F14=d["F14"],
+        F12=d["F12"],
+        F23=d["F23"],
+        F34=d["F34"],
+        q=d["q"],
+        qd=d["qd"],
+        qdd=d["qdd"],
+        object_pose=d["object_pose"],
+        status=status,
+        finger_margin=d["finger_margin"],
+        ground_margin=d["ground_margin"],
+        ne_residual=d["ne_residual"],
+    )
     cd = d["c"][d["c_defined"] & ok]
     summary = {
-        "preset": args.preset,
+        "config": str(args.config) if args.config else f"preset:{args.preset or 'sliding'}",
         "options": dataclasses.asdict(opts),
         "feasible": bool(ok.all()),
         "steps": int(status.size),
@@ -82,8 +111,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         "torque_min": d["tau"].min(axis=0).tolist(),
         "torque_max": d["tau"].max(axis=0).tolist(),
         "c_range": [float(cd.min()), float(cd.max())] if cd.size else None,
-        "friction_ok": bool((d["finger_margin"][ok] >= -1e-9).all()
-                            and (d["ground_margin"][ok] >= -1e-9).all()),
+        "friction_ok": bool(
+            (d["finger_margin"][ok] >= -1e-9).all() and (d["ground_margin"][ok] >= -1e-9).all()
+        ),
         "max_newton_euler_residual": float(d["ne_residual"].max()),
         "plan_seconds_including_compile": round(elapsed, 3),
     }
@@ -92,10 +122,19 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
         summary["figures"] = [f.name for f in plan_figures(p, prim.scene, out)]
     write_json(out / "summary.json", summary)
-    print(json.dumps({k: summary[k] for k in ("preset", "feasible", "steps", "torque_min",
-                                               "torque_max", "c_range")}, indent=2))
-    print(f"wrote {out}/plan.npz, summary.json" + ("" if args.no_figures else " and figures"),
-          file=sys.stderr)
+    print(
+        json.dumps(
+            {
+                k: summary[k]
+                for k in ("config", "feasible", "steps", "torque_min", "torque_max", "c_range")
+            },
+            indent=2,
+        )
+    )
+    print(
+        f"wrote {out}/plan.npz, summary.json" + ("" if args.no_figures else " and figures"),
+        file=sys.stderr,
+    )
     return 0 if summary["feasible"] else 1
 
 
@@ -107,13 +146,18 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_cmd_lp_demo)
     pl = sub.add_parser("plan", help="plan a thesis primitive and write its results")
-    pl.add_argument("--preset", choices=("sliding", "rolling", "tipping"), default="sliding")
+    pl.add_argument("config", nargs="?", help="TOML config (see configs/thesis/)")
+    pl.add_argument(
+        "--preset",
+        choices=("sliding", "rolling", "tipping"),
+        default=None,
+        help="a built-in thesis config (default: sliding)",
+    )
     pl.add_argument("--out", default="out/plan")
-    pl.add_argument("--solver", choices=("exact", "ipm"), default="exact")
-    pl.add_argument("--derivatives", choices=("analytic", "finite_difference"),
-                    default="analytic")
-    pl.add_argument("--cone", choices=("world", "contact"), default="world")
-    pl.add_argument("--objective", choices=("sum", "max"), default="sum")
+    pl.add_argument("--solver", choices=("exact", "ipm"), default=None)
+    pl.add_argument("--derivatives", choices=("analytic", "finite_difference"), default=None)
+    pl.add_argument("--cone", choices=("world", "contact"), default=None)
+    pl.add_argument("--objective", choices=("sum", "max"), default=None)
     pl.add_argument("--ground-model", choices=("thesis", "edges"), default=None)
     pl.add_argument("--no-figures", action="store_true")
     pl.set_defaults(func=_cmd_plan)

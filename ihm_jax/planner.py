@@ -68,15 +68,20 @@ class PlanOptions:
 
     def __post_init__(self):
         choices = {
-            "kind": mech.KINDS, "ground_model": mech.GROUND_MODELS,
-            "derivatives": ("analytic", "finite_difference"), "objective": ("sum", "max"),
-            "cone": mech.CONES, "elbow": ("up", "down"),
-            "actuation": ("positive", "negative", "either"), "solver": ("exact", "ipm"),
+            "kind": mech.KINDS,
+            "ground_model": mech.GROUND_MODELS,
+            "derivatives": ("analytic", "finite_difference"),
+            "objective": ("sum", "max"),
+            "cone": mech.CONES,
+            "elbow": ("up", "down"),
+            "actuation": ("positive", "negative", "either"),
+            "solver": ("exact", "ipm"),
         }
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
-                raise ValueError(f"PlanOptions.{name} must be one of {allowed}, "
-                                 f"got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"PlanOptions.{name} must be one of {allowed}, got {getattr(self, name)!r}"
+                )
         if not (self.dt > 0):
             raise ValueError(f"PlanOptions.dt must be > 0, got {self.dt!r}")
 
@@ -97,8 +102,9 @@ class Primitive:
     durations: Array
 
 
-jax.tree_util.register_dataclass(Primitive, data_fields=["scene", "waypoints", "durations"],
-                                 meta_fields=[])
+jax.tree_util.register_dataclass(
+    Primitive, data_fields=["scene", "waypoints", "durations"], meta_fields=[]
+)
 
 
 class Plan(NamedTuple):
@@ -143,17 +149,19 @@ def _kinematics(prim: Primitive, opts: PlanOptions, t: Array):
     path = sample_svaj(coeffs, prim.durations, t)
     scene = prim.scene
     motion = jax.vmap(lambda s, v, a: mech.object_motion(opts.kind, scene, s, v, a))(
-        path.s, path.v, path.a)
+        path.s, path.v, path.a
+    )
     fd = opts.derivatives == "finite_difference"
     if fd:
         v, a = _central_diff(motion.pose, opts.dt)
         motion = mech.ObjectMotion(motion.pose, v, a)
     pk = jax.vmap(lambda p, v, a: body_point_kinematics(p, v, a, scene.contact))(
-        motion.pose, motion.vel, motion.acc)
-    q, reachable = jax.vmap(lambda p: inverse_kinematics(scene.finger, p, opts.elbow))(
-        pk.position)
+        motion.pose, motion.vel, motion.acc
+    )
+    q, reachable = jax.vmap(lambda p: inverse_kinematics(scene.finger, p, opts.elbow))(pk.position)
     qd, qdd, singular = jax.vmap(lambda q_, v, a: joint_rates(scene.finger, q_, v, a))(
-        q, pk.velocity, pk.acceleration)
+        q, pk.velocity, pk.acceleration
+    )
     if fd:
         qd, qdd = _central_diff(q, opts.dt)
     return path, motion, pk, q, qd, qdd, reachable, singular
@@ -180,56 +188,92 @@ def _ipm_data(lp: mech.StepLP, objective: str):
     return dict(c=c, A_eq=A, b_eq=lp.b, G=G, h=h, lb=lb, ub=ub)
 
 
-def _solve_steps(lps: mech.StepLP, opts: PlanOptions):
-    """All steps of one branch: x (n, 10), objective (n,), status (n,) as LPStatus."""
+_T_ROWS = slice(4, 7)  # the transmission rows of StepLP.G; the −1 branch negates them
+
+
+def _flip_branch(G: Array) -> Array:
+    """G of the T2 ≤ 0 branch from that of the T2 ≥ 0 branch (rows 4–6 change sign)."""
+    return G.at[..., _T_ROWS, :].multiply(-1.0)
+
+
+def _solve_steps(lps: mech.StepLP, opts: PlanOptions, branches: tuple[float, ...]):
+    """All steps, best over the actuation branches: x (n, 10), objective (n,), LPStatus (n,)."""
+    results = []
     if opts.solver == "exact":
-        def one(lp):
-            x0, d, ok = mech.line_of_solutions(lp.A, lp.b)
-            sol = solve_line_lp(lp.G @ d, lp.h - lp.G @ x0, x0[8:10], d[8:10], opts.objective)
+        x0, d, ok = jax.vmap(mech.line_of_solutions)(lps.A, lps.b)
+        g = jnp.einsum("nij,nj->ni", lps.G, d)
+        r = lps.h - jnp.einsum("nij,nj->ni", lps.G, x0)
+        for sa in branches:
+            gb = g if sa > 0 else g.at[:, _T_ROWS].multiply(-1.0)
+            sol = jax.vmap(lambda g_, r_, a, b: solve_line_lp(g_, r_, a, b, opts.objective))(
+                gb, r, x0[:, 8:10], d[:, 8:10]
+            )
             status = jnp.where(ok, sol.status, LPStatus.NUMERICAL_ERROR)
-            return x0 + sol.t * d, sol.objective, status
-        return jax.vmap(one)(lps)
-    data = jax.vmap(lambda lp: _ipm_data(lp, opts.objective))(lps)
-    # Tighter than the solver default so the IPM path matches the exact one to ~1e-10.
-    tol = 1e-11 if data["c"].dtype == jnp.float64 else None
-    sol = solve_lp(**data, tol_feas=tol, tol_gap=tol)
-    return sol.x[:, :10], sol.objective, sol.status
+            results.append((x0 + sol.t[:, None] * d, sol.objective, status))
+    else:
+        # Tighter than the solver default so the IPM path matches the exact one to ~1e-10.
+        tol = 1e-11 if lps.A.dtype == jnp.float64 else None
+        for sa in branches:
+            lp_b = lps if sa > 0 else lps._replace(G=_flip_branch(lps.G))
+            data = jax.vmap(lambda lp: _ipm_data(lp, opts.objective))(lp_b)
+            sol = solve_lp(**data, tol_feas=tol, tol_gap=tol)
+            results.append((sol.x[:, :10], sol.objective, sol.status))
+    x, obj, st = results[0]
+    obj = jnp.where(st == LPStatus.SOLVED, obj, jnp.inf)
+    for x2, obj2, st2 in results[1:]:
+        obj2 = jnp.where(st2 == LPStatus.SOLVED, obj2, jnp.inf)
+        take = obj2 < obj
+        x = jnp.where(take[:, None], x2, x)
+        st = jnp.where(take, st2, st)
+        obj = jnp.minimum(obj, obj2)
+    return x, obj, st
 
 
 def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
     total = jnp.sum(prim.durations)
     grid = time_grid(total, opts.dt, n_steps)
     t = grid.times
-    path, motion, pk, q, qd, qdd, reachable, singular = _kinematics(prim, opts, t)
+    _path, motion, pk, q, qd, qdd, reachable, singular = _kinematics(prim, opts, t)
     scene = prim.scene
     pts = jax.vmap(lambda q_: forward_kinematics(scene.finger, q_))(q)
     lk = jax.vmap(lambda a, b, c: link_kinematics(scene.finger, a, b, c))(q, qd, qdd)
     tip = pts.tip  # equals the contact point where reachable
 
-    def build(sa):
-        return jax.vmap(lambda c1, c2, j2, tp, a1, a2, al1, al2, pose, vel, acc: mech.assemble(
-            opts.kind, opts.ground_model, opts.cone, scene, com1=c1, com2=c2, joint2=j2,
-            tip=tp, acc1=a1, acc2=a2, alpha1=al1, alpha2=al2,
-            motion=mech.ObjectMotion(pose, vel, acc), actuation=sa))(
-            lk.com1, lk.com2, pts.joint2, tip, lk.acc1, lk.acc2, lk.alpha1, lk.alpha2,
-            motion.pose, motion.vel, motion.acc)
-
+    lps = jax.vmap(
+        lambda c1, c2, j2, tp, a1, a2, al1, al2, pose, vel, acc: mech.assemble(
+            opts.kind,
+            opts.ground_model,
+            opts.cone,
+            scene,
+            com1=c1,
+            com2=c2,
+            joint2=j2,
+            tip=tp,
+            acc1=a1,
+            acc2=a2,
+            alpha1=al1,
+            alpha2=al2,
+            motion=mech.ObjectMotion(pose, vel, acc),
+            actuation=1.0,
+        )
+    )(
+        lk.com1,
+        lk.com2,
+        pts.joint2,
+        tip,
+        lk.acc1,
+        lk.acc2,
+        lk.alpha1,
+        lk.alpha2,
+        motion.pose,
+        motion.vel,
+        motion.acc,
+    )
     branches = {"positive": (1.0,), "negative": (-1.0,), "either": (1.0, -1.0)}[opts.actuation]
-    best = None
-    for sa in branches:
-        lps = build(sa)
-        x, obj, st = _solve_steps(lps, opts)
-        obj = jnp.where(st == LPStatus.SOLVED, obj, jnp.inf)
-        if best is None:
-            best = (lps, x, obj, st)
-        else:
-            take = obj < best[2]
-            pick = lambda a, b: jnp.where(take.reshape(take.shape + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
-            best = (jax.tree.map(pick, lps, best[0]), pick(x, best[1]), jnp.minimum(obj, best[2]),
-                    jnp.where(take, st, best[3]))
-    lps, x, obj, st = best
-    F23, F34 = jax.vmap(lambda lp, xx: mech.contact_forces(opts.kind, opts.ground_model, scene,
-                                                          lp, xx))(lps, x)
+    x, obj, st = _solve_steps(lps, opts, branches)
+    F23, F34 = jax.vmap(
+        lambda lp, xx: mech.contact_forces(opts.kind, opts.ground_model, scene, lp, xx)
+    )(lps, x)
     tau = x[:, 8:10]
     T1, T2 = tau[:, 0], tau[:, 1]
     c_defined = jnp.abs(T2) > 1e-9 + 1e-6 * jnp.abs(T1)
@@ -246,14 +290,38 @@ def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
     resid = jnp.max(jnp.abs(jnp.einsum("nij,nj->ni", lps.A, x) - lps.b), axis=1)
     lp_status = jnp.select(
         [st == LPStatus.SOLVED, st == LPStatus.PRIMAL_INFEASIBLE, st == LPStatus.INVALID_INPUT],
-        [StepStatus.OK, StepStatus.INFEASIBLE, StepStatus.INVALID_INPUT], StepStatus.SOLVER_FAILED)
-    status = jnp.select([~grid.valid, ~reachable, singular], [StepStatus.PADDING,
-                        StepStatus.UNREACHABLE, StepStatus.SINGULAR], lp_status).astype(jnp.int32)
-    return Plan(t=t, valid=grid.valid, object_pose=motion.pose, object_vel=motion.vel,
-                object_acc=motion.acc, tip=pk.position, q=q, qd=qd, qdd=qdd, F14=x[:, 0:2],
-                F12=x[:, 2:4], F23=F23, F34=F34, ground_normals=normals, tau=tau, c=c,
-                c_defined=c_defined, finger_margin=finger_margin, ground_margin=ground_margin,
-                objective=obj, ne_residual=resid, status=status)
+        [StepStatus.OK, StepStatus.INFEASIBLE, StepStatus.INVALID_INPUT],
+        StepStatus.SOLVER_FAILED,
+    )
+    status = jnp.select(
+        [~grid.valid, ~reachable, singular],
+        [StepStatus.PADDING, StepStatus.UNREACHABLE, StepStatus.SINGULAR],
+        lp_status,
+    ).astype(jnp.int32)
+    return Plan(
+        t=t,
+        valid=grid.valid,
+        object_pose=motion.pose,
+        object_vel=motion.vel,
+        object_acc=motion.acc,
+        tip=pk.position,
+        q=q,
+        qd=qd,
+        qdd=qdd,
+        F14=x[:, 0:2],
+        F12=x[:, 2:4],
+        F23=F23,
+        F34=F34,
+        ground_normals=normals,
+        tau=tau,
+        c=c,
+        c_defined=c_defined,
+        finger_margin=finger_margin,
+        ground_margin=ground_margin,
+        objective=obj,
+        ne_residual=resid,
+        status=status,
+    )
 
 
 def _n_steps(prim: Primitive, opts: PlanOptions) -> int:
@@ -268,8 +336,9 @@ def _n_steps(prim: Primitive, opts: PlanOptions) -> int:
 
 
 _plan_jit = jax.jit(_plan_arrays, static_argnames=("opts", "n_steps"))
-_plan_batch_jit = jax.jit(jax.vmap(_plan_arrays, in_axes=(0, None, None)),
-                          static_argnames=("opts", "n_steps"))
+_plan_batch_jit = jax.jit(
+    jax.vmap(_plan_arrays, in_axes=(0, None, None)), static_argnames=("opts", "n_steps")
+)
 
 
 def plan(prim: Primitive, opts: PlanOptions = PlanOptions()) -> Plan:

@@ -11,8 +11,10 @@ def highs(c, A_eq=None, b_eq=None, G=None, h=None, lb=None, ub=None):
     n = len(c)
     lb = np.full(n, -np.inf) if lb is None else np.asarray(lb, float)
     ub = np.full(n, np.inf) if ub is None else np.asarray(ub, float)
-    bounds = [(None if not np.isfinite(lo) else lo, None if not np.isfinite(hi) else hi)
-              for lo, hi in zip(lb, ub)]
+    bounds = [
+        (None if not np.isfinite(lo) else lo, None if not np.isfinite(hi) else hi)
+        for lo, hi in zip(lb, ub)
+    ]
     kw = {}
     if A_eq is not None and len(A_eq):
         kw.update(A_eq=A_eq, b_eq=b_eq)
@@ -33,12 +35,15 @@ def kkt_residuals(sol, i, c, A_eq, b_eq, G, h, lb, ub):
     scale_c = 1 + np.abs(c).max()
     lbf = np.where(np.isfinite(lb), lb, 0.0)
     ubf = np.where(np.isfinite(ub), ub, 0.0)
-    prim = max(
-        np.abs(A_eq @ x - b_eq).max(initial=0),
-        np.maximum(G @ x - h, 0).max(initial=0),
-        np.maximum(lb - x, 0).max(initial=0),
-        np.maximum(x - ub, 0).max(initial=0),
-    ) / scale_b
+    prim = (
+        max(
+            np.abs(A_eq @ x - b_eq).max(initial=0),
+            np.maximum(G @ x - h, 0).max(initial=0),
+            np.maximum(lb - x, 0).max(initial=0),
+            np.maximum(x - ub, 0).max(initial=0),
+        )
+        / scale_b
+    )
     dual = np.abs(c + A_eq.T @ y + G.T @ z - zl + zu).max() / scale_c
     sign = min(z.min(initial=0), zl.min(initial=0), zu.min(initial=0))
     comp = max(

@@ -7,8 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ihm_jax.opt import LPInputError, LPStatus, solve_lp, validate_lp
-from ihm_jax.opt import _lp
+from ihm_jax.opt import LPInputError, LPStatus, _lp, solve_lp, validate_lp
 from ihm_jax.opt.problems import random_feasible_lp
 
 from .lp_reference import highs, kkt_residuals
@@ -31,8 +30,12 @@ def test_planted_all_solved_and_match_highs(planted):
     status = np.asarray(sol.status)
     assert (status == LPStatus.SOLVED).all(), np.bincount(status)
     obj = np.asarray(sol.objective)
-    ref = np.array([highs(*(getattr(lp, k)[i] for k in ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")))[1]
-                    for i in range(len(obj))])
+    ref = np.array(
+        [
+            highs(*(getattr(lp, k)[i] for k in ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")))[1]
+            for i in range(len(obj))
+        ]
+    )
     rel = np.abs(obj - ref) / (1 + np.abs(ref))
     assert rel.max() <= 1e-7, rel.max()
     # The planted value is a second, solver-free reference.
@@ -43,8 +46,9 @@ def test_planted_kkt_residuals(planted):
     lp, sol = planted
     worst = np.zeros(3)
     for i in range(0, 10_000, 7):
-        prim, dual, comp, sign = kkt_residuals(sol, i, *(getattr(lp, k)[i] for k in
-                                                          ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")))
+        prim, dual, comp, sign = kkt_residuals(
+            sol, i, *(getattr(lp, k)[i] for k in ("c", "A_eq", "b_eq", "G", "h", "lb", "ub"))
+        )
         worst = np.maximum(worst, [prim, dual, comp])
         assert sign >= 0
     assert worst.max() <= 1e-8, worst
@@ -94,9 +98,15 @@ def _dual_infeasible(B, seed):
     c = rng.standard_normal((B, N))
     cd = np.sum(c * d, axis=1)
     c -= np.outer(cd + rng.uniform(0.1, 1.0, B), np.ones(N)) * dn
-    return dict(c=c, A_eq=A, b_eq=np.einsum("bpn,bn->bp", A, x0), G=G,
-                h=np.einsum("bmn,bn->bm", G, x0) + rng.uniform(0, 1, (B, M)),
-                lb=np.full((B, N), -np.inf), ub=np.full((B, N), np.inf))
+    return dict(
+        c=c,
+        A_eq=A,
+        b_eq=np.einsum("bpn,bn->bp", A, x0),
+        G=G,
+        h=np.einsum("bmn,bn->bm", G, x0) + rng.uniform(0, 1, (B, M)),
+        lb=np.full((B, N), -np.inf),
+        ub=np.full((B, N), np.inf),
+    )
 
 
 def test_primal_infeasible_family_flagged_with_valid_certificates():
@@ -137,21 +147,70 @@ def test_dual_infeasible_family_flagged_with_recession_direction():
 
 CASES = {
     # name: (c, A_eq, b_eq, G, h, lb, ub)
-    "degenerate_vertex": ([-1, -1, 0], [[1, 1, 1]], [1], [[1, 0, 0], [0, 1, 0], [1, 1, 0]],
-                          [1, 1, 1], [0, 0, 0], [np.inf] * 3),
-    "multiple_optima": ([-1, -1, 0], [[1, 1, 1]], [2], [[1, 0, 0], [0, 1, 0]], [1.5, 1.5],
-                        [0, 0, 0], [np.inf] * 3),
-    "redundant_rows": ([1, 2, 3], [[1, 1, 1], [2, 2, 2], [1, -1, 0]], [3, 6, 0], None, None,
-                       [0, 0, 0], [np.inf] * 3),
-    "free_and_fixed": ([1, -1, 0.5, 0], [[1, 1, 1, 1]], [4], [[1, -1, 0, 0]], [1],
-                       [-np.inf, 0, 1, 2], [np.inf, 3, 1, 2]),
-    "zero_row_and_column": ([1, 0, 1], [[1, 0, 1], [0, 0, 0]], [2, 0], [[0, 0, 0], [-1, 0, 0]],
-                            [1, 0], [0, -1, 0], [5, 1, 5]),
-    "infinite_row_dropped": ([1, 1], None, None, [[-1, 0], [0, -1], [1, 1]], [-1, -1, 1e20],
-                             None, None),
+    "degenerate_vertex": (
+        [-1, -1, 0],
+        [[1, 1, 1]],
+        [1],
+        [[1, 0, 0], [0, 1, 0], [1, 1, 0]],
+        [1, 1, 1],
+        [0, 0, 0],
+        [np.inf] * 3,
+    ),
+    "multiple_optima": (
+        [-1, -1, 0],
+        [[1, 1, 1]],
+        [2],
+        [[1, 0, 0], [0, 1, 0]],
+        [1.5, 1.5],
+        [0, 0, 0],
+        [np.inf] * 3,
+    ),
+    "redundant_rows": (
+        [1, 2, 3],
+        [[1, 1, 1], [2, 2, 2], [1, -1, 0]],
+        [3, 6, 0],
+        None,
+        None,
+        [0, 0, 0],
+        [np.inf] * 3,
+    ),
+    "free_and_fixed": (
+        [1, -1, 0.5, 0],
+        [[1, 1, 1, 1]],
+        [4],
+        [[1, -1, 0, 0]],
+        [1],
+        [-np.inf, 0, 1, 2],
+        [np.inf, 3, 1, 2],
+    ),
+    "zero_row_and_column": (
+        [1, 0, 1],
+        [[1, 0, 1], [0, 0, 0]],
+        [2, 0],
+        [[0, 0, 0], [-1, 0, 0]],
+        [1, 0],
+        [0, -1, 0],
+        [5, 1, 5],
+    ),
+    "infinite_row_dropped": (
+        [1, 1],
+        None,
+        None,
+        [[-1, 0], [0, -1], [1, 1]],
+        [-1, -1, 1e20],
+        None,
+        None,
+    ),
     "big_bounds_are_infinite": ([1, 1], [[1, -1]], [0], None, None, [-1e30, 0.5], [1e21, 1e20]),
-    "klee_minty_3": ([-100, -10, -1], None, None, [[1, 0, 0], [20, 1, 0], [200, 20, 1]],
-                     [1, 100, 10_000], [0, 0, 0], None),
+    "klee_minty_3": (
+        [-100, -10, -1],
+        None,
+        None,
+        [[1, 0, 0], [20, 1, 0], [200, 20, 1]],
+        [1, 100, 10_000],
+        [0, 0, 0],
+        None,
+    ),
     "bound_infeasible": ([1, 1], [[1, 1]], [5], None, None, [0, 0], [1, 1]),
     "unbounded_by_bounds": ([-1, 0], [[0, 1]], [1], None, None, [0, None], [None, None]),
 }
@@ -182,21 +241,30 @@ def test_structured_case_matches_highs(name):
 def test_badly_scaled_never_false_solved(scale):
     lp = random_feasible_lp(300, N, P, M, seed=21)
     rng = np.random.default_rng(0)
-    col = 10.0 ** rng.uniform(-6, 6, (300, 1, N)) * (scale ** 0)
+    col = 10.0 ** rng.uniform(-6, 6, (300, 1, N)) * (scale**0)
     row = 10.0 ** rng.uniform(-3, 3, (300, M, 1))
     G = lp.G * col * row
     A = lp.A_eq * col
     c = lp.c * col[:, 0] * scale
     # A column scaling x = D x' keeps the planted solution at x' = x / D.
     xs = lp.x_star / col[:, 0]
-    data = dict(c=c, A_eq=A, b_eq=np.einsum("bpn,bn->bp", A, xs), G=G,
-                h=np.einsum("bmn,bn->bm", G, xs) + (lp.h - np.einsum("bmn,bn->bm", lp.G, lp.x_star)) * row[..., 0],
-                lb=lp.lb / col[:, 0], ub=lp.ub / col[:, 0])
+    data = dict(
+        c=c,
+        A_eq=A,
+        b_eq=np.einsum("bpn,bn->bp", A, xs),
+        G=G,
+        h=np.einsum("bmn,bn->bm", G, xs)
+        + (lp.h - np.einsum("bmn,bn->bm", lp.G, lp.x_star)) * row[..., 0],
+        lb=lp.lb / col[:, 0],
+        ub=lp.ub / col[:, 0],
+    )
     sol = solve_lp(**data)
     status = np.asarray(sol.status)
     ok = status == LPStatus.SOLVED
     assert ok.mean() >= 0.95
-    assert np.isin(status, [LPStatus.SOLVED, LPStatus.NUMERICAL_ERROR, LPStatus.MAX_ITERATIONS]).all()
+    assert np.isin(
+        status, [LPStatus.SOLVED, LPStatus.NUMERICAL_ERROR, LPStatus.MAX_ITERATIONS]
+    ).all()
     ref = np.sum(c * xs, axis=1)
     rel = np.abs(np.asarray(sol.objective) - ref) / (1 + np.abs(ref))
     assert rel[ok].max() <= 1e-6
@@ -224,8 +292,9 @@ def test_poisoned_batch_isolated_and_bit_identical():
     assert set(np.flatnonzero(status == LPStatus.INVALID_INPUT)) == set(bad)
     good = np.setdiff1d(np.arange(1000), bad)
     for f in ("x", "y", "z", "objective", "status", "iterations"):
-        np.testing.assert_array_equal(np.asarray(getattr(sol, f))[good],
-                                      np.asarray(getattr(clean, f))[good])
+        np.testing.assert_array_equal(
+            np.asarray(getattr(sol, f))[good], np.asarray(getattr(clean, f))[good]
+        )
     assert np.isnan(np.asarray(sol.objective)[bad]).all()
 
 
@@ -241,8 +310,9 @@ def test_vmap_equals_loop_and_leading_axes():
     two = solve_lp(**kw)
     assert two.x.shape == (2, 3, N) and two.status.shape == (2, 3)
     np.testing.assert_allclose(two.x.reshape(6, N), batch.x, rtol=1e-10, atol=1e-10)
-    shared = solve_lp(c=lp.c, A_eq=lp.A_eq[0], b_eq=lp.b_eq[0], G=lp.G[0], h=lp.h[0],
-                      lb=lp.lb[0], ub=lp.ub[0])
+    shared = solve_lp(
+        c=lp.c, A_eq=lp.A_eq[0], b_eq=lp.b_eq[0], G=lp.G[0], h=lp.h[0], lb=lp.lb[0], ub=lp.ub[0]
+    )
     for i in (0, 3):
         ref = highs(lp.c[i], lp.A_eq[0], lp.b_eq[0], lp.G[0], lp.h[0], lp.lb[0], lp.ub[0])
         if ref[0] == 0:
@@ -300,8 +370,9 @@ def test_objective_gradients_are_the_duals():
     lp = random_feasible_lp(1, N, P, M, seed=13, nondegenerate=True)
     data = {k: jnp.asarray(v[0]) for k, v in lp.kwargs().items()}
     sol = solve_lp(**data)
-    gc, gb, gh = jax.grad(lambda c, b, h: solve_lp(**{**data, "c": c, "b_eq": b, "h": h}).objective,
-                          argnums=(0, 1, 2))(data["c"], data["b_eq"], data["h"])
+    gc, gb, gh = jax.grad(
+        lambda c, b, h: solve_lp(**{**data, "c": c, "b_eq": b, "h": h}).objective, argnums=(0, 1, 2)
+    )(data["c"], data["b_eq"], data["h"])
     np.testing.assert_allclose(gc, sol.x, atol=1e-8)
     np.testing.assert_allclose(gb, -sol.y, atol=1e-8)
     np.testing.assert_allclose(gh, -sol.z, atol=1e-8)

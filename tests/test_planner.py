@@ -15,8 +15,7 @@ from ihm_jax.presets import preset
 
 from .lp_reference import highs
 
-CASES = [("sliding", "thesis"), ("sliding", "edges"), ("rolling", "thesis"),
-         ("tipping", "thesis")]
+CASES = [("sliding", "thesis"), ("sliding", "edges"), ("rolling", "thesis"), ("tipping", "thesis")]
 
 
 @pytest.fixture(scope="module", params=CASES, ids=lambda c: f"{c[0]}-{c[1]}")
@@ -36,12 +35,13 @@ def test_every_step_solved_with_tiny_newton_euler_residual(planned):
 def test_torques_equal_lagrangian_inverse_dynamics(planned):
     prim, _, p = planned
     tau = jax.vmap(lambda q, qd, qdd, f: inverse_dynamics(prim.scene.finger, q, qd, qdd, f))(
-        p.q, p.qd, p.qdd, p.F23)
+        p.q, p.qd, p.qdd, p.F23
+    )
     np.testing.assert_allclose(tau, p.tau, atol=1e-8)
 
 
 def test_cones_and_signs_hold(planned):
-    _, opts, p = planned
+    _, _opts, p = planned
     assert float(jnp.min(p.finger_margin)) >= -1e-9
     assert float(jnp.min(p.ground_margin)) >= -1e-9
 
@@ -62,10 +62,22 @@ def test_exact_path_equals_ipm_and_highs(planned):
         motion = mech.ObjectMotion(p.object_pose[k], p.object_vel[k], p.object_acc[k])
         best = np.inf
         for sa in (1.0, -1.0):
-            lp = mech.assemble(opts.kind, opts.ground_model, opts.cone, prim.scene,
-                               com1=lk.com1, com2=lk.com2, joint2=pts.joint2, tip=pts.tip,
-                               acc1=lk.acc1, acc2=lk.acc2, alpha1=lk.alpha1,
-                               alpha2=lk.alpha2, motion=motion, actuation=sa)
+            lp = mech.assemble(
+                opts.kind,
+                opts.ground_model,
+                opts.cone,
+                prim.scene,
+                com1=lk.com1,
+                com2=lk.com2,
+                joint2=pts.joint2,
+                tip=pts.tip,
+                acc1=lk.acc1,
+                acc2=lk.acc2,
+                alpha1=lk.alpha1,
+                alpha2=lk.alpha2,
+                motion=motion,
+                actuation=sa,
+            )
             d = {k2: np.asarray(v) for k2, v in _ipm_data(lp, opts.objective).items()}
             status, obj = highs(d["c"], d["A_eq"], d["b_eq"], d["G"], d["h"], d["lb"], d["ub"])
             if status == 0:
@@ -93,11 +105,12 @@ def test_plan_batch_equals_loop():
     prim, opts = preset("sliding")
     scales = jnp.asarray([1.0, 0.8, 1.2])
     batch = jax.tree.map(lambda a: jnp.stack([a] * 3), prim)
-    batch = dataclasses.replace(batch, scene=dataclasses.replace(
-        batch.scene, mass=batch.scene.mass * scales))
+    batch = dataclasses.replace(
+        batch, scene=dataclasses.replace(batch.scene, mass=batch.scene.mass * scales)
+    )
     pb = plan_batch(batch, opts)
     for i in range(3):
-        one = jax.tree.map(lambda a: a[i], batch)
+        one = jax.tree.map(lambda a, i=i: a[i], batch)
         p = plan(one, opts)
         np.testing.assert_allclose(pb.tau[i], p.tau, rtol=1e-10, atol=1e-12)
         np.testing.assert_array_equal(pb.status[i], p.status)
@@ -105,8 +118,9 @@ def test_plan_batch_equals_loop():
 
 def test_infeasible_steps_are_reported_not_planned():
     prim, opts = preset("sliding")
-    tight = dataclasses.replace(prim, scene=dataclasses.replace(
-        prim.scene, torque_limit=jnp.asarray([1e-3, 1e-3])))
+    tight = dataclasses.replace(
+        prim, scene=dataclasses.replace(prim.scene, torque_limit=jnp.asarray([1e-3, 1e-3]))
+    )
     p = plan(tight, opts)
     st = np.asarray(p.status)
     assert (st == StepStatus.INFEASIBLE).any()
@@ -122,5 +136,5 @@ def test_unreachable_contact_is_a_step_status():
 
 
 def test_bad_options_rejected():
-    with pytest.raises(ValueError, match="PlanOptions.kind"):
+    with pytest.raises(ValueError, match=r"PlanOptions\.kind"):
         PlanOptions(kind="pushing")

@@ -96,12 +96,16 @@ def object_motion(kind: str, scene: Scene, s: Array, v: Array, a: Array) -> Obje
     zero = jnp.zeros_like(s)
     x0, y0 = scene.start[0], scene.start[1]
     if kind == "sliding":
-        return ObjectMotion(jnp.stack([s, y0 + zero, zero]), jnp.stack([v, zero, zero]),
-                            jnp.stack([a, zero, zero]))
+        return ObjectMotion(
+            jnp.stack([s, y0 + zero, zero]), jnp.stack([v, zero, zero]), jnp.stack([a, zero, zero])
+        )
     if kind == "rolling":
         r = 0.5 * scene.size[1]
-        return ObjectMotion(jnp.stack([s, y0 + zero, -(s - x0) / r]),
-                            jnp.stack([v, zero, -v / r]), jnp.stack([a, zero, -a / r]))
+        return ObjectMotion(
+            jnp.stack([s, y0 + zero, -(s - x0) / r]),
+            jnp.stack([v, zero, -v / r]),
+            jnp.stack([a, zero, -a / r]),
+        )
     if kind == "tipping":
         rho = 0.5 * scene.size  # COM relative to the pivot at φ = 0
         c, sn = jnp.cos(s), jnp.sin(s)
@@ -111,8 +115,11 @@ def object_motion(kind: str, scene: Scene, s: Array, v: Array, a: Array) -> Obje
         com = pivot + rot
         vel = v * perp
         acc = a * perp - v**2 * rot
-        return ObjectMotion(jnp.stack([com[0], com[1], s]), jnp.stack([vel[0], vel[1], v]),
-                            jnp.stack([acc[0], acc[1], a]))
+        return ObjectMotion(
+            jnp.stack([com[0], com[1], s]),
+            jnp.stack([vel[0], vel[1], v]),
+            jnp.stack([acc[0], acc[1], a]),
+        )
     raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
 
 
@@ -165,8 +172,14 @@ def assemble(
     cone: str,
     scene: Scene,
     *,
-    com1: Array, com2: Array, joint2: Array, tip: Array,
-    acc1: Array, acc2: Array, alpha1: Array, alpha2: Array,
+    com1: Array,
+    com2: Array,
+    joint2: Array,
+    tip: Array,
+    acc1: Array,
+    acc2: Array,
+    alpha1: Array,
+    alpha2: Array,
     motion: ObjectMotion,
     actuation: float,
 ) -> StepLP:
@@ -208,8 +221,14 @@ def assemble(
         row(z2, -I2[1], I2[1], z2, zero, zero),
         row(z2, -_cross_coeffs(R21), _cross_coeffs(R23), z2, zero, one),
     ]
-    rhs = [f.m1 * (acc1[0] - g[0]), f.m1 * (acc1[1] - g[1]), f.i1 * alpha1,
-           f.m2 * (acc2[0] - g[0]), f.m2 * (acc2[1] - g[1]), f.i2 * alpha2]
+    rhs = [
+        f.m1 * (acc1[0] - g[0]),
+        f.m1 * (acc1[1] - g[1]),
+        f.i1 * alpha1,
+        f.m2 * (acc2[0] - g[0]),
+        f.m2 * (acc2[1] - g[1]),
+        f.i2 * alpha2,
+    ]
     if kind == "sliding" and ground_model == "edges":
         k = jnp.stack([R34[0, 0] + s * mu_g * R34[0, 1], R34[1, 0] + s * mu_g * R34[1, 1]])
         rows += [
@@ -224,8 +243,9 @@ def assemble(
         else:
             rows.append(row(z2, z2, -_cross_coeffs(R32), _cross_coeffs(R34[0]), zero, zero))
     rhs += [m3 * (motion.acc[0] - g[0]), m3 * (motion.acc[1] - g[1])]
-    rhs.append(zero if (kind == "sliding" and ground_model == "thesis") else
-               scene.inertia * motion.acc[2])
+    rhs.append(
+        zero if (kind == "sliding" and ground_model == "thesis") else scene.inertia * motion.acc[2]
+    )
     A = jnp.stack(rows)
     b = jnp.stack([jnp.asarray(v, dt) for v in rhs])
 
@@ -241,16 +261,19 @@ def assemble(
     inf = jnp.asarray(jnp.inf, dt)
     if kind == "sliding":
         if ground_model == "edges":  # N_L, N_R ≥ 0: the no-tipping condition
-            G_rows += [row(z2, z2, z2, jnp.stack([-one, zero]), zero, zero),
-                       row(z2, z2, z2, jnp.stack([zero, -one]), zero, zero)]
+            G_rows += [
+                row(z2, z2, z2, jnp.stack([-one, zero]), zero, zero),
+                row(z2, z2, z2, jnp.stack([zero, -one]), zero, zero),
+            ]
             h_rows += [zero, zero]
         else:
-            G_rows += [row(z2, z2, z2, jnp.stack([zero, -one]), zero, zero),
-                       jnp.zeros(N_VARS, dt)]
+            G_rows += [row(z2, z2, z2, jnp.stack([zero, -one]), zero, zero), jnp.zeros(N_VARS, dt)]
             h_rows += [zero, inf]
     else:  # static friction at the ground contact (rolling without slip, pivot holds)
-        G_rows += [row(z2, z2, z2, jnp.stack([one, -mu_g]), zero, zero),
-                   row(z2, z2, z2, jnp.stack([-one, -mu_g]), zero, zero)]
+        G_rows += [
+            row(z2, z2, z2, jnp.stack([one, -mu_g]), zero, zero),
+            row(z2, z2, z2, jnp.stack([-one, -mu_g]), zero, zero),
+        ]
         h_rows += [zero, zero]
     # Transmission range c_min ≤ T1/T2 ≤ c_max on the branch s_a T2 ≥ 0 (Eq 2.32).
     sa = float(actuation)
@@ -262,21 +285,29 @@ def assemble(
         row(z2, z2, z2, z2, jnp.where(on_min, -sa, 0.0), jnp.where(on_min, sa * cmin, 0.0)),
         row(z2, z2, z2, z2, jnp.where(on_max, sa, 0.0), jnp.where(on_max, -sa * cmax, 0.0)),
     ]
-    h_rows += [jnp.where(active, 0.0, inf), jnp.where(on_min, 0.0, inf),
-               jnp.where(on_max, 0.0, inf)]
+    h_rows += [
+        jnp.where(active, 0.0, inf),
+        jnp.where(on_min, 0.0, inf),
+        jnp.where(on_max, 0.0, inf),
+    ]
     # Torque and normal-force limits.
     lim = scene.torque_limit
-    G_rows += [row(z2, z2, z2, z2, one, zero), row(z2, z2, z2, z2, -one, zero),
-               row(z2, z2, z2, z2, zero, one), row(z2, z2, z2, z2, zero, -one),
-               row(z2, z2, n, z2, zero, zero)]
+    G_rows += [
+        row(z2, z2, z2, z2, one, zero),
+        row(z2, z2, z2, z2, -one, zero),
+        row(z2, z2, z2, z2, zero, one),
+        row(z2, z2, z2, z2, zero, -one),
+        row(z2, z2, n, z2, zero, zero),
+    ]
     h_rows += [lim[0], lim[0], lim[1], lim[1], scene.force_limit]
     G = jnp.stack(G_rows)
     h = jnp.stack([jnp.asarray(v, dt) for v in h_rows])
     return StepLP(A, b, G, h, n, R34, s)
 
 
-def contact_forces(kind: str, ground_model: str, scene: Scene, lp: StepLP,
-                   x: Array) -> tuple[Array, Array]:
+def contact_forces(
+    kind: str, ground_model: str, scene: Scene, lp: StepLP, x: Array
+) -> tuple[Array, Array]:
     """F23 (on the finger from the object) and the total ground force F34 on the object."""
     F23 = x[4:6]
     if kind == "sliding" and ground_model == "edges":
@@ -285,6 +316,19 @@ def contact_forces(kind: str, ground_model: str, scene: Scene, lp: StepLP,
     else:
         F34 = x[6:8]
     return F23, F34
+
+
+def _det3(M: Array) -> Array:
+    return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+            - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+            + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+
+
+def _adj3(M: Array) -> Array:
+    """Adjugate: M adj(M) = det(M) I."""
+    c = lambda i, j: (M[(i + 1) % 3, (j + 1) % 3] * M[(i + 2) % 3, (j + 2) % 3]  # noqa: E731
+                      - M[(i + 1) % 3, (j + 2) % 3] * M[(i + 2) % 3, (j + 1) % 3])
+    return jnp.stack([jnp.stack([c(j, i) for j in range(3)]) for i in range(3)])
 
 
 def line_of_solutions(A: Array, b: Array) -> tuple[Array, Array, Array]:
@@ -300,17 +344,14 @@ def line_of_solutions(A: Array, b: Array) -> tuple[Array, Array, Array]:
     """
     B = A[6:9, 4:8]
     rb = b[6:9]
-    minors = []
-    for j in range(4):
-        cols = [k for k in range(4) if k != j]
-        minors.append(((-1) ** j) * jnp.linalg.det(B[:, cols]))
-    d4 = jnp.stack(minors)
+    # Closed-form 3×3 determinants and adjugates: element-wise under vmap (no LAPACK).
+    d4 = jnp.stack([((-1) ** j) * _det3(B[:, [k for k in range(4) if k != j]])
+                    for j in range(4)])
     BBt = B @ B.T
-    det = jnp.linalg.det(BBt)
+    det = _det3(BBt)
     scale = jnp.max(jnp.abs(B)) ** 6 + 1e-300
     ok = jnp.abs(det) > 1e-13 * scale
-    safe = jnp.where(ok, BBt, jnp.eye(3, dtype=B.dtype))
-    x4 = B.T @ jnp.linalg.solve(safe, rb)
+    x4 = B.T @ (_adj3(BBt) @ rb / jnp.where(ok, det, 1.0))
     d4 = d4 / (jnp.max(jnp.abs(d4)) + 1e-300)
 
     def propagate(v4, bb):

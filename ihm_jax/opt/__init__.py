@@ -18,7 +18,7 @@ __all__ = [
     "validate_lp",
 ]
 
-from ._line import LineSolution as LineSolution  # noqa: E402
-from ._line import solve_line_lp as solve_line_lp  # noqa: E402
+from ._line import LineSolution as LineSolution
+from ._line import solve_line_lp as solve_line_lp
 
 __all__ += ["LineSolution", "solve_line_lp"]

@@ -32,8 +32,9 @@ class LineSolution(NamedTuple):
     status: Array  # () LPStatus.SOLVED or PRIMAL_INFEASIBLE (NaN data: INVALID_INPUT)
 
 
-def solve_line_lp(g: Array, r: Array, alpha: Array, beta: Array, kind: str = "sum",
-                  rtol: float = 1e-10) -> LineSolution:
+def solve_line_lp(
+    g: Array, r: Array, alpha: Array, beta: Array, kind: str = "sum", rtol: float = 1e-10
+) -> LineSolution:
     """Minimise f(t) over {t : g t ≤ r}.
 
     Args:
@@ -53,8 +54,12 @@ def solve_line_lp(g: Array, r: Array, alpha: Array, beta: Array, kind: str = "su
     t_lo = jnp.max(jnp.where(neg, bound, -jnp.inf), initial=-jnp.inf)
     flat_ok = jnp.all(jnp.where(pos | neg, True, r + slack >= 0))
     feasible = flat_ok & (t_lo <= t_hi)
-    finite_data = jnp.all(~jnp.isnan(g)) & jnp.all(~jnp.isnan(r)) & jnp.all(
-        jnp.isfinite(alpha)) & jnp.all(jnp.isfinite(beta))
+    finite_data = (
+        jnp.all(~jnp.isnan(g))
+        & jnp.all(~jnp.isnan(r))
+        & jnp.all(jnp.isfinite(alpha))
+        & jnp.all(jnp.isfinite(beta))
+    )
 
     def clip(t):
         return jnp.clip(t, t_lo, t_hi)
@@ -68,18 +73,28 @@ def solve_line_lp(g: Array, r: Array, alpha: Array, beta: Array, kind: str = "su
             den = beta[i] - sgn * beta[j]
             ok = jnp.abs(den) > 1e-14 * bscale
             kinks.append(jnp.where(ok, (sgn * alpha[j] - alpha[i]) / jnp.where(ok, den, 1.0), 0.0))
-    ends = jnp.stack([
-        jnp.where(jnp.isfinite(t_lo), t_lo, clip(0.0)),
-        jnp.where(jnp.isfinite(t_hi), t_hi, clip(0.0)),
-        clip(0.0),
-    ])
+    ends = jnp.stack(
+        [
+            jnp.where(jnp.isfinite(t_lo), t_lo, clip(0.0)),
+            jnp.where(jnp.isfinite(t_hi), t_hi, clip(0.0)),
+            clip(0.0),
+        ]
+    )
     cand = clip(jnp.concatenate([ends, *kinks]))
     vals = jnp.abs(alpha[None, :] + beta[None, :] * cand[:, None])
     f = jnp.sum(vals, axis=1) if kind == "sum" else jnp.max(vals, axis=1)
     f = jnp.where(jnp.isfinite(f), f, jnp.inf)
     best = jnp.argmin(f)
     t = jnp.where(feasible, cand[best], 0.0)
-    status = jnp.where(~finite_data, LPStatus.INVALID_INPUT,
-                       jnp.where(feasible, LPStatus.SOLVED, LPStatus.PRIMAL_INFEASIBLE))
-    return LineSolution(t=t, objective=jnp.where(feasible, f[best], jnp.inf), t_lower=t_lo,
-                        t_upper=t_hi, status=status.astype(jnp.int32))
+    status = jnp.where(
+        ~finite_data,
+        LPStatus.INVALID_INPUT,
+        jnp.where(feasible, LPStatus.SOLVED, LPStatus.PRIMAL_INFEASIBLE),
+    )
+    return LineSolution(
+        t=t,
+        objective=jnp.where(feasible, f[best], jnp.inf),
+        t_lower=t_lo,
+        t_upper=t_hi,
+        status=status.astype(jnp.int32),
+    )

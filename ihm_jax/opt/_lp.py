@@ -19,11 +19,21 @@ homogeneous self-dual embedding (Ye–Todd–Mizuno; the ECOS/Clarabel variant)
 
 always has a solution; τ > 0 gives the optimum (x/τ, y/τ, z/τ), κ > 0 a certificate of
 primal (bᵀy + ĥᵀz < 0) or dual (cᵀx < 0) infeasibility. Each iteration takes a
-Mehrotra predictor–corrector step; the Newton system is reduced to the quasi-definite
+Mehrotra predictor–corrector step. The Newton system reduces to
 
-.. math::  \begin{bmatrix} \hat G^\top W^{-2} \hat G + \delta I & A^\top\\ A & -\delta I\end{bmatrix}
+.. math::
 
-(W² = diag(s/z)), factorised once and refined against the unregularised matrix.
+    \begin{bmatrix} \hat G^\top W^{-2} \hat G & A^\top\\ A & 0\end{bmatrix}
+    \begin{bmatrix}\Delta x\\ \Delta y\end{bmatrix} = r, \qquad W^2 = \mathrm{diag}(s/z).
+
+``kkt="nullspace"`` (default): A is fixed for the whole solve, so its SVD
+:math:`A = U\Sigma V^\top` is taken once; in the basis V the equality rows fix the
+range part of Δx and only the SPD block on null(A),
+:math:`V_n^\top(\hat G^\top W^{-2}\hat G + \delta I)V_n`, is factorised (unrolled
+Cholesky, batch-friendly); Δy follows from :math:`\Sigma^+ V^\top(\cdot)`. Redundant
+rows are handled by the numerical rank; inconsistent ones are an exact Farkas
+certificate. ``kkt="lu"``: the quasi-definite matrix with ±δ regularisation by pivoted
+LU. Either is refined against the unregularised operator.
 Data are Ruiz-equilibrated first; every claimed optimum is re-checked on the original
 data and downgraded to NUMERICAL_ERROR if the re-check fails.
 
@@ -316,7 +326,7 @@ def _unscale_primal_rows(P: _Problem, r: Array) -> Array:
 
 
 def _metrics(P: _Problem, st: IPMState, t: _Tols, norms: tuple) -> _Metrics:
-    x, y, z, s, tau, kappa = st.x, st.y, st.z, st.s, st.tau, st.kappa
+    x, y, z, s, tau, _kappa = st.x, st.y, st.z, st.s, st.tau, st.kappa
     bnorm, cnorm = norms
     tau_safe = jnp.maximum(tau, t.tiny)
     hz = P.h * P.row_on  # masked rows carry no data
@@ -351,8 +361,12 @@ def _classify(mt: _Metrics, st: IPMState, t: _Tols) -> Array:
     )
     return jnp.select(
         [~finite, solved, mt.pinf, mt.dinf],
-        [LPStatus.NUMERICAL_ERROR, LPStatus.SOLVED, LPStatus.PRIMAL_INFEASIBLE,
-         LPStatus.DUAL_INFEASIBLE],
+        [
+            LPStatus.NUMERICAL_ERROR,
+            LPStatus.SOLVED,
+            LPStatus.PRIMAL_INFEASIBLE,
+            LPStatus.DUAL_INFEASIBLE,
+        ],
         RUNNING,
     ).astype(jnp.int32)
 
@@ -485,8 +499,9 @@ def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions):
     row_on = jnp.concatenate([g_on.astype(dt), ml, mu])
     U, sig, V, null, consistent = _equality_basis(As, dA * b, opts.resolved(dt))
     sig_inv = jnp.where(null > 0, 0.0, 1.0 / jnp.where(null > 0, 1.0, sig))
-    P = _Problem(cE * cs, As, dA * b, Gs, hs, row_on, ml, mu, dA, dG, E, cs,
-                 U, V, sig_inv, null, Gs @ V)
+    P = _Problem(
+        cE * cs, As, dA * b, Gs, hs, row_on, ml, mu, dA, dG, E, cs, U, V, sig_inv, null, Gs @ V
+    )
     return P, valid, orig, consistent
 
 
@@ -500,8 +515,13 @@ def _equality_basis(A: Array, b: Array, t: _Tols):
     p, n = A.shape
     dt = A.dtype
     if p == 0:
-        return (jnp.zeros((0, 0), dt), jnp.zeros(n, dt), jnp.eye(n, dtype=dt),
-                jnp.ones(n, dt), jnp.ones((), bool))
+        return (
+            jnp.zeros((0, 0), dt),
+            jnp.zeros(n, dt),
+            jnp.eye(n, dtype=dt),
+            jnp.ones(n, dt),
+            jnp.ones((), bool),
+        )
     U, sig, Vt = jnp.linalg.svd(A, full_matrices=True)
     k = min(n, p)
     sig_n = jnp.zeros(n, dt).at[:k].set(sig[:k])
@@ -514,14 +534,12 @@ def _equality_basis(A: Array, b: Array, t: _Tols):
 
 
 def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
-    n, p, m = c.shape[0], A.shape[0], G.shape[0]
+    n, p, _m = c.shape[0], A.shape[0], G.shape[0]
     t = opts.resolved(c.dtype)
     kind = opts.kkt if opts.kkt != "auto" else "nullspace"
     P, valid, orig, consistent = _canonicalise(c, A, b, G, h, lb, ub, opts)
-    oc, oA, ob, oG, oh, olb, oub, g_on, has_lb, has_ub = orig
-    bnorm = jnp.max(
-        jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, jnp.zeros(1, c.dtype)]))
-    )
+    oc, _oA, ob, _oG, oh, olb, oub, g_on, _has_lb, _has_ub = orig
+    bnorm = jnp.max(jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, jnp.zeros(1, c.dtype)])))
     cnorm = jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, c.dtype)])))
     norms = (bnorm, cnorm)
 
@@ -568,7 +586,11 @@ def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
         best_merit = jnp.minimum(best_merit, m_new)
         new = jax.tree.map(lambda a, b: jnp.where(diverged, a, b), best, new)
         status = jnp.where(diverged, fallback, status)
-        return new._replace(status=status.astype(jnp.int32), iteration=st.iteration + 1), best, best_merit
+        return (
+            new._replace(status=status.astype(jnp.int32), iteration=st.iteration + 1),
+            best,
+            best_merit,
+        )
 
     st, _, _ = lax.while_loop(cond, body, (st0, st0, merit(st0)))
     status = jnp.where(st.status == RUNNING, LPStatus.MAX_ITERATIONS, st.status).astype(jnp.int32)
@@ -594,12 +616,31 @@ def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
 
     is_ = lambda s_: status == s_  # noqa: E731
     zero_n = jnp.zeros(n, c.dtype)
-    x = jnp.select([is_(LPStatus.PRIMAL_INFEASIBLE), is_(LPStatus.DUAL_INFEASIBLE),
-                    is_(LPStatus.INVALID_INPUT)], [zero_n, x_r / cx, zero_n], x_opt)
-    y = jnp.select([is_(LPStatus.PRIMAL_INFEASIBLE), is_(LPStatus.DUAL_INFEASIBLE) |
-                    is_(LPStatus.INVALID_INPUT)], [y_c / nrm, jnp.zeros(p, c.dtype)], y_opt)
-    zh = jnp.select([is_(LPStatus.PRIMAL_INFEASIBLE), is_(LPStatus.DUAL_INFEASIBLE) |
-                     is_(LPStatus.INVALID_INPUT)], [z_c / nrm, jnp.zeros_like(z_c)], z_opt)
+    x = jnp.select(
+        [
+            is_(LPStatus.PRIMAL_INFEASIBLE),
+            is_(LPStatus.DUAL_INFEASIBLE),
+            is_(LPStatus.INVALID_INPUT),
+        ],
+        [zero_n, x_r / cx, zero_n],
+        x_opt,
+    )
+    y = jnp.select(
+        [
+            is_(LPStatus.PRIMAL_INFEASIBLE),
+            is_(LPStatus.DUAL_INFEASIBLE) | is_(LPStatus.INVALID_INPUT),
+        ],
+        [y_c / nrm, jnp.zeros(p, c.dtype)],
+        y_opt,
+    )
+    zh = jnp.select(
+        [
+            is_(LPStatus.PRIMAL_INFEASIBLE),
+            is_(LPStatus.DUAL_INFEASIBLE) | is_(LPStatus.INVALID_INPUT),
+        ],
+        [z_c / nrm, jnp.zeros_like(z_c)],
+        z_opt,
+    )
     sh = jnp.where(is_(LPStatus.SOLVED), s_opt, jnp.zeros_like(s_opt))
     raw = _Raw(x, y, zh, sh, status, st.iteration)
     return raw, orig
@@ -614,13 +655,15 @@ def _recheck(raw: _Raw, orig, t: _Tols):
     zero = jnp.zeros(1, x.dtype)
     bnorm = jnp.max(jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, zero])))
     cnorm = jnp.max(jnp.abs(jnp.concatenate([oc, zero])))
-    viol = jnp.concatenate([
-        jnp.abs(oA @ x - ob),
-        jnp.maximum(oG @ x - oh, 0.0) * g_on,
-        jnp.maximum(olb - x, 0.0) * has_lb,
-        jnp.maximum(x - oub, 0.0) * has_ub,
-        zero,
-    ])
+    viol = jnp.concatenate(
+        [
+            jnp.abs(oA @ x - ob),
+            jnp.maximum(oG @ x - oh, 0.0) * g_on,
+            jnp.maximum(olb - x, 0.0) * has_lb,
+            jnp.maximum(x - oub, 0.0) * has_ub,
+            zero,
+        ]
+    )
     pres = jnp.max(viol) / (1 + bnorm)
     rd = oc + oA.T @ y + oG.T @ z - zl + zu
     dres = jnp.max(jnp.abs(jnp.concatenate([rd, zero]))) / (1 + cnorm)
@@ -639,8 +682,11 @@ def _finish(raw: _Raw, orig, opts: LPOptions) -> LPSolution:
     ok = (pres <= 10 * t.feas) & (dres <= 10 * t.feas) & (gap <= 10 * t.gap)
     status = jnp.where((status == LPStatus.SOLVED) & ~ok, LPStatus.NUMERICAL_ERROR, status)
     objective = jnp.select(
-        [status == LPStatus.PRIMAL_INFEASIBLE, status == LPStatus.DUAL_INFEASIBLE,
-         status == LPStatus.INVALID_INPUT],
+        [
+            status == LPStatus.PRIMAL_INFEASIBLE,
+            status == LPStatus.DUAL_INFEASIBLE,
+            status == LPStatus.INVALID_INPUT,
+        ],
         [jnp.inf, -jnp.inf, jnp.nan],
         pobj,
     ).astype(raw.x.dtype)
@@ -677,7 +723,7 @@ def _solve_diff_fwd(c, A, b, G, h, lb, ub, opts):
 
 def _solve_diff_bwd(opts, res, g):
     raw, orig = res
-    oc, oA, ob, oG, oh, olb, oub, g_on, has_lb, has_ub = orig
+    oc, oA, _ob, oG, _oh, _olb, _oub, g_on, has_lb, has_ub = orig
     n, p, m = oc.shape[0], oA.shape[0], oG.shape[0]
     M = m + 2 * n
     dt = oc.dtype
@@ -690,11 +736,13 @@ def _solve_diff_bwd(opts, res, g):
     sh = jnp.where(on, sh, 1.0)
     eps = 1e-13 if dt == jnp.float64 else 1e-7
     # Jᵀ λ = −g for F = [c + Aᵀy + Ĝᵀz ; Ax − b ; z∘(Ĝx − ĥ)].
-    JT = jnp.block([
-        [jnp.zeros((n, n), dt), oA.T, Ghat.T * zh[None, :]],
-        [oA, -eps * jnp.eye(p, dtype=dt), jnp.zeros((p, M), dt)],
-        [Ghat, jnp.zeros((M, p), dt), -jnp.diag(sh)],
-    ])
+    JT = jnp.block(
+        [
+            [jnp.zeros((n, n), dt), oA.T, Ghat.T * zh[None, :]],
+            [oA, -eps * jnp.eye(p, dtype=dt), jnp.zeros((p, M), dt)],
+            [Ghat, jnp.zeros((M, p), dt), -jnp.diag(sh)],
+        ]
+    )
     gz = jnp.where(on, g.zhat, 0.0)
     rhs = -jnp.concatenate([g.x, g.y, gz])
     lam = jnp.linalg.solve(JT, rhs)
@@ -726,9 +774,13 @@ def _solve_single(c, A, b, G, h, lb, ub, opts: LPOptions) -> LPSolution:
 def _orig_from_data(c, A, b, G, h, lb, ub):
     """The masked original data, as :func:`_canonicalise` builds it (differentiable)."""
     valid = (
-        jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(A)) & jnp.all(jnp.isfinite(b))
-        & jnp.all(jnp.isfinite(G)) & jnp.all(~jnp.isnan(h) & (h > -jnp.inf))
-        & jnp.all(~jnp.isnan(lb) & (lb < jnp.inf)) & jnp.all(~jnp.isnan(ub) & (ub > -jnp.inf))
+        jnp.all(jnp.isfinite(c))
+        & jnp.all(jnp.isfinite(A))
+        & jnp.all(jnp.isfinite(b))
+        & jnp.all(jnp.isfinite(G))
+        & jnp.all(~jnp.isnan(h) & (h > -jnp.inf))
+        & jnp.all(~jnp.isnan(lb) & (lb < jnp.inf))
+        & jnp.all(~jnp.isnan(ub) & (ub > -jnp.inf))
     )
     z0 = lambda a: jnp.where(valid, a, jnp.zeros_like(a))  # noqa: E731
     c, A, b, G = z0(c), z0(A), z0(b), z0(G)
@@ -806,8 +858,15 @@ def solve_lp(
         raise ValueError(f"kkt must be 'auto', 'nullspace' or 'lu', got {kkt!r}")
     if max_iter < 0:
         raise ValueError(f"max_iter must be ≥ 0, got {max_iter}")
-    opts = LPOptions(max_iter=max_iter, tol_feas=tol_feas, tol_gap=tol_gap,
-                     tol_infeas=tol_infeas, kkt=kkt, refine=refine, ruiz_iters=ruiz_iters)
+    opts = LPOptions(
+        max_iter=max_iter,
+        tol_feas=tol_feas,
+        tol_gap=tol_gap,
+        tol_infeas=tol_infeas,
+        kkt=kkt,
+        refine=refine,
+        ruiz_iters=ruiz_iters,
+    )
     sol = _solve_batched(tuple(arrays), opts, tuple(axes))
     if batch_shape and len(batch_shape) != 1:
         sol = jax.tree.map(lambda a: a.reshape(batch_shape + a.shape[1:]), sol)
@@ -841,12 +900,19 @@ def _prepare(c, A_eq, b_eq, G, h, lb, ub):
             raise ValueError(f"{k} must have at least {core[k]} dimension(s), got shape {a.shape}")
     p = A_eq.shape[-2]
     m = G.shape[-2]
-    expect = {"c": (n,), "A_eq": (p, n), "b_eq": (p,), "G": (m, n), "h": (m,), "lb": (n,),
-              "ub": (n,)}
+    expect = {
+        "c": (n,),
+        "A_eq": (p, n),
+        "b_eq": (p,),
+        "G": (m, n),
+        "h": (m,),
+        "lb": (n,),
+        "ub": (n,),
+    }
     for k, a in named.items():
-        if a.shape[a.ndim - core[k]:] != expect[k]:
+        if a.shape[a.ndim - core[k] :] != expect[k]:
             raise ValueError(
-                f"{k} has core shape {a.shape[a.ndim - core[k]:]}, expected {expect[k]} "
+                f"{k} has core shape {a.shape[a.ndim - core[k] :]}, expected {expect[k]} "
                 f"(n={n} variables, p={p} equalities, m={m} inequalities)"
             )
     leads = {k: a.shape[: a.ndim - core[k]] for k, a in named.items()}

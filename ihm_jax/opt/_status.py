@@ -28,7 +28,9 @@ _MESSAGES = {
     LPStatus.PRIMAL_INFEASIBLE: "primal infeasible: a Farkas certificate (y, z) was found",
     LPStatus.DUAL_INFEASIBLE: "dual infeasible (unbounded below): a recession direction was found",
     LPStatus.MAX_ITERATIONS: "iteration limit reached before convergence",
-    LPStatus.NUMERICAL_ERROR: "numerical trouble (stalled step, non-finite iterate, or a failed re-check)",
+    LPStatus.NUMERICAL_ERROR: (
+        "numerical trouble (stalled step, non-finite iterate, or a failed re-check)"
+    ),
     LPStatus.INVALID_INPUT: "problem data contain NaN or inf where a finite value is required",
 }
 

@@ -27,13 +27,20 @@ class RandomLP(NamedTuple):
     objective: np.ndarray  # (B,)
 
     def kwargs(self) -> dict[str, np.ndarray]:
-        return dict(c=self.c, A_eq=self.A_eq, b_eq=self.b_eq, G=self.G, h=self.h,
-                    lb=self.lb, ub=self.ub)
+        return dict(
+            c=self.c, A_eq=self.A_eq, b_eq=self.b_eq, G=self.G, h=self.h, lb=self.lb, ub=self.ub
+        )
 
 
 def random_feasible_lp(
-    batch: int, n: int = 10, p: int = 9, m: int = 10, *, seed: int = 0,
-    free_fraction: float = 0.3, nondegenerate: bool = False,
+    batch: int,
+    n: int = 10,
+    p: int = 9,
+    m: int = 10,
+    *,
+    seed: int = 0,
+    free_fraction: float = 0.3,
+    nondegenerate: bool = False,
 ) -> RandomLP:
     """Mechanism-sized random LPs (default n=10, p=9, m=10) with a planted optimum.
 

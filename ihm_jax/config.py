@@ -1,0 +1,261 @@
+"""TOML configs → validated, typed parameters → (Primitive, PlanOptions).
+
+Every assumption the thesis leaves open is an explicit field (MODEL.md, "Gaps"):
+the object's COM position, the elbow branch, the frame the contact point is given in,
+the ground model and the friction-cone frame. Unknown keys, wrong types and
+out-of-range values raise :class:`ConfigError` naming the field, its value and what
+is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+import jax.numpy as jnp
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .dynamics import FingerParams
+from .dynamics.mechanism import Scene
+from .planner import PlanOptions, Primitive
+
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class ConfigError(ValueError):
+    """A config that cannot be planned; the message names the field."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class FingerSection(_Section):
+    link_lengths: tuple[Pos, Pos]
+    link_masses: tuple[Pos, Pos]
+    link_inertias: tuple[NonNeg, NonNeg] | None = None  # default m L²/12 (slender rod)
+    com_fractions: tuple[
+        Annotated[float, Field(ge=0, le=1)], Annotated[float, Field(ge=0, le=1)]
+    ] = (0.5, 0.5)
+    elbow: Literal["up", "down"] = "up"
+
+
+class ObjectSection(_Section):
+    shape: Literal["box", "disk"]
+    mass: Pos
+    size: list[Pos] = Field(description="box: [width, height]; disk: [radius]")
+    inertia: NonNeg | None = None  # default: box m(w²+h²)/12 (Eq 2.69), disk m r²/2 (Eq 2.55)
+    position: tuple[Finite, Finite] = Field(description="COM at the start, finger-base frame")
+
+    @model_validator(mode="after")
+    def _size_matches_shape(self):
+        want = 2 if self.shape == "box" else 1
+        if len(self.size) != want:
+            raise ValueError(
+                f"size must have {want} value(s) for a {self.shape} "
+                f"({'[width, height]' if want == 2 else '[radius]'}), got {self.size}"
+            )
+        return self
+
+    @property
+    def extent(self) -> tuple[float, float]:
+        return (self.size[0], self.size[1]) if self.shape == "box" else (2 * self.size[0],) * 2
+
+
+class ContactSection(_Section):
+    position: tuple[Finite, Finite]
+    frame: Literal["com", "bottom_center"] = "com"
+    normal: tuple[Finite, Finite] | None = None  # body-axes outward normal; default per shape
+    mu_finger: NonNeg
+    mu_ground: NonNeg
+
+
+class EnvironmentSection(_Section):
+    gravity: NonNeg = 9.80665
+    gravity_direction: Finite = 3 * math.pi / 2  # radians from +x; 3π/2 points down
+
+
+class PrimitiveSection(_Section):
+    kind: Literal["sliding", "rolling", "tipping"]
+    waypoints: list[Finite] = Field(min_length=2)
+    durations: list[Pos] = Field(min_length=1)
+    dt: Pos = 0.01
+
+    @model_validator(mode="after")
+    def _lengths(self):
+        if len(self.waypoints) != len(self.durations) + 1:
+            raise ValueError(
+                f"waypoints needs len(durations) + 1 = {len(self.durations) + 1} "
+                f"values, got {len(self.waypoints)}"
+            )
+        if self.dt > sum(self.durations):
+            raise ValueError(f"dt = {self.dt} exceeds the total duration {sum(self.durations)}")
+        return self
+
+
+class SolverSection(_Section):
+    objective: Literal["sum", "max"] = "sum"
+    ground_model: Literal["thesis", "edges"] = "thesis"
+    derivatives: Literal["analytic", "finite_difference"] = "analytic"
+    cone: Literal["world", "contact"] = "world"
+    solver: Literal["exact", "ipm"] = "exact"
+    actuation: Literal["positive", "negative", "either"] = "either"
+
+
+class LimitsSection(_Section):
+    c_range: tuple[float, float] = (-math.inf, math.inf)
+    torque_limit: tuple[Pos, Pos] = (math.inf, math.inf)
+    force_limit: Pos = math.inf
+
+    @model_validator(mode="after")
+    def _order(self):
+        if not self.c_range[0] <= self.c_range[1]:
+            raise ValueError(
+                f"c_range must be [c_min, c_max] with c_min ≤ c_max, got {list(self.c_range)}"
+            )
+        return self
+
+
+class Config(_Section):
+    finger: FingerSection
+    object: ObjectSection
+    contact: ContactSection
+    environment: EnvironmentSection = EnvironmentSection()
+    primitive: PrimitiveSection
+    solver: SolverSection = SolverSection()
+    limits: LimitsSection = LimitsSection()
+
+    @model_validator(mode="after")
+    def _start_matches_path(self):
+        p = self.primitive
+        if (
+            p.kind in ("sliding", "rolling")
+            and abs(self.object.position[0] - p.waypoints[0]) > 1e-9
+        ):
+            raise ValueError(
+                f"object.position[0] = {self.object.position[0]} must equal "
+                f"primitive.waypoints[0] = {p.waypoints[0]} for {p.kind} (the waypoints are "
+                "the COM x coordinate)"
+            )
+        if p.kind == "tipping" and abs(p.waypoints[0]) > 1e-12:
+            raise ValueError(
+                f"primitive.waypoints[0] must be 0 for tipping (the tilt starts "
+                f"from rest on the ground), got {p.waypoints[0]}"
+            )
+        if self.solver.ground_model == "edges" and p.kind != "sliding":
+            raise ValueError("solver.ground_model = 'edges' applies to sliding only")
+        if p.kind == "rolling" and self.object.shape != "disk":
+            raise ValueError("primitive.kind = 'rolling' needs object.shape = 'disk'")
+        if p.kind in ("sliding", "tipping") and self.object.shape != "box":
+            raise ValueError(f"primitive.kind = '{p.kind}' needs object.shape = 'box'")
+        return self
+
+    def options(self, n_steps: int | None = None) -> PlanOptions:
+        s = self.solver
+        return PlanOptions(
+            kind=self.primitive.kind,
+            ground_model=s.ground_model,
+            derivatives=s.derivatives,
+            objective=s.objective,
+            cone=s.cone,
+            elbow=self.finger.elbow,
+            actuation=s.actuation,
+            solver=s.solver,
+            dt=self.primitive.dt,
+            n_steps=n_steps,
+        )
+
+    def primitive_arrays(self) -> Primitive:
+        f, o, c, e = self.finger, self.object, self.contact, self.environment
+        (l1, l2), (m1, m2) = f.link_lengths, f.link_masses
+        i1, i2 = f.link_inertias or (None, None)
+        g = (e.gravity * math.cos(e.gravity_direction), e.gravity * math.sin(e.gravity_direction))
+        finger = FingerParams.create(
+            l1=l1,
+            l2=l2,
+            m1=m1,
+            m2=m2,
+            i1=i1,
+            i2=i2,
+            lc1=f.com_fractions[0] * l1,
+            lc2=f.com_fractions[1] * l2,
+            gravity=g,
+        )
+        w, h = o.extent
+        if o.inertia is not None:
+            inertia = o.inertia
+        elif o.shape == "box":
+            inertia = o.mass * (w**2 + h**2) / 12
+        else:
+            inertia = 0.5 * o.mass * o.size[0] ** 2
+        contact = (c.position[0], c.position[1] - (h / 2 if c.frame == "bottom_center" else 0.0))
+        if c.normal is not None:
+            normal = c.normal
+        elif o.shape == "disk":
+            r = math.hypot(*contact) or 1.0
+            normal = (contact[0] / r, contact[1] / r)
+        else:
+            normal = (0.0, 1.0)  # top face
+        nn = math.hypot(*normal)
+        if nn == 0:
+            raise ConfigError("contact.normal must be non-zero")
+        a = jnp.asarray
+        lim = self.limits
+        scene = Scene(
+            finger=finger,
+            size=a([w, h]),
+            mass=a(o.mass),
+            inertia=a(inertia),
+            start=a(o.position),
+            contact=a(contact),
+            normal=a([normal[0] / nn, normal[1] / nn]),
+            mu_finger=a(c.mu_finger),
+            mu_ground=a(c.mu_ground),
+            c_range=a(lim.c_range),
+            torque_limit=a(lim.torque_limit),
+            force_limit=a(lim.force_limit),
+        )
+        return Primitive(
+            scene=scene,
+            waypoints=a(self.primitive.waypoints),
+            durations=a(self.primitive.durations),
+        )
+
+
+def _one_line(err: ValidationError) -> str:
+    parts = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"])
+        val = e.get("input")
+        if e["type"] == "missing" or isinstance(val, dict):
+            parts.append(f"{loc}: {e['msg']}")
+        else:
+            parts.append(f"{loc}: {e['msg']} (got {val!r})" if loc else e["msg"])
+    return "; ".join(parts)
+
+
+def parse_config(data: dict) -> Config:
+    """Validate a config dict (as read from TOML)."""
+    try:
+        return Config.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_one_line(err)) from None
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a TOML config file."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {p}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{p}: not valid TOML: {err}") from None
+    try:
+        return parse_config(data)
+    except ConfigError as err:
+        raise ConfigError(f"{p}: {err}") from None

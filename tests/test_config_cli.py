@@ -1,0 +1,96 @@
+"""Configs are validated at the boundary; the CLI writes complete outputs or none."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ihm_jax.cli import main
+from ihm_jax.config import ConfigError, load_config, parse_config
+from ihm_jax.presets import PRESETS, preset_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cfg(name="sliding"):
+    return tomllib.loads((ROOT / "configs" / "thesis" / f"{name}.toml").read_text())
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_repo_configs_equal_builtin_presets(name):
+    assert load_config(ROOT / "configs" / "thesis" / f"{name}.toml") == preset_config(name)
+
+
+@pytest.mark.parametrize(
+    "path, value, match",
+    [
+        (("finger", "link_lengths"), [0.08, -0.05], r"finger\.link_lengths\.1.*greater than 0"),
+        (("object", "mass"), 0.0, r"object\.mass.*greater than 0"),
+        (("contact", "mu_ground"), -0.1, r"contact\.mu_ground.*greater than or equal to 0"),
+        (("primitive", "durations"), [0.5, -0.5, 0.5], r"primitive\.durations\.1"),
+        (("primitive", "waypoints"), [0.05, 0.08], r"waypoints needs"),
+        (("object", "size"), [0.05], r"size must have 2"),
+        (("finger", "elbow"), "sideways", r"finger\.elbow"),
+        (("finger", "colour"), "red", r"finger\.colour.*Extra inputs"),
+        (("limits", "c_range"), [2.0, 1.0], r"c_min ≤ c_max"),
+        (("object", "position"), [0.07, 0.015], r"object\.position\[0\] .* must equal"),
+    ],
+)
+def test_bad_values_name_the_field(path, value, match):
+    data = _cfg()
+    data.setdefault(path[0], {})[path[1]] = value
+    with pytest.raises(ConfigError, match=match):
+        parse_config(data)
+
+
+def test_cli_plan_writes_outputs(tmp_path):
+    out = tmp_path / "tip"
+    assert main(["plan", "--preset", "tipping", "--out", str(out)]) == 0
+    d = np.load(out / "plan.npz")
+    n = d["t"].shape[0]
+    for key, shape in [
+        ("tau", (n, 2)),
+        ("c", (n,)),
+        ("F14", (n, 2)),
+        ("F12", (n, 2)),
+        ("F23", (n, 2)),
+        ("F34", (n, 2)),
+        ("q", (n, 2)),
+        ("qd", (n, 2)),
+        ("qdd", (n, 2)),
+        ("object_pose", (n, 3)),
+        ("status", (n,)),
+    ]:
+        assert d[key].shape == shape, key
+    s = json.loads((out / "summary.json").read_text())
+    assert s["feasible"] and s["friction_ok"] and s["steps"] == n
+    assert s["max_newton_euler_residual"] <= 1e-9
+    assert {"mechanism.png", "torques.png", "transmission.png"} <= set(s["figures"])
+    assert all((out / f).stat().st_size > 1000 for f in s["figures"])
+
+
+def test_cli_bad_config_exits_nonzero_and_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[finger]\nlink_lengths = [0.08, -0.05]\n")
+    out = tmp_path / "out"
+    assert main(["plan", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "finger.link_lengths" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_cli_unreachable_geometry_exits_nonzero_and_writes_nothing(tmp_path, capsys):
+    text = (ROOT / "configs" / "thesis" / "sliding.toml").read_text()
+    text = text.replace("position = [0.05, 0.015]", "position = [0.25, 0.015]").replace(
+        "waypoints = [0.05, 0.08, 0.05, 0.08]", "waypoints = [0.25, 0.28, 0.25, 0.28]"
+    )
+    far = tmp_path / "far.toml"
+    far.write_text(text)
+    out = tmp_path / "out"
+    assert main(["plan", str(far), "--out", str(out), "--no-figures"]) == 2
+    assert "workspace" in capsys.readouterr().err
+    assert not out.exists()
