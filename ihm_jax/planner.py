@@ -271,6 +271,9 @@ def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
     )
     branches = {"positive": (1.0,), "negative": (-1.0,), "either": (1.0, -1.0)}[opts.actuation]
     x, obj, st = _solve_steps(lps, opts, branches)
+    # Materialise the solution once: without the barrier XLA re-fuses (and recomputes)
+    # the whole per-step solve into each of the Plan's many outputs (3× slower on CPU).
+    x, obj, st, lps = jax.lax.optimization_barrier((x, obj, st, lps))
     F23, F34 = jax.vmap(
         lambda lp, xx: mech.contact_forces(opts.kind, opts.ground_model, scene, lp, xx)
     )(lps, x)
