@@ -120,7 +120,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if not args.no_figures:
         from .plots import plan_figures
 
-        summary["figures"] = [f.name for f in plan_figures(p, prim.scene, out)]
+        summary["figures"] = [f.name for f in plan_figures(p, prim.scene, out, primitive=prim)]
     write_json(out / "summary.json", summary)
     print(
         json.dumps(

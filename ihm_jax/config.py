@@ -1,6 +1,6 @@
 """TOML configs → validated, typed parameters → (Primitive, PlanOptions).
 
-Every assumption the thesis leaves open is an explicit field (MODEL.md, "Gaps"):
+Every assumption the thesis leaves open is an explicit field (docs/model.md, "Gaps"):
 the object's COM position, the elbow branch, the frame the contact point is given in,
 the ground model and the friction-cone frame. Unknown keys, wrong types and
 out-of-range values raise :class:`ConfigError` naming the field, its value and what

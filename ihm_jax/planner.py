@@ -216,8 +216,8 @@ def _solve_steps(lps: mech.StepLP, opts: PlanOptions, branches: tuple[float, ...
         for sa in branches:
             lp_b = lps if sa > 0 else lps._replace(G=_flip_branch(lps.G))
             data = jax.vmap(lambda lp: _ipm_data(lp, opts.objective))(lp_b)
-            sol = solve_lp(**data, tol_feas=tol, tol_gap=tol)
-            results.append((sol.x[:, :10], sol.objective, sol.status))
+            ipm = solve_lp(**data, tol_feas=tol, tol_gap=tol)
+            results.append((ipm.x[:, :10], ipm.objective, ipm.status))
     x, obj, st = results[0]
     obj = jnp.where(st == LPStatus.SOLVED, obj, jnp.inf)
     for x2, obj2, st2 in results[1:]:

@@ -1,4 +1,4 @@
-"""2R finger against autodiff, finite differences, the Lagrangian and MODEL.md's Newton–Euler."""
+"""2R finger against autodiff, finite differences, the Lagrangian and docs/model.md's Newton–Euler."""
 
 import dataclasses
 import functools
@@ -322,7 +322,7 @@ def _point_kinematics(params, q, qd, qdd):
 
 
 def _newton_euler_torques(params, q, qd, qdd, f23):
-    """Solve MODEL.md's link-1 and link-2 Newton–Euler equations for T1, T2, F14, F12.
+    """Solve docs/model.md's link-1 and link-2 Newton–Euler equations for T1, T2, F14, F12.
 
     Unknowns x = (F14x, F14y, F12x, F12y, T1, T2); F_ij is the force on i from j,
     R_ij the vector from body i's COM to its joint/contact with j, r × f = rx fy − ry fx.

@@ -1,6 +1,6 @@
 r"""Planar 2R finger: kinematics, differentiated inverse kinematics, Lagrangian dynamics.
 
-Conventions (fixed; ``shared/docs/MODEL.md``):
+Conventions (fixed; ``docs/model.md``):
 
 - World frame at joint 1 (the finger base), x along the ground, y up; gravity
   ``params.gravity``, by default :math:`(0, -9.80665)` m/s² (direction 3π/2).
@@ -488,7 +488,7 @@ def inverse_dynamics(
 
     the Euler–Lagrange equations with generalised force :math:`\tau + J^\top F_{23}`.
     This is the independent check of the Newton–Euler equations of links 1 and 2
-    (MODEL.md, Eqs 2.23–2.28 corrected).
+    (docs/model.md, Eqs 2.23–2.28 corrected).
 
     Args:
       params: finger parameters.

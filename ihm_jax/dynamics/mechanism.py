@@ -2,13 +2,13 @@ r"""The closed four-bar mechanism of a motion primitive, one time step at a time
 
 Bodies: 1 proximal link, 2 distal link, 3 object, 4 ground. ``F_ij`` is the force on
 body i from body j; ``R_ij`` the vector from body i's COM to its joint/contact with j;
-``r × f = r_x f_y − r_y f_x`` (MODEL.md). Unknowns, in this order,
+``r × f = r_x f_y − r_y f_x`` (docs/model.md). Unknowns, in this order,
 
     x = [F14x, F14y, F12x, F12y, F23x, F23y, X6, X7, T1, T2]
 
 with ``(X6, X7) = F34`` for rolling, tipping and thesis sliding, and the normal forces
 ``(N_L, N_R)`` of the two bottom corners for sliding with ``ground_model="edges"``.
-The nine equalities are (MODEL.md, "Newton–Euler, written once correctly")
+The nine equalities are (docs/model.md, "Newton–Euler, written once correctly")
 
     link 1:  F14 + F12 = m1 (a1 − g)            T1 − T2 + R14×F14 + R12×F12 = I1 α1
     link 2: −F12 + F23 = m2 (a2 − g)            T2 − R21×F12 + R23×F23      = I2 α2

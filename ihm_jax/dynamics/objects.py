@@ -14,7 +14,7 @@ is at
 with :math:`R'(\theta) = dR/d\theta = R(\theta + \pi/2)`.
 
 Points of an object (the finger contact, a corner) are given in the **object frame**,
-whose origin is set by ``frame`` (a static choice; MODEL.md "Gaps"):
+whose origin is set by ``frame`` (a static choice; docs/model.md "Gaps"):
 
 - ``"com"``: the origin at the COM (Tables 2.1 and 2.2: contact [0, 0.015] is the top
   centre of a 0.03 m high box, [0, 0.02] the top of a 0.02 m disk);

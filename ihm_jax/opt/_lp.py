@@ -409,7 +409,9 @@ def _initial_point(P: _Problem, kind: str, t: _Tols, refine: int) -> IPMState:
     )
 
 
-def _ipm_step(P: _Problem, st: IPMState, kind: str, t: _Tols, opts: LPOptions) -> IPMState:
+def _ipm_step(
+    P: _Problem, st: IPMState, kind: str, t: _Tols, opts: LPOptions
+) -> tuple[IPMState, Array]:
     x, y, z, s, tau, kappa = st.x, st.y, st.z, st.s, st.tau, st.kappa
     M = s.shape[0]
     mu = (s @ z + tau * kappa) / (M + 1)

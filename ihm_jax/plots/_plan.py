@@ -19,13 +19,14 @@ file                       sliding    rolling    tipping    content
 ``object_kinematics.png``  2.13       2.23       2.33       object COM velocity and acceleration
 =========================  =========  =========  =========  ==================================
 
-Conventions are those of the plan (MODEL.md): world frame at joint 1, ``F_ij`` on body i
+Conventions are those of the plan (docs/model.md): world frame at joint 1, ``F_ij`` on body i
 from body j, so ``F23y > 0`` is the finger pressing down on the object. Steps whose
 status is not OK are shaded red in every time plot and counted in the titles.
 """
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import matplotlib
@@ -33,7 +34,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib import animation, patches
+from matplotlib import animation
 
 from ..io import save_figure
 from ._files import atomic_target
@@ -43,11 +44,60 @@ __all__ = ["infer_kind", "plan_figures", "svaj_curves"]
 _FIG0 = {"sliding": 5, "rolling": 15, "tipping": 25}  # thesis number of the mechanism figure
 _NAME = {"sliding": "Sliding", "rolling": "Rolling", "tipping": "Tipping"}
 _C_T1, _C_T2 = "tab:blue", "tab:orange"
-_DPI = 110
+_DPI = 100
 
 
 def _np(p) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in p._asdict().items()}
+
+
+def _g(x: float) -> str:
+    """Three significant digits; rounding noise (|x| < 1e-12) prints as 0."""
+    if not np.isfinite(x):
+        return "–"
+    return "0" if abs(x) < 1e-12 else f"{x:.3g}"
+
+
+def _lo(y) -> float:
+    y = np.asarray(y)
+    return float(np.nanmin(y)) if np.isfinite(y).any() else float("nan")
+
+
+def _hi(y) -> float:
+    y = np.asarray(y)
+    return float(np.nanmax(y)) if np.isfinite(y).any() else float("nan")
+
+
+# Plan outputs that mean nothing where a step is not OK: not drawn there (NaN).
+_SOLVED = (
+    "tau",
+    "F14",
+    "F12",
+    "F23",
+    "F34",
+    "ground_normals",
+    "c",
+    "finger_margin",
+    "ground_margin",
+    "objective",
+    "ne_residual",
+    "q",
+    "qd",
+    "qdd",
+)
+
+
+def _mask_bad(d: dict) -> dict:
+    bad = d["status"] != 0
+    if not bad.any():
+        return d
+    out = dict(d)
+    for k in _SOLVED:
+        v = d[k].astype(float).copy()
+        v[bad] = np.nan
+        out[k] = v
+    out["c_defined"] = d["c_defined"] & ~bad
+    return out
 
 
 def _fig_no(kind: str, i: int) -> str:
@@ -121,7 +171,7 @@ def _rest_to_rest(t: np.ndarray, s: np.ndarray, v_hint: np.ndarray):
         bounds.append(prev[bounds[-1]])
     bounds = bounds[::-1]
     out = [np.zeros(n) for _ in range(4)]
-    for i, j in zip(bounds[:-1], bounds[1:]):
+    for i, j in itertools.pairwise(bounds):
         T, ds = t[j] - t[i], s[j] - s[i]
         last = j == n - 1
         sl = slice(i, j + 1 if last else j)
@@ -168,7 +218,9 @@ def _status_note(status: np.ndarray) -> str:
     if not bad.any():
         return f"all {status.size} steps OK"
     counts = ", ".join(
-        f"{s.name} ×{int((status == s).sum())}" for s in StepStatus if s != 0 and (status == s).any()
+        f"{s.name} ×{int((status == s).sum())}"
+        for s in StepStatus
+        if s != StepStatus.OK and (status == s).any()
     )
     return f"{int(bad.sum())}/{status.size} steps not OK ({counts})"
 
@@ -206,8 +258,11 @@ def _panels(d, kind, i, title, panels, path: Path, ncols: int = 1, note: str = "
     t, status = d["t"], d["status"]
     nrows = int(np.ceil(len(panels) / ncols))
     fig, axes = plt.subplots(
-        nrows, ncols, figsize=(6.2 * ncols if ncols > 1 else 9.0, 2.2 * nrows + 0.9),
-        sharex=True, squeeze=False,
+        nrows,
+        ncols,
+        figsize=(6.2 * ncols if ncols > 1 else 9.0, 2.2 * nrows + 0.9),
+        sharex=True,
+        squeeze=False,
     )
     for ax, (ylabel, series) in zip(axes.flat, panels):
         for label, y, kw in series:
@@ -229,6 +284,8 @@ def _panels(d, kind, i, title, panels, path: Path, ncols: int = 1, note: str = "
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     sub = _status_note(status) + (f"; {note}" if note else "")
+    if (status != 0).any() and i not in (1, 8):
+        sub += "\n(results of not-OK steps are not drawn)"
     fig.suptitle(f"{_fig_no(kind, i)}: {_NAME[kind]} — {title}\n{sub}", fontsize=10)
     fig.tight_layout()
     save_figure(fig, path, dpi=_DPI)
@@ -251,7 +308,12 @@ class _Geometry:
         self.ground_y = self.start[1] - 0.5 * self.h
         self.pivot = self.start - 0.5 * np.array([self.w, self.h])
         q = d["q"]
+        self.l2 = float(np.asarray(scene.finger.l2))
         self.joint2 = self.l1 * np.stack([np.cos(q[:, 0]), np.sin(q[:, 0])], 1)
+        th2 = q[:, 0] + q[:, 1]
+        # The finger is drawn from its joint angles (forward kinematics); the contact point
+        # (plan.tip, the object's contact) is marked on its own: apart only if unreachable.
+        self.fingertip = self.joint2 + self.l2 * np.stack([np.cos(th2), np.sin(th2)], 1)
         self.tip = d["tip"]
         pose = d["object_pose"]
         c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
@@ -259,8 +321,8 @@ class _Geometry:
         # The object's own contact point (pose ∘ body vector): must coincide with the tip.
         self.body_contact = pose[:, :2] + np.stack([c * r[0] - s * r[1], s * r[0] + c * r[1]], 1)
         fmax = max(
-            float(np.max(np.linalg.norm(d["F23"], axis=1))),
-            float(np.max(np.linalg.norm(d["F34"], axis=1))),
+            _hi(np.linalg.norm(d["F23"][d["status"] == 0], axis=1)),
+            _hi(np.linalg.norm(d["F34"][d["status"] == 0], axis=1)),
             1e-12,
         )
         self.fscale = 0.022 / fmax  # m per N: the largest force is drawn 2.2 cm long
@@ -283,7 +345,7 @@ class _Geometry:
 
     def ground_point(self, k) -> np.ndarray:
         """Where F34 acts in the drawing (the COM for thesis sliding)."""
-        x, y, _ = self.d["object_pose"][k]
+        x = self.d["object_pose"][k, 0]
         if self.kind in ("sliding", "rolling"):  # sliding: acts at the COM, drawn below it
             return np.array([x, self.ground_y])
         return self.pivot
@@ -306,24 +368,48 @@ class _Geometry:
             r = 0.5 * self.h
             for a0 in (0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi):
                 a = th + a0
-                ax.plot([x, x + r * np.cos(a)], [y, y + r * np.sin(a)], color="tab:blue",
-                        lw=0.8, alpha=0.6 * alpha, zorder=2)
+                ax.plot(
+                    [x, x + r * np.cos(a)],
+                    [y, y + r * np.sin(a)],
+                    color="tab:blue",
+                    lw=0.8,
+                    alpha=0.6 * alpha,
+                    zorder=2,
+                )
         if self.kind == "tipping":
             ax.plot(*self.pivot, marker="o", ms=5, mfc="w", mec="k", zorder=4)
         # finger
-        j2, tp = self.joint2[k], self.tip[k]
-        ax.plot([0, j2[0], tp[0]], [0, j2[1], tp[1]], "-", color=color, lw=3.2, alpha=alpha,
-                solid_capstyle="round", zorder=5)
+        j2, ft, tp = self.joint2[k], self.fingertip[k], self.tip[k]
+        ax.plot(
+            [0, j2[0], ft[0]],
+            [0, j2[1], ft[1]],
+            "-",
+            color=color,
+            lw=3.2,
+            alpha=alpha,
+            solid_capstyle="round",
+            zorder=5,
+        )
         ax.plot([0, j2[0]], [0, j2[1]], "o", ms=5, mfc="w", mec=color, alpha=alpha, zorder=6)
         ax.plot(*tp, marker="o", ms=5, color="red", zorder=7)
-        if forces:
+        if forces and d["status"][k] == 0:
             f = -d["F23"][k] * self.fscale  # the finger's force on the object, at the contact
-            ax.annotate("", xy=tp + f, xytext=tp, zorder=8,
-                        arrowprops=dict(arrowstyle="->", color="crimson", lw=1.6))
+            ax.annotate(
+                "",
+                xy=tp + f,
+                xytext=tp,
+                zorder=8,
+                arrowprops=dict(arrowstyle="->", color="crimson", lw=1.6),
+            )
             g = self.ground_point(k)
             f = d["F34"][k] * self.fscale  # the ground's force on the object
-            ax.annotate("", xy=g + f, xytext=g, zorder=8,
-                        arrowprops=dict(arrowstyle="->", color="darkgreen", lw=1.6))
+            ax.annotate(
+                "",
+                xy=g + f,
+                xytext=g,
+                zorder=8,
+                arrowprops=dict(arrowstyle="->", color="darkgreen", lw=1.6),
+            )
         ax.set_xlim(*self.xlim)
         ax.set_ylim(*self.ylim)
         ax.set_aspect("equal")
@@ -335,7 +421,7 @@ def _legend_handles():
     return [
         Line2D([], [], color="k", lw=3, label="finger (links 1, 2)"),
         Line2D([], [], color="tab:blue", lw=1.4, label="object"),
-        Line2D([], [], color="red", marker="o", ls="", label="contact = fingertip"),
+        Line2D([], [], color="red", marker="o", ls="", label="contact point"),
         Line2D([], [], color="crimson", lw=1.6, label="−F23 (finger on object)"),
         Line2D([], [], color="darkgreen", lw=1.6, label="F34 (ground on object)"),
         Line2D([], [], color="0.6", ls=":", label="contact path"),
@@ -355,21 +441,26 @@ def _fig_mechanism(d, geo: _Geometry, kind: str, path: Path) -> Path:
     for ax, k in zip(axes.flat, idx):
         geo.draw(ax, k)
         bad = d["status"][k] != 0
-        ax.set_title(f"t = {d['t'][k]:.2f} s" + ("  (step not OK)" if bad else ""),
-                     fontsize=9, color="red" if bad else "k")
+        ax.set_title(
+            f"t = {d['t'][k]:.2f} s" + ("  (step not OK)" if bad else ""),
+            fontsize=9,
+            color="red" if bad else "k",
+        )
         ax.set_xlabel("x [m]", fontsize=8)
         ax.set_ylabel("y [m]", fontsize=8)
         ax.tick_params(labelsize=7)
     for ax in axes.flat[idx.size :]:
         ax.set_visible(False)
     fscale_cm = 100 * geo.fscale
-    fig.legend(handles=_legend_handles(), loc="lower center", ncols=6, fontsize=7.5,
-               frameon=False)
+    fig.legend(handles=_legend_handles(), loc="lower center", ncols=6, fontsize=7.5, frameon=False)
     fig.suptitle(
         f"{_fig_no(kind, 0)}: {_NAME[kind]} motion primitive — finger and object "
         f"(arrows: 1 N = {fscale_cm:.2f} cm)\n{_status_note(d['status'])}"
-        + ("; F34 acts at the COM (thesis model), drawn from the ground below it"
-           if kind == "sliding" else ""),
+        + (
+            "; F34 acts at the COM (thesis model), drawn from the ground below it"
+            if kind == "sliding"
+            else ""
+        ),
         fontsize=10,
     )
     fig.tight_layout(rect=(0, 0.05, 1, 1))
@@ -407,7 +498,7 @@ def _fig_animation(d, geo: _Geometry, kind: str, path: Path, max_frames: int = 6
     anim = animation.FuncAnimation(fig, update, frames=frames, blit=False)
     fps = max(1, round(1.0 / (dt * stride)))
     with atomic_target(path) as tmp:
-        anim.save(tmp, writer=animation.PillowWriter(fps=fps), dpi=72)
+        anim.save(tmp, writer=animation.PillowWriter(fps=fps), dpi=85)
     plt.close(fig)
     return path
 
@@ -445,22 +536,28 @@ def _fig_trajectory(d, kind, path: Path, primitive=None) -> Path:
 def _fig_torques(d, kind, path: Path) -> Path:
     tau = d["tau"]
     panels = [
-        ("torque [N m]", [
-            ("T1 (joint 1)", tau[:, 0], dict(color=_C_T1)),
-            ("T2 (joint 2)", tau[:, 1], dict(color=_C_T2)),
-            ("objective |T1| + |T2|", np.abs(tau).sum(1), dict(color="0.5", ls=":", lw=1)),
-        ])
+        (
+            "torque [N m]",
+            [
+                ("T1 (joint 1)", tau[:, 0], dict(color=_C_T1)),
+                ("T2 (joint 2)", tau[:, 1], dict(color=_C_T2)),
+                ("objective |T1| + |T2|", np.abs(tau).sum(1), dict(color="0.5", ls=":", lw=1)),
+            ],
+        )
     ]
-    note = (f"T1 ∈ [{tau[:, 0].min():.3g}, {tau[:, 0].max():.3g}], "
-            f"T2 ∈ [{tau[:, 1].min():.3g}, {tau[:, 1].max():.3g}] N m")
+    note = (
+        f"T1 ∈ [{_g(_lo(tau[:, 0]))}, {_g(_hi(tau[:, 0]))}], "
+        f"T2 ∈ [{_g(_lo(tau[:, 1]))}, {_g(_hi(tau[:, 1]))}] N m"
+    )
     return _panels(d, kind, 2, "joint torques", panels, path, note=note)
 
 
 def _fig_transmission(d, kind, path: Path) -> Path:
     t, c, ok = d["t"], d["c"], d["c_defined"]
     cm = np.where(ok, c, np.nan)
-    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7, 4.6), sharex=True,
-                                  gridspec_kw=dict(height_ratios=(3, 1)))
+    fig, (ax, ax2) = plt.subplots(
+        2, 1, figsize=(7, 4.6), sharex=True, gridspec_kw=dict(height_ratios=(3, 1))
+    )
     ax.plot(t, cm, color="tab:purple", marker=".", ms=3, lw=1, label="c = T1/T2 (Eq 2.32)")
     _shade_bad(ax, t, d["status"])
     _tidy_ylim(ax, [cm])
@@ -473,8 +570,11 @@ def _fig_transmission(d, kind, path: Path) -> Path:
     ax2.set_xlabel("t [s]")
     ax2.grid(alpha=0.3)
     good = ok & (d["status"] == 0)
-    rng = (f"c ∈ [{np.nanmin(c[good]):.3g}, {np.nanmax(c[good]):.3g}] on {good.sum()} steps"
-           if good.any() else "c undefined everywhere")
+    rng = (
+        f"c ∈ [{_g(np.nanmin(c[good]))}, {_g(np.nanmax(c[good]))}] on {good.sum()} steps"
+        if good.any()
+        else "c undefined everywhere"
+    )
     fig.suptitle(
         f"{_fig_no(kind, 2)}: {_NAME[kind]} — transmission coefficient "
         f"(c = T1/T2; the Fig 2.17 caption's T2/T1 is not used)\n{_status_note(d['status'])}; "
@@ -496,25 +596,30 @@ def _fig_link1(d, kind, path: Path) -> Path:
         ("force [N]", _xy("F14", d["F14"])),  # on link 1 from the base
         ("force [N]", _xy("F12", d["F12"])),  # on link 1 from link 2
     ]
-    return _panels(d, kind, 3, "link 1 forces (F14 from the base, F12 from link 2)",
-                   panels, path)
+    return _panels(d, kind, 3, "link 1 forces (F14 from the base, F12 from link 2)", panels, path)
 
 
 def _fig_contact(d, kind, path: Path) -> Path:
     F34 = _xy("F34", d["F34"])
     gn = d["ground_normals"]
     if kind == "sliding" and not np.allclose(gn[:, 0], gn[:, 1]):  # edges model
-        F34 += [("N_L (left corner)", gn[:, 0], dict(color="tab:green", ls="--")),
-                ("N_R (right corner)", gn[:, 1], dict(color="tab:red", ls="--"))]
+        F34 += [
+            ("N_L (left corner)", gn[:, 0], dict(color="tab:green", ls="--")),
+            ("N_R (right corner)", gn[:, 1], dict(color="tab:red", ls="--")),
+        ]
     panels = [
         ("F23 [N]", _xy("F23", d["F23"])),
         ("F34 [N]", F34),
     ]
-    note = (f"min F23y = {d['F23'][:, 1].min():.3g} N, min F34y = {d['F34'][:, 1].min():.3g} N")
+    note = f"min F23y = {_g(_lo(d['F23'][:, 1]))} N, min F34y = {_g(_lo(d['F34'][:, 1]))} N"
     return _panels(
-        d, kind, 4,
+        d,
+        kind,
+        4,
         "contact forces: F23 on the fingertip from the object, F34 on the object from the ground",
-        panels, path, note=note,
+        panels,
+        path,
+        note=note,
     )
 
 
@@ -535,8 +640,11 @@ def _fig_friction(d, scene, kind, path: Path) -> Path:
     margins = [
         ("finger, planned cone: μN − |Ft|", d["finger_margin"], dict(color="tab:blue")),
         ("finger, world axes: μF23y − |F23x|", world_margin, dict(color="tab:cyan", ls="--")),
-        ("finger, contact normal: μF23·n − |F23·t|", contact_margin,
-         dict(color="tab:purple", ls=":")),
+        (
+            "finger, contact normal: μF23·n − |F23·t|",
+            contact_margin,
+            dict(color="tab:purple", ls=":"),
+        ),
     ]
     if kind == "sliding":
         ground = [
@@ -544,8 +652,13 @@ def _fig_friction(d, scene, kind, path: Path) -> Path:
             ("±μ_g F34y", mug * F34[:, 1], dict(color="k", ls="--", lw=1)),
             ("", -mug * F34[:, 1], dict(color="k", ls="--", lw=1)),
         ]
-        margins.append(("ground: normal force ≥ 0 (min N_L, N_R for edges)", d["ground_margin"],
-                        dict(color="tab:green")))
+        margins.append(
+            (
+                "ground: normal force ≥ 0 (min N_L, N_R for edges)",
+                d["ground_margin"],
+                dict(color="tab:green"),
+            )
+        )
     else:
         ground = [
             ("F34x (static)", F34[:, 0], dict(color="tab:green")),
@@ -554,11 +667,18 @@ def _fig_friction(d, scene, kind, path: Path) -> Path:
         ]
         margins.append(("ground: μ_g F34y − |F34x|", d["ground_margin"], dict(color="tab:green")))
     tol = 1e-9
+    solved = np.where(d["status"] == 0, 0.0, np.nan)  # no flag where the step is not OK
     flags = [
-        ("finger in cone", (d["finger_margin"] >= -tol).astype(float) + 0.02,
-         dict(color="tab:blue", drawstyle="steps-mid")),
-        ("ground OK", (d["ground_margin"] >= -tol).astype(float) - 0.02,
-         dict(color="tab:green", drawstyle="steps-mid")),
+        (
+            "finger in cone",
+            (d["finger_margin"] >= -tol) + 0.02 + solved,
+            dict(color="tab:blue", drawstyle="steps-mid"),
+        ),
+        (
+            "ground OK",
+            (d["ground_margin"] >= -tol) - 0.02 + solved,
+            dict(color="tab:green", drawstyle="steps-mid"),
+        ),
     ]
     panels = [
         (f"finger contact [N]\nμ = {mu:g}", finger),
@@ -566,8 +686,10 @@ def _fig_friction(d, scene, kind, path: Path) -> Path:
         ("margin [N]", margins),
         ("true / false", flags),
     ]
-    note = (f"min finger margin = {d['finger_margin'].min():.3g} N, "
-            f"min ground margin = {d['ground_margin'].min():.3g} N")
+    note = (
+        f"min finger margin = {_g(_lo(d['finger_margin']))} N, "
+        f"min ground margin = {_g(_lo(d['ground_margin']))} N"
+    )
     path = _panels(d, kind, 5, "friction-cone constraint", panels, path, ncols=1, note=note)
     return path
 
@@ -587,29 +709,40 @@ def _fig_link_linear(d, scene, kind, path: Path) -> Path:
         ("link 1 COM a [m/s²]", _xy("a1", a1)),
         ("link 2 COM a [m/s²]", _xy("a2", a2)),
     ]
-    return _panels(d, kind, 6, "links 1 and 2: COM linear velocity and acceleration",
-                   panels, path, ncols=2)
+    return _panels(
+        d, kind, 6, "links 1 and 2: COM linear velocity and acceleration", panels, path, ncols=2
+    )
 
 
 def _fig_link_angular(d, kind, path: Path) -> Path:
     q, qd, qdd = d["q"], d["qd"], d["qdd"]
     panels = [
-        ("angle [rad]", [
-            ("q1 (link 1, absolute)", q[:, 0], dict(color=_C_T1)),
-            ("q2 (elbow, relative)", q[:, 1], dict(color=_C_T2)),
-            ("θ2 = q1 + q2 (link 2, absolute)", q.sum(1), dict(color="tab:green", ls="--")),
-        ]),
-        ("ω [rad/s]", [
-            ("ω1 = q̇1", qd[:, 0], dict(color=_C_T1)),
-            ("ω2 = q̇1 + q̇2", qd.sum(1), dict(color="tab:green", ls="--")),
-        ]),
-        ("α [rad/s²]", [
-            ("α1 = q̈1", qdd[:, 0], dict(color=_C_T1)),
-            ("α2 = q̈1 + q̈2", qdd.sum(1), dict(color="tab:green", ls="--")),
-        ]),
+        (
+            "angle [rad]",
+            [
+                ("q1 (link 1, absolute)", q[:, 0], dict(color=_C_T1)),
+                ("q2 (elbow, relative)", q[:, 1], dict(color=_C_T2)),
+                ("θ2 = q1 + q2 (link 2, absolute)", q.sum(1), dict(color="tab:green", ls="--")),
+            ],
+        ),
+        (
+            "ω [rad/s]",
+            [
+                ("ω1 = q̇1", qd[:, 0], dict(color=_C_T1)),
+                ("ω2 = q̇1 + q̇2", qd.sum(1), dict(color="tab:green", ls="--")),
+            ],
+        ),
+        (
+            "α [rad/s²]",
+            [
+                ("α1 = q̈1", qdd[:, 0], dict(color=_C_T1)),
+                ("α2 = q̈1 + q̈2", qdd.sum(1), dict(color="tab:green", ls="--")),
+            ],
+        ),
     ]
-    return _panels(d, kind, 7, "links 1 and 2: angles, angular velocity and acceleration",
-                   panels, path)
+    return _panels(
+        d, kind, 7, "links 1 and 2: angles, angular velocity and acceleration", panels, path
+    )
 
 
 def _fig_object(d, kind, path: Path) -> Path:
@@ -623,15 +756,23 @@ def _fig_object(d, kind, path: Path) -> Path:
             ("ω3 [rad/s]", [("ω3", v[:, 2], dict(color="tab:green"))]),
             ("α3 [rad/s²]", [("α3", a[:, 2], dict(color="tab:green"))]),
         ]
-    return _panels(d, kind, 8, "object: COM linear (and angular) velocity and acceleration",
-                   panels, path, ncols=2 if kind != "sliding" else 1)
+    return _panels(
+        d,
+        kind,
+        8,
+        "object: COM linear (and angular) velocity and acceleration",
+        panels,
+        path,
+        ncols=2 if kind != "sliding" else 1,
+    )
 
 
 # ------------------------------------------------------------------------------- API
 
 
-def plan_figures(plan, scene, out: str | Path, *, primitive=None, kind: str | None = None,
-                 animate: bool = True) -> list[Path]:
+def plan_figures(
+    plan, scene, out: str | Path, *, primitive=None, kind: str | None = None, animate: bool = True
+) -> list[Path]:
     """Write the thesis's figure set of one plan into ``out``; returns the written paths.
 
     Args:
@@ -654,7 +795,8 @@ def plan_figures(plan, scene, out: str | Path, *, primitive=None, kind: str | No
     kind = kind or infer_kind(d, scene)
     if kind not in _FIG0:
         raise ValueError(f"kind must be one of {tuple(_FIG0)}, got {kind!r}")
-    geo = _Geometry(d, scene, kind)
+    geo = _Geometry(d, scene, kind)  # the drawing keeps q: a clipped finger shows why
+    d = _mask_bad(d)
     paths = [
         _fig_mechanism(d, geo, kind, out / "mechanism.png"),
         _fig_trajectory(d, kind, out / "trajectory.png", primitive),

@@ -1,0 +1,148 @@
+"""Shared helpers for the benchmarks: hardware info, atomic output, formatting, timing."""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.metadata
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+
+def log(msg: str) -> None:
+    """A progress line on stderr."""
+    print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def package_version(dist: str) -> str | None:
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def _git_commit() -> str | None:
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True,
+                               text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+dirty" if dirty else "")
+
+
+def hardware_info(dists: Sequence[str]) -> dict[str, Any]:
+    """Machine, JAX backend and package versions (``None`` where not installed)."""
+    import jax
+
+    dev = jax.devices()[0]
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except AttributeError:
+        affinity = None
+    try:
+        load = list(os.getloadavg())
+    except OSError:
+        load = None
+    return {
+        "processor": platform.processor(),
+        "machine": platform.machine(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpu_count": os.cpu_count(),
+        "cpu_affinity": affinity,
+        "load_average_at_start": load,
+        "jax_backend": jax.default_backend(),
+        "device_kind": dev.device_kind,
+        "device_count": jax.device_count(),
+        "x64": bool(jax.config.jax_enable_x64),
+        "git_commit": _git_commit(),
+        "versions": {d: package_version(d) for d in dists},
+    }
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file in the same folder and os.replace."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def quiet_stdout():
+    """Silence C-level writes to fd 1 (e.g. the HiGHS banner) inside the block."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def time_calls(fn: Callable[[], Any], repeats: int, budget_s: float):
+    """First call, then up to ``repeats`` more (stopping once ``budget_s`` is spent).
+
+    ``fn`` must block until its result is ready. Returns (last output, first-call
+    seconds, list of steady-state seconds).
+    """
+    t0 = time.perf_counter()
+    out = fn()
+    first = time.perf_counter() - t0
+    steady: list[float] = []
+    for _ in range(max(repeats, 1)):
+        t0 = time.perf_counter()
+        out = fn()
+        steady.append(time.perf_counter() - t0)
+        if sum(steady) > budget_s:
+            break
+    return out, first, steady
+
+
+def median(xs: Sequence[float]) -> float:
+    return float(statistics.median(xs))
+
+
+def fmt_num(v: Any, kind: str = "g") -> str:
+    """Compact table cell: '–' for None, sci for errors, thousands for rates."""
+    if v is None:
+        return "–"
+    if isinstance(v, str):
+        return v
+    if v != v:  # nan
+        return "nan"
+    if kind == "err":
+        return "inf" if v == float("inf") else f"{v:.1e}"
+    if kind == "rate":
+        return f"{v:,.0f}" if v >= 100 else f"{v:.3g}"
+    if kind == "s":
+        return f"{v:.3g}"
+    if kind == "ratio":
+        return f"{v:.3g}"
+    if kind == "frac":
+        return f"{v:.3f}"
+    return str(v)
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)

@@ -1,0 +1,568 @@
+"""Benchmark: ``ihm_jax.opt.solve_lp`` against LP peers on the same random mechanism LPs.
+
+Rows, per batch size, all on the same problems (``random_feasible_lp``, planted optimum):
+
+* ihm_jax ``solve_lp`` (jit + batch) per ``kkt`` option, float64 and float32;
+* HiGHS through ``highspy`` and through ``scipy.optimize.linprog``, Python loops over a
+  subset (rate extrapolated);
+* jaxopt ``BoxOSQP``, ``qpax.solve_qp`` and MPAX ``r2HPDHG``/``raPDHG``, vmapped.
+
+Objectives are compared with highspy's (scipy's HiGHS where highspy is missing) on the
+first ``--subset`` LPs of each batch. Peers that are missing or fail get a row saying why.
+
+    python -m experiments.bench_lp --batch 1000 10000 [--out results/bench_lp]
+    python -m experiments.bench_lp --quick
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import faulthandler
+import json
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ihm_jax.opt import LPStatus, solve_lp  # noqa: E402
+from ihm_jax.opt.problems import RandomLP, random_feasible_lp  # noqa: E402
+
+from ._bench_common import (  # noqa: E402
+    fmt_num,
+    hardware_info,
+    log,
+    markdown_table,
+    median,
+    quiet_stdout,
+    time_calls,
+    write_atomic,
+)
+
+DISTS = ("ihm-jax", "jax", "jaxlib", "numpy", "scipy", "highspy", "jaxopt", "qpax", "mpax")
+PEERS = ("highspy", "scipy", "ihm_jax", "jaxopt", "qpax", "mpax-r2HPDHG", "mpax-raPDHG")
+
+
+@dataclasses.dataclass
+class Row:
+    """One solver at one batch size (JSON-serialisable)."""
+
+    batch: int
+    solver: str
+    dtype: str = "float64"
+    family: str = "jax"  # "jax": jit + batch on device; "loop": Python loop over a subset
+    timed_lps: int = 0
+    lps_per_s: float | None = None
+    ratio_vs_ref: float | None = None
+    compile_s: float | None = None
+    first_call_s: float | None = None
+    steady_s: float | None = None
+    steady_all_s: list[float] = dataclasses.field(default_factory=list)
+    solved_frac: float | None = None
+    solved_nonfinite: int | None = None  # flagged solved but objective not finite
+    status_counts: dict[str, int] = dataclasses.field(default_factory=dict)
+    n_compared: int = 0
+    max_rel_err_solved: float | None = None
+    max_rel_err_all: float | None = None
+    median_rel_err: float | None = None
+    max_rel_err_vs_planted: float | None = None
+    iters_median: float | None = None
+    iters_max: int | None = None
+    settings: dict[str, Any] = dataclasses.field(default_factory=dict)
+    note: str = ""
+    error: str | None = None
+
+
+def rel_err(f: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """|f − ref| / (1 + |ref|), inf where f is not finite."""
+    f = np.asarray(f, np.float64)
+    e = np.abs(f - ref) / (1.0 + np.abs(ref))
+    return np.where(np.isfinite(f), e, np.inf)
+
+
+def _fill_accuracy(row: Row, obj, code, iters, solved_codes, names, ref, planted) -> None:
+    """Solved fraction, status histogram and errors against the reference on the subset."""
+    obj = np.asarray(obj, np.float64)
+    code = np.asarray(code).astype(np.int64)
+    solved = np.isin(code, list(solved_codes))
+    row.solved_frac = float(solved.mean())
+    row.solved_nonfinite = int((solved & ~np.isfinite(obj)).sum())
+    vals, counts = np.unique(code, return_counts=True)
+    row.status_counts = {names.get(int(v), str(int(v))): int(c) for v, c in zip(vals, counts)}
+    k = min(len(obj), len(ref))
+    e = rel_err(obj[:k], ref[:k])
+    row.n_compared = k
+    row.max_rel_err_all = float(e.max())
+    row.median_rel_err = float(np.median(e))
+    row.max_rel_err_solved = float(e[solved[:k]].max()) if solved[:k].any() else None
+    row.max_rel_err_vs_planted = float(rel_err(obj[:k], planted[:k]).max())
+    it = np.asarray(iters)
+    row.iters_median = float(np.median(it))
+    row.iters_max = int(it.max())
+    if row.solved_nonfinite:
+        row.note += f"{row.solved_nonfinite} flagged solved with non-finite objective; "
+
+
+# ----------------------------------------------------------------------------
+# Loop peers (HiGHS): a Python loop over the first k LPs, rate extrapolated.
+
+
+def _highspy_loop(P: RandomLP, k: int):
+    """highspy, one reused ``Highs`` object, ``passModel(HighsLp)`` per LP."""
+    import highspy
+
+    with quiet_stdout():  # the banner is printed on first construction
+        hs = highspy.Highs()
+    hs.setOptionValue("output_flag", False)
+    _, p, n = P.A_eq.shape
+    m = P.G.shape[1]
+    inf = highspy.kHighsInf
+    # Column-wise dense [A; G], prepared for the whole subset outside the timed loop.
+    vals = np.ascontiguousarray(
+        np.concatenate([P.A_eq[:k], P.G[:k]], axis=1).transpose(0, 2, 1).reshape(k, -1))
+    start = np.arange(n + 1, dtype=np.int32) * (p + m)
+    index = np.tile(np.arange(p + m, dtype=np.int32), n)
+    rlo = np.concatenate([P.b_eq[:k], np.full((k, m), -inf)], axis=1)
+    rup = np.concatenate([P.b_eq[:k], P.h[:k]], axis=1)
+    c, lb, ub = P.c[:k], np.maximum(P.lb[:k], -inf), np.minimum(P.ub[:k], inf)
+    optimal = highspy.HighsModelStatus.kOptimal
+
+    def solve(i):
+        lp = highspy.HighsLp()
+        lp.num_col_, lp.num_row_ = n, p + m
+        lp.col_cost_, lp.col_lower_, lp.col_upper_ = c[i], lb[i], ub[i]
+        lp.row_lower_, lp.row_upper_ = rlo[i], rup[i]
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_, lp.a_matrix_.index_, lp.a_matrix_.value_ = start, index, vals[i]
+        hs.passModel(lp)
+        hs.run()
+        info = hs.getInfo()
+        ok = hs.getModelStatus() == optimal
+        obj = info.objective_function_value if ok else np.nan
+        return obj, int(ok), info.simplex_iteration_count
+
+    return solve
+
+
+def _scipy_loop(P: RandomLP, k: int):
+    """``scipy.optimize.linprog(method="highs")`` per LP."""
+    from scipy.optimize import linprog
+
+    bounds = np.stack([P.lb[:k], P.ub[:k]], axis=-1)
+
+    def solve(i):
+        r = linprog(P.c[i], A_ub=P.G[i], b_ub=P.h[i], A_eq=P.A_eq[i], b_eq=P.b_eq[i],
+                    bounds=bounds[i], method="highs")
+        ok = r.status == 0
+        return (r.fun if ok else np.nan), int(ok), int(r.nit)
+
+    return solve
+
+
+def run_loop_peer(row: Row, make: Callable, P: RandomLP, k: int, warmup: int) -> np.ndarray:
+    """Time ``make(P, k)`` over the first k LPs; returns the objectives."""
+    solve = make(P, k)
+    for i in range(min(warmup, k)):
+        solve(i)
+    obj, code, iters = np.empty(k), np.empty(k, np.int64), np.empty(k, np.int64)
+    t0 = time.perf_counter()
+    for i in range(k):
+        obj[i], code[i], iters[i] = solve(i)
+    dt = time.perf_counter() - t0
+    row.family, row.timed_lps = "loop", k
+    row.steady_s, row.steady_all_s = dt, [dt]
+    row.lps_per_s = k / dt
+    row.note += f"loop over {k} of {row.batch} LPs, rate extrapolated; "
+    row.solved_frac = float(code.mean())
+    return obj, code, iters
+
+
+# ----------------------------------------------------------------------------
+# JAX solvers: each provides a batched function (c, A, b, G, h, lb, ub) -> (obj, code, iters).
+
+
+def chunked(batched: Callable, B: int, chunk: int) -> Callable:
+    """jit of ``batched``; above ``chunk`` LPs, ``lax.map`` over padded chunks of it."""
+    if chunk <= 0 or B <= chunk:
+        return jax.jit(batched)
+    nc = -(-B // chunk)
+    pad = nc * chunk - B
+
+    def run(*xs):
+        if pad:
+            xs = tuple(jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) for x in xs)
+        xs = tuple(x.reshape((nc, chunk, *x.shape[1:])) for x in xs)
+        out = jax.lax.map(lambda t: batched(*t), xs)
+        return jax.tree.map(lambda o: o.reshape((nc * chunk, *o.shape[2:]))[:B], out)
+
+    return jax.jit(run)
+
+
+def ihm_solver(kkt: str, opts: dict):
+    def batched(c, A, b, G, h, lb, ub):
+        s = solve_lp(c=c, A_eq=A, b_eq=b, G=G, h=h, lb=lb, ub=ub, kkt=kkt, **opts)
+        return s.objective, s.status, s.iterations
+
+    names = {int(s): s.name for s in LPStatus}
+    return batched, {int(LPStatus.SOLVED)}, names, {"kkt": kkt, **opts}
+
+
+def osqp_solver(args):
+    from jaxopt import BoxOSQP
+
+    settings = {"tol": args.osqp_tol, "maxiter": args.osqp_maxiter,
+                "eq_qp_solve": args.osqp_eq_solve, "check_primal_dual_infeasability": False}
+    solver = BoxOSQP(jit=True, **settings)
+
+    def one(c, A, b, G, h, lb, ub):
+        n = c.shape[0]
+        C = jnp.concatenate([A, G, jnp.eye(n, dtype=c.dtype)])
+        lo = jnp.concatenate([b, jnp.full_like(h, -jnp.inf), lb])
+        up = jnp.concatenate([b, h, ub])
+        sol, st = solver.run(params_obj=(jnp.zeros((n, n), c.dtype), c), params_eq=C,
+                             params_ineq=(lo, up))
+        return c @ sol.primal[0], st.status, st.iter_num
+
+    names = {0: "UNSOLVED", 1: "SOLVED", 2: "DUAL_INFEASIBLE", 3: "PRIMAL_INFEASIBLE"}
+    return jax.vmap(one), {BoxOSQP.SOLVED}, names, {**settings, "Q": "0", "form": "l≤Cx≤u"}
+
+
+def qpax_solver(args):
+    import qpax
+
+    ls = qpax.LinearSolver.QR
+    settings = {"solver_tol": args.qpax_tol, "max_iter": args.qpax_max_iter,
+                "linear_solver": "QR", "Q": "0"}
+
+    def one(c, A, b, G, h, lb, ub):
+        n = c.shape[0]
+        eye = jnp.eye(n, dtype=c.dtype)
+        GG = jnp.concatenate([G, -eye, eye])
+        hh = jnp.concatenate([h, -lb, ub])  # inf rows are masked by qpax
+        x, _, _, _, conv, it = qpax.solve_qp(jnp.zeros((n, n), c.dtype), c, A, b, GG, hh,
+                                             solver_tol=args.qpax_tol,
+                                             max_iter=args.qpax_max_iter, linear_solver=ls)
+        return c @ x, conv, it
+
+    return jax.vmap(one), {1}, {0: "not_converged", 1: "converged"}, settings
+
+
+def mpax_solver(args, variant: str):
+    import mpax
+    from mpax.utils import TerminationStatus
+
+    cls = getattr(mpax, variant)
+    settings = {"eps_abs": args.pdhg_eps, "eps_rel": args.pdhg_eps,
+                "iteration_limit": args.pdhg_max_iter}
+    solver = cls(verbose=False, **settings)
+
+    def one(c, A, b, G, h, lb, ub):
+        lp = mpax.create_lp(c, A, b, -G, -h, lb, ub, use_sparse_matrix=False)  # G x ≥ h form
+        r = solver.optimize(lp)
+        return c @ r.primal_solution, r.termination_status, r.iteration_count
+
+    names = {int(s): s.name for s in TerminationStatus}
+    return (jax.vmap(one), {int(TerminationStatus.OPTIMAL)}, names,
+            {**settings, "dense": True})
+
+
+def run_jax_peer(row: Row, spec, data: tuple, args, ref, planted) -> None:
+    batched, solved_codes, names, settings = spec
+    B = data[0].shape[0]
+    row.settings.update(settings)
+    row.timed_lps = B
+    fn = chunked(batched, B, args.chunk)
+    if 0 < args.chunk < B:
+        row.settings["chunk"] = args.chunk
+
+    def call():
+        return jax.block_until_ready(fn(*data))
+
+    out, first, steady = time_calls(call, args.repeats, args.budget)
+    row.first_call_s, row.steady_all_s = first, steady
+    row.steady_s = median(steady)
+    row.compile_s = max(first - row.steady_s, 0.0)
+    row.lps_per_s = B / row.steady_s
+    obj, code, iters = (np.asarray(o) for o in out)
+    _fill_accuracy(row, obj, code, iters, solved_codes, names, ref, planted)
+
+
+# ----------------------------------------------------------------------------
+# Driver
+
+
+def _problem_arrays(P: RandomLP) -> tuple[np.ndarray, ...]:
+    return P.c, P.A_eq, P.b_eq, P.G, P.h, P.lb, P.ub
+
+
+def _guard(row: Row, fn: Callable[[], Any]) -> Any:
+    """Run fn; on failure record the reason in the row instead of raising."""
+    try:
+        return fn()
+    except ModuleNotFoundError as e:
+        row.error = f"skipped: not installed ({e.name})"
+    except ImportError as e:
+        row.error = f"skipped: import failed ({e})"
+    except Exception as e:  # a peer failing must not stop the benchmark
+        row.error = f"failed: {type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}"
+        log(traceback.format_exc(limit=4))
+    return None
+
+
+def run_batch(B: int, args, emit: Callable[[Row], None]) -> None:
+    t0 = time.perf_counter()
+    P = random_feasible_lp(B, n=args.n, p=args.p, m=args.m, seed=args.seed)
+    log(f"batch {B}: generated in {time.perf_counter() - t0:.1f} s")
+    k = min(B, args.subset)
+    planted = P.objective
+
+    # Reference: highspy, else scipy's HiGHS, else the planted optimum.
+    ref, ref_name, ref_rate = None, "planted", None
+    loop_rows = []
+    for name, make in (("highspy", _highspy_loop), ("scipy-highs", _scipy_loop)):
+        if name.split("-")[0] not in args.peers and ref is not None:
+            continue
+        row = Row(batch=B, solver=name)
+        log(f"batch {B}: {name} loop over {k} LPs")
+        res = _guard(row, lambda make=make, row=row: run_loop_peer(row, make, P, k, args.warmup))
+        if res is not None:
+            obj = res[0]
+            if ref is None:
+                ref, ref_name, ref_rate = obj, name, row.lps_per_s
+                row.note += "reference; "
+            loop_rows.append((row, res))
+        else:
+            loop_rows.append((row, None))
+    if ref is None:
+        ref = planted
+        log("no HiGHS available: errors are against the planted optimum")
+    for row, res in loop_rows:
+        if res is not None:
+            obj, code, iters = res
+            _fill_accuracy(row, obj, code, iters, {1}, {0: "not_optimal", 1: "optimal"},
+                           ref, planted)
+            row.settings["reference"] = ref_name
+            if row.solver == ref_name:
+                row.note += f"max err vs planted optimum {row.max_rel_err_vs_planted:.1e}; "
+        _finish(row, ref_rate)
+        emit(row)
+
+    data64 = tuple(jnp.asarray(a) for a in _problem_arrays(P))
+    ihm_opts = {k_: v for k_, v in (("max_iter", args.max_iter), ("refine", args.refine),
+                                    ("ruiz_iters", args.ruiz_iters)) if v is not None}
+    if "ihm_jax" in args.peers:
+        for dtype in args.dtypes:
+            data = data64 if dtype == "float64" else tuple(a.astype(dtype) for a in data64)
+            for kkt in args.kkt:
+                row = Row(batch=B, solver=f"ihm_jax ({kkt})", dtype=dtype)
+                log(f"batch {B}: {row.solver} {dtype}")
+                _guard(row, lambda kkt=kkt, data=data, row=row: run_jax_peer(
+                    row, ihm_solver(kkt, ihm_opts), data, args, ref, planted))
+                _finish(row, ref_rate)
+                emit(row)
+            del data
+
+    cap = min(B, args.peer_max_batch) if args.peer_max_batch > 0 else B
+    peer_data = tuple(a[:cap] for a in data64)
+    makers = {"jaxopt": ("jaxopt BoxOSQP", lambda: osqp_solver(args)),
+              "qpax": ("qpax", lambda: qpax_solver(args)),
+              "mpax-r2HPDHG": ("mpax r2HPDHG", lambda: mpax_solver(args, "r2HPDHG")),
+              "mpax-raPDHG": ("mpax raPDHG", lambda: mpax_solver(args, "raPDHG"))}
+    for key, (label, make) in makers.items():
+        if key not in args.peers:
+            continue
+        row = Row(batch=B, solver=label)
+        if cap < B:
+            row.note += f"timed on the first {cap} of {B} LPs (--peer-max-batch); "
+        log(f"batch {B}: {label} on {cap} LPs")
+        _guard(row, lambda make=make, row=row: run_jax_peer(
+            row, make(), peer_data, args, ref, planted))
+        _finish(row, ref_rate)
+        emit(row)
+
+
+def _finish(row: Row, ref_rate: float | None) -> None:
+    if row.lps_per_s is not None and ref_rate:
+        row.ratio_vs_ref = row.lps_per_s / ref_rate
+    if row.error:
+        log(f"  {row.solver}: {row.error}")
+    elif row.lps_per_s is not None:
+        comp = f", compile {row.compile_s:.1f} s" if row.compile_s is not None else ""
+        log(f"  {row.solver} {row.dtype}: {row.lps_per_s:,.0f} LPs/s{comp}, "
+            f"solved {row.solved_frac:.3f}, max err {row.max_rel_err_all:.1e}")
+
+
+HEADER = ["batch", "solver", "dtype", "timed LPs", "LPs/s", "× {ref}", "compile s",
+          "steady s", "solved", "max err (solved)", "max err (all)", "iters med/max", "note"]
+
+
+def render_markdown(doc: dict) -> str:
+    hw, cfg = doc["hardware"], doc["config"]
+    ver = ", ".join(f"{k} {v}" for k, v in hw["versions"].items() if v) or "–"
+    missing = ", ".join(k for k, v in hw["versions"].items() if not v) or "none"
+    ref = doc.get("reference", "highspy")
+    lines = [
+        "# bench_lp: ihm_jax.opt.solve_lp vs LP peers",
+        "",
+        f"- machine: `{hw['processor'] or hw['machine']}`, {hw['cpu_count']} CPUs "
+        f"({hw['cpu_affinity']} usable), load avg at start {hw['load_average_at_start']}; "
+        f"jax backend `{hw['jax_backend']}`, device `{hw['device_kind']}` "
+        f"×{hw['device_count']}",
+        f"- versions: {ver}; not installed: {missing}; commit {hw['git_commit']}",
+        f"- problems: `random_feasible_lp(batch, n={cfg['n']}, p={cfg['p']}, m={cfg['m']}, "
+        f"seed={cfg['seed']})` (planted optimum); one problem set per batch size, shared by "
+        f"all rows",
+        f"- reference objective: {ref} on the first min(batch, {cfg['subset']}) LPs; "
+        "error = max |f − f_ref| / (1 + |f_ref|) over those LPs (inf where f is not finite); "
+        "'solved' = the solver's own flag over the timed LPs",
+        "- loop rows (HiGHS) solve the subset one by one in Python and extrapolate LPs/s; "
+        "JAX rows time the whole batch with data already on the device (peers capped at "
+        f"--peer-max-batch {cfg['peer_max_batch']}), steady s = median of up to "
+        f"{cfg['repeats']} calls, compile s = first call − steady",
+        "",
+    ]
+    table = []
+    for r in doc["rows"]:
+        if r["error"]:
+            table.append([str(r["batch"]), r["solver"], r["dtype"], "–", "–", "–", "–", "–",
+                          "–", "–", "–", "–", (r["note"] + r["error"]).replace("|", "/")])
+            continue
+        its = (f"{r['iters_median']:g}/{r['iters_max']}"
+               if r["iters_median"] is not None else "–")
+        table.append([
+            str(r["batch"]), r["solver"], r["dtype"], str(r["timed_lps"]),
+            fmt_num(r["lps_per_s"], "rate"), fmt_num(r["ratio_vs_ref"], "ratio"),
+            fmt_num(r["compile_s"], "s"), fmt_num(r["steady_s"], "s"),
+            fmt_num(r["solved_frac"], "frac"), fmt_num(r["max_rel_err_solved"], "err"),
+            fmt_num(r["max_rel_err_all"], "err"), its,
+            r["note"].strip().rstrip(";").replace("|", "/"),
+        ])
+    header = [h.format(ref=ref) for h in HEADER]
+    lines.append(markdown_table(header, table))
+    if not doc["complete"]:
+        lines += ["", "_partial: the run has not finished_"]
+    return "\n".join(lines) + "\n"
+
+
+def _jsonable(v: Any) -> Any:
+    """Strict JSON: numpy scalars to Python, non-finite floats to strings."""
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not np.isfinite(v):
+        return "nan" if v != v else ("inf" if v > 0 else "-inf")
+    return v
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(
+        prog="python -m experiments.bench_lp", description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--batch", type=float, nargs="+", default=[1000, 10000],
+                    help="batch sizes (1e6 accepted)")
+    ap.add_argument("--subset", type=int, default=2000,
+                    help="LPs solved by the loop peers and compared against the reference")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke test: batch 256, subset 100, 1 repeat, BoxOSQP maxiter ≤ 1000, "
+                         "no raPDHG")
+    ap.add_argument("--out", type=Path, default=Path("results/bench_lp"))
+    ap.add_argument("--peers", nargs="+", default=list(PEERS), choices=PEERS,
+                    help="rows to run (a HiGHS reference always runs)")
+    ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"],
+                    choices=["float64", "float32"], help="dtypes of the ihm_jax rows")
+    ap.add_argument("--kkt", nargs="+", default=["nullspace", "lu"], help="solve_lp kkt options")
+    ap.add_argument("--chunk", type=int, default=100_000,
+                    help="JAX batches above this run as lax.map over chunks (0: never)")
+    ap.add_argument("--peer-max-batch", type=int, default=10_000,
+                    help="JAX peers (not ihm_jax) solve at most this many LPs (0: all)")
+    ap.add_argument("--repeats", type=int, default=3, help="steady-state calls per JAX row")
+    ap.add_argument("--budget", type=float, default=20.0,
+                    help="stop the repeats of a row once they took this many seconds")
+    ap.add_argument("--warmup", type=int, default=10, help="untimed LPs before a loop")
+    ap.add_argument("--row-timeout", type=float, default=1800.0,
+                    help="abort (traceback on stderr, partial outputs kept) if one row "
+                         "takes longer (0: off)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n", type=int, default=10)
+    ap.add_argument("--p", type=int, default=9)
+    ap.add_argument("--m", type=int, default=10)
+    g = ap.add_argument_group("solver settings")
+    g.add_argument("--max-iter", type=int, default=None, help="solve_lp max_iter")
+    g.add_argument("--refine", type=int, default=None, help="solve_lp refine")
+    g.add_argument("--ruiz-iters", type=int, default=None, help="solve_lp ruiz_iters")
+    g.add_argument("--osqp-tol", type=float, default=1e-5)
+    g.add_argument("--osqp-maxiter", type=int, default=4000)
+    g.add_argument("--osqp-eq-solve", default="cg", choices=["cg", "cg+jacobi", "lu"])
+    g.add_argument("--qpax-tol", type=float, default=1e-6,
+                   help="absolute KKT tolerance (≳1e-7: qpax floors s, z at √eps)")
+    g.add_argument("--qpax-max-iter", type=int, default=50)
+    g.add_argument("--pdhg-eps", type=float, default=1e-6, help="MPAX eps_abs = eps_rel")
+    g.add_argument("--pdhg-max-iter", type=int, default=20_000)
+    args = ap.parse_args(argv)
+    if args.quick:  # < 60 s on 2 CPU cores; ihm_jax compiles dominate
+        args.batch, args.subset, args.repeats = [256], 100, 1
+        args.osqp_maxiter = min(args.osqp_maxiter, 1000)
+        args.peers = [p for p in args.peers if p != "mpax-raPDHG"]
+    args.batch = [int(b) for b in args.batch]
+    if any(b < 1 for b in args.batch):
+        ap.error("batch sizes must be ≥ 1")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    t_start = time.perf_counter()
+    doc: dict[str, Any] = {
+        "benchmark": "bench_lp",
+        "hardware": hardware_info(DISTS),
+        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "rows": [],
+        "complete": False,
+    }
+    hw = doc["hardware"]
+    doc["reference"] = "highspy" if hw["versions"]["highspy"] else (
+        "scipy-highs" if hw["versions"]["scipy"] else "planted")
+    log(f"jax {hw['versions']['jax']} on {hw['jax_backend']} ({hw['device_kind']}), "
+        f"{hw['cpu_count']} CPUs; batches {args.batch}; writing {args.out}")
+    out_json, out_md = args.out / "bench_lp.json", args.out / "bench_lp.md"
+
+    def save() -> None:
+        doc["elapsed_s"] = time.perf_counter() - t_start
+        write_atomic(out_json, json.dumps(_jsonable(doc), indent=2) + "\n")
+        write_atomic(out_md, render_markdown(doc))
+
+    def emit(row: Row) -> None:
+        if row.settings.get("reference"):
+            doc["reference"] = row.settings["reference"]
+        doc["rows"].append(dataclasses.asdict(row))
+        save()
+        if args.row_timeout > 0:
+            faulthandler.dump_traceback_later(args.row_timeout, exit=True)
+
+    if args.row_timeout > 0:
+        faulthandler.dump_traceback_later(args.row_timeout, exit=True)
+    try:
+        for B in args.batch:
+            run_batch(B, args, emit)
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+    doc["complete"] = True
+    save()
+    sys.stdout.write(render_markdown(doc))
+    log(f"done in {time.perf_counter() - t_start:.0f} s: {out_json}, {out_md}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
