@@ -40,11 +40,8 @@ def _git_commit() -> str | None:
     return head + ("+dirty" if dirty else "")
 
 
-def hardware_info(dists: Sequence[str]) -> dict[str, Any]:
-    """Machine, JAX backend and package versions (``None`` where not installed)."""
-    import jax
-
-    dev = jax.devices()[0]
+def host_info(dists: Sequence[str]) -> dict[str, Any]:
+    """Machine and package versions (``None`` where not installed); starts no JAX backend."""
     try:
         affinity = len(os.sched_getaffinity(0))
     except AttributeError:
@@ -61,12 +58,21 @@ def hardware_info(dists: Sequence[str]) -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
         "cpu_affinity": affinity,
         "load_average_at_start": load,
+        "git_commit": _git_commit(),
+        "versions": {d: package_version(d) for d in dists},
+    }
+
+
+def jax_info() -> dict[str, Any]:
+    """JAX backend and first device (starts the backend)."""
+    import jax
+
+    dev = jax.devices()[0]
+    return {
         "jax_backend": jax.default_backend(),
         "device_kind": dev.device_kind,
         "device_count": jax.device_count(),
         "x64": bool(jax.config.jax_enable_x64),
-        "git_commit": _git_commit(),
-        "versions": {d: package_version(d) for d in dists},
     }
 
 
@@ -75,6 +81,7 @@ def write_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o644)
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
         os.replace(tmp, path)
