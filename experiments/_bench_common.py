@@ -144,8 +144,13 @@ def fmt_num(v: Any, kind: str = "g") -> str:
         return f"{v:.3g}"
     if kind == "ratio":
         return f"{v:.3g}"
-    if kind == "frac":
-        return f"{v:.3f}"
+    if kind == "frac":  # never rounds a shortfall up to 1
+        if v >= 1:
+            return "1"
+        for d in range(3, 8):
+            if (txt := f"{v:.{d}f}") != f"{1:.{d}f}":
+                return txt
+        return f"{v:.8f}"
     return str(v)
 
 
@@ -153,3 +158,48 @@ def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def proc_cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of a process (all its threads), from /proc; None elsewhere."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def run_watched(cmd: Sequence[str], *, timeout_s: float, stall_s: float,
+                watch_stall: Callable[[], bool]) -> tuple[str, int | None]:
+    """Run ``cmd`` in its own session, its stdout sent to our stderr.
+
+    Returns ("ok" | "failed" | "timeout" | "stalled", returncode). "stalled": while
+    ``watch_stall()`` holds, the child used under 1% of one core for ``stall_s`` seconds
+    (a deadlocked thread pool uses none). A timed-out or stalled child is killed.
+    """
+    proc = subprocess.Popen(list(cmd), stdout=sys.stderr, start_new_session=True)
+    t0 = win_t = time.monotonic()
+    win_cpu: float | None = None
+    try:
+        while True:
+            try:
+                rc = proc.wait(timeout=1.0)
+                return ("ok" if rc == 0 else "failed"), rc
+            except subprocess.TimeoutExpired:
+                pass
+            now = time.monotonic()
+            if timeout_s > 0 and now - t0 > timeout_s:
+                return "timeout", None
+            cpu = proc_cpu_seconds(proc.pid) if stall_s > 0 and watch_stall() else None
+            if cpu is None:
+                win_cpu, win_t = None, now
+            elif win_cpu is None or cpu - win_cpu > 0.01 * stall_s:
+                win_cpu, win_t = cpu, now
+            elif now - win_t > stall_s:
+                return "stalled", None
+    finally:
+        if proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, 9)
+            proc.wait()

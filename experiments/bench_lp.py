@@ -17,10 +17,13 @@ first ``--subset`` LPs of each batch. Peers that are missing or fail get a row s
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import faulthandler
 import json
+import os
 import sys
+import tempfile
 import time
 import traceback
 from collections.abc import Callable
@@ -38,11 +41,13 @@ from ihm_jax.opt.problems import RandomLP, random_feasible_lp  # noqa: E402
 
 from ._bench_common import (  # noqa: E402
     fmt_num,
-    hardware_info,
+    host_info,
+    jax_info,
     log,
     markdown_table,
     median,
     quiet_stdout,
+    run_watched,
     time_calls,
     write_atomic,
 )
@@ -290,6 +295,8 @@ def run_jax_peer(row: Row, spec, data: tuple, args, ref, planted) -> None:
     row.first_call_s, row.steady_all_s = first, steady
     row.steady_s = median(steady)
     row.compile_s = max(first - row.steady_s, 0.0)
+    if first < row.steady_s:
+        row.note += "compile time below the timing noise; "
     row.lps_per_s = B / row.steady_s
     obj, code, iters = (np.asarray(o) for o in out)
     _fill_accuracy(row, obj, code, iters, solved_codes, names, ref, planted)
@@ -298,9 +305,9 @@ def run_jax_peer(row: Row, spec, data: tuple, args, ref, planted) -> None:
 # ----------------------------------------------------------------------------
 # Driver
 
-
-def _problem_arrays(P: RandomLP) -> tuple[np.ndarray, ...]:
-    return P.c, P.A_eq, P.b_eq, P.G, P.h, P.lb, P.ub
+ARRAYS = ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")
+JAX_PEERS = {"jaxopt": "jaxopt BoxOSQP", "qpax": "qpax", "mpax-r2HPDHG": "mpax r2HPDHG",
+             "mpax-raPDHG": "mpax raPDHG"}
 
 
 def _guard(row: Row, fn: Callable[[], Any]) -> Any:
@@ -312,12 +319,135 @@ def _guard(row: Row, fn: Callable[[], Any]) -> Any:
     except ImportError as e:
         row.error = f"skipped: import failed ({e})"
     except Exception as e:  # a peer failing must not stop the benchmark
-        row.error = f"failed: {type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}"
+        msg = str(e).splitlines()[0][:200] if str(e) else ""
+        row.error = f"failed: {type(e).__name__}: {msg}"
         log(traceback.format_exc(limit=4))
     return None
 
 
-def run_batch(B: int, args, emit: Callable[[Row], None]) -> None:
+def jax_specs(args) -> list[dict[str, str]]:
+    """The JAX rows of one batch, in table order."""
+    specs = []
+    if "ihm_jax" in args.peers:
+        specs += [{"key": "ihm_jax", "dtype": d, "kkt": k} for d in args.dtypes for k in args.kkt]
+    specs += [{"key": k, "dtype": "float64"} for k in JAX_PEERS if k in args.peers]
+    return specs
+
+
+def _label(spec: dict[str, str]) -> str:
+    return f"ihm_jax ({spec['kkt']})" if spec["key"] == "ihm_jax" else JAX_PEERS[spec["key"]]
+
+
+def run_jax_spec(spec: dict[str, str], P: RandomLP, args, ref: np.ndarray, cache: dict) -> Row:
+    """One JAX row in this process; ``cache`` keeps device copies of the data."""
+    B = P.c.shape[0]
+    row = Row(batch=B, solver=_label(spec), dtype=spec["dtype"])
+    n_lp = B
+    if spec["key"] != "ihm_jax" and args.peer_max_batch > 0:
+        n_lp = min(B, args.peer_max_batch)
+        if n_lp < B:
+            row.note += f"timed on the first {n_lp} of {B} LPs (--peer-max-batch); "
+    log(f"batch {B}: {row.solver} {row.dtype} on {n_lp} LPs")
+
+    def go():
+        key = (spec["dtype"], n_lp)
+        if key not in cache:
+            cache.clear()  # one copy on the device at a time
+            cache[key] = tuple(jnp.asarray(getattr(P, a)[:n_lp], spec["dtype"]) for a in ARRAYS)
+        if spec["key"] == "ihm_jax":
+            opts = {k: v for k, v in (("max_iter", args.max_iter), ("refine", args.refine),
+                                      ("ruiz_iters", args.ruiz_iters)) if v is not None}
+            solver = ihm_solver(spec["kkt"], opts)
+        elif spec["key"] == "jaxopt":
+            solver = osqp_solver(args)
+        elif spec["key"] == "qpax":
+            solver = qpax_solver(args)
+        else:
+            solver = mpax_solver(args, spec["key"].split("-", 1)[1])
+        run_jax_peer(row, solver, cache[key], args, ref, P.objective)
+
+    _guard(row, go)
+    return row
+
+
+def pin_cpus(n: int) -> int | None:
+    """Restrict this process to its first n CPUs (before the JAX backend starts)."""
+    if n <= 0 or not hasattr(os, "sched_setaffinity"):
+        return None
+    cpus = sorted(os.sched_getaffinity(0))[:n]
+    os.sched_setaffinity(0, cpus)
+    return len(cpus)
+
+
+def run_jax_isolated(spec: dict[str, str], B: int, args, workdir: Path, state: dict) -> Row:
+    """One JAX row in a child process; a hung child is killed and rerun (``--stall``).
+
+    After ``--retries`` hung reruns, ``--hang-fallback`` tries once more pinned to 1 CPU:
+    a one-thread XLA pool cannot deadlock.
+    """
+    job = workdir / "job.json"
+    hello, out = workdir / "hello.json", workdir / "row.json"
+    cfg = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    cmd = [sys.executable, "-m", "experiments.bench_lp", "--child", str(job)]
+    hangs: list[str] = []
+
+    def on_cpu() -> bool:
+        if "jax" not in state and hello.exists():
+            with contextlib.suppress(ValueError, OSError):
+                state["jax"] = json.loads(hello.read_text())
+        return state.get("jax", {}).get("jax_backend") == "cpu"
+
+    pins = [args.cpu_affinity] * (args.retries + 1)
+    if args.hang_fallback and args.cpu_affinity != 1:
+        pins.append(1)
+    row = None
+    for pin in pins:
+        if hangs and pin == 1 and on_cpu() is False:
+            break  # the fallback is for the CPU backend only
+        job.write_text(json.dumps({"args": cfg, "spec": spec, "dir": str(workdir),
+                                   "hello": str(hello), "out": str(out), "pin": pin}))
+        out.unlink(missing_ok=True)
+        outcome, rc = run_watched(cmd, timeout_s=args.row_timeout, stall_s=args.stall,
+                                  watch_stall=on_cpu)
+        if outcome == "ok" and out.exists():
+            row = Row(**json.loads(out.read_text()))
+            break
+        if outcome in ("stalled", "timeout"):
+            hangs.append(outcome)
+            log(f"  {_label(spec)} {spec['dtype']}: child {outcome}, killed")
+            continue
+        row = Row(batch=B, solver=_label(spec), dtype=spec["dtype"],
+                  error=f"failed: child process exited with {rc} (traceback on stderr)")
+        break
+    if row is None:
+        row = Row(batch=B, solver=_label(spec), dtype=spec["dtype"],
+                  error=f"hung: {len(hangs)} attempts {'/'.join(hangs)} (idle > {args.stall} s "
+                        f"or over {args.row_timeout} s)")
+    elif hangs and not row.error:
+        pinned = row.settings.get("cpu_affinity")
+        row.note += (f"{len(hangs)} attempt(s) hung ({'/'.join(hangs)}), killed; this run "
+                     + (f"pinned to {pinned} CPU; " if pinned else "rerun; "))
+    row.settings["hung_attempts"] = len(hangs)
+    return row
+
+
+def child_main(job_path: str) -> int:
+    """Entry of a child process: run one JAX row on the problems saved by the parent."""
+    job = json.loads(Path(job_path).read_text())
+    args = argparse.Namespace(**job["args"])
+    pinned = pin_cpus(job["pin"])
+    write_atomic(Path(job["hello"]), json.dumps(jax_info()))
+    d = Path(job["dir"])
+    arrays = {a: np.load(d / f"{a}.npy", mmap_mode="r") for a in (*ARRAYS, "objective")}
+    P = RandomLP(**arrays, x_star=None)
+    row = run_jax_spec(job["spec"], P, args, np.load(d / "ref.npy"), {})
+    if pinned:
+        row.settings["cpu_affinity"] = pinned
+    write_atomic(Path(job["out"]), json.dumps(dataclasses.asdict(row)))
+    return 0
+
+
+def run_batch(B: int, args, emit: Callable[[Row], None], state: dict) -> None:
     t0 = time.perf_counter()
     P = random_feasible_lp(B, n=args.n, p=args.p, m=args.m, seed=args.seed)
     log(f"batch {B}: generated in {time.perf_counter() - t0:.1f} s")
@@ -333,60 +463,42 @@ def run_batch(B: int, args, emit: Callable[[Row], None]) -> None:
         row = Row(batch=B, solver=name)
         log(f"batch {B}: {name} loop over {k} LPs")
         res = _guard(row, lambda make=make, row=row: run_loop_peer(row, make, P, k, args.warmup))
-        if res is not None:
-            obj = res[0]
-            if ref is None:
-                ref, ref_name, ref_rate = obj, name, row.lps_per_s
-                row.note += "reference; "
-            loop_rows.append((row, res))
-        else:
-            loop_rows.append((row, None))
+        if res is not None and ref is None:
+            ref, ref_name, ref_rate = res[0], name, row.lps_per_s
+            row.note += "reference; "
+        loop_rows.append((row, res))
     if ref is None:
-        ref = planted
+        ref = planted[:k]
         log("no HiGHS available: errors are against the planted optimum")
     for row, res in loop_rows:
         if res is not None:
             obj, code, iters = res
             _fill_accuracy(row, obj, code, iters, {1}, {0: "not_optimal", 1: "optimal"},
                            ref, planted)
-            row.settings["reference"] = ref_name
             if row.solver == ref_name:
                 row.note += f"max err vs planted optimum {row.max_rel_err_vs_planted:.1e}; "
+        row.settings["reference"] = ref_name
         _finish(row, ref_rate)
         emit(row)
+    state["reference"] = ref_name
 
-    data64 = tuple(jnp.asarray(a) for a in _problem_arrays(P))
-    ihm_opts = {k_: v for k_, v in (("max_iter", args.max_iter), ("refine", args.refine),
-                                    ("ruiz_iters", args.ruiz_iters)) if v is not None}
-    if "ihm_jax" in args.peers:
-        for dtype in args.dtypes:
-            data = data64 if dtype == "float64" else tuple(a.astype(dtype) for a in data64)
-            for kkt in args.kkt:
-                row = Row(batch=B, solver=f"ihm_jax ({kkt})", dtype=dtype)
-                log(f"batch {B}: {row.solver} {dtype}")
-                _guard(row, lambda kkt=kkt, data=data, row=row: run_jax_peer(
-                    row, ihm_solver(kkt, ihm_opts), data, args, ref, planted))
-                _finish(row, ref_rate)
-                emit(row)
-            del data
-
-    cap = min(B, args.peer_max_batch) if args.peer_max_batch > 0 else B
-    peer_data = tuple(a[:cap] for a in data64)
-    makers = {"jaxopt": ("jaxopt BoxOSQP", lambda: osqp_solver(args)),
-              "qpax": ("qpax", lambda: qpax_solver(args)),
-              "mpax-r2HPDHG": ("mpax r2HPDHG", lambda: mpax_solver(args, "r2HPDHG")),
-              "mpax-raPDHG": ("mpax raPDHG", lambda: mpax_solver(args, "raPDHG"))}
-    for key, (label, make) in makers.items():
-        if key not in args.peers:
-            continue
-        row = Row(batch=B, solver=label)
-        if cap < B:
-            row.note += f"timed on the first {cap} of {B} LPs (--peer-max-batch); "
-        log(f"batch {B}: {label} on {cap} LPs")
-        _guard(row, lambda make=make, row=row: run_jax_peer(
-            row, make(), peer_data, args, ref, planted))
-        _finish(row, ref_rate)
-        emit(row)
+    specs = jax_specs(args)
+    if not args.isolate:
+        cache: dict = {}
+        for spec in specs:
+            row = run_jax_spec(spec, P, args, ref, cache)
+            _finish(row, ref_rate)
+            emit(row)
+        return
+    with tempfile.TemporaryDirectory(prefix="bench_lp.") as tmp:
+        workdir = Path(tmp)
+        for a in (*ARRAYS, "objective"):
+            np.save(workdir / f"{a}.npy", getattr(P, a))
+        np.save(workdir / "ref.npy", ref)
+        for spec in specs:
+            row = run_jax_isolated(spec, B, args, workdir, state)
+            _finish(row, ref_rate)
+            emit(row)
 
 
 def _finish(row: Row, ref_rate: float | None) -> None:
@@ -426,7 +538,10 @@ def render_markdown(doc: dict) -> str:
         "- loop rows (HiGHS) solve the subset one by one in Python and extrapolate LPs/s; "
         "JAX rows time the whole batch with data already on the device (peers capped at "
         f"--peer-max-batch {cfg['peer_max_batch']}), steady s = median of up to "
-        f"{cfg['repeats']} calls, compile s = first call − steady",
+        f"{cfg['repeats']} calls, compile s = first call − steady"
+        + ("; each JAX row runs in a fresh child process" if cfg.get("isolate") else "")
+        + (f"; JAX rows pinned to {cfg['cpu_affinity']} CPU(s)" if cfg.get("cpu_affinity")
+           else ""),
         "",
     ]
     table = []
@@ -475,7 +590,7 @@ def parse_args(argv=None):
                     help="LPs solved by the loop peers and compared against the reference")
     ap.add_argument("--quick", action="store_true",
                     help="smoke test: batch 256, subset 100, 1 repeat, BoxOSQP maxiter ≤ 1000, "
-                         "no raPDHG")
+                         "no raPDHG, in-process on 1 CPU")
     ap.add_argument("--out", type=Path, default=Path("results/bench_lp"))
     ap.add_argument("--peers", nargs="+", default=list(PEERS), choices=PEERS,
                     help="rows to run (a HiGHS reference always runs)")
@@ -490,9 +605,20 @@ def parse_args(argv=None):
     ap.add_argument("--budget", type=float, default=20.0,
                     help="stop the repeats of a row once they took this many seconds")
     ap.add_argument("--warmup", type=int, default=10, help="untimed LPs before a loop")
+    ap.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=True,
+                    help="run each JAX row in a child process, killed and rerun if it hangs "
+                         "(jaxlib 0.10 CPU LAPACK kernels can deadlock the XLA thread pool)")
+    ap.add_argument("--stall", type=float, default=60.0,
+                    help="CPU backend, isolated: a child idle (<1%% CPU) this long is hung "
+                         "(0: off)")
+    ap.add_argument("--retries", type=int, default=1, help="reruns of a hung child")
+    ap.add_argument("--hang-fallback", action=argparse.BooleanOptionalAction, default=True,
+                    help="CPU: after the reruns hang too, one last run pinned to 1 CPU")
+    ap.add_argument("--cpu-affinity", type=int, default=0,
+                    help="pin the JAX rows to this many CPUs (0: all)")
     ap.add_argument("--row-timeout", type=float, default=1800.0,
-                    help="abort (traceback on stderr, partial outputs kept) if one row "
-                         "takes longer (0: off)")
+                    help="wall-clock limit of one JAX row (isolated: the child is killed; "
+                         "in-process: abort with a traceback, partial outputs kept; 0: off)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n", type=int, default=10)
     ap.add_argument("--p", type=int, default=9)
@@ -512,6 +638,8 @@ def parse_args(argv=None):
     args = ap.parse_args(argv)
     if args.quick:  # < 60 s on 2 CPU cores; ihm_jax compiles dominate
         args.batch, args.subset, args.repeats = [256], 100, 1
+        # One CPU cannot deadlock (see --isolate) and needs no child processes.
+        args.cpu_affinity, args.isolate = args.cpu_affinity or 1, False
         args.osqp_maxiter = min(args.osqp_maxiter, 1000)
         args.peers = [p for p in args.peers if p != "mpax-raPDHG"]
     args.batch = [int(b) for b in args.batch]
@@ -521,42 +649,58 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--child"]:
+        return child_main(argv[1])
     args = parse_args(argv)
     t_start = time.perf_counter()
+    hw = host_info(DISTS)
+    if not hw["versions"]["ihm-jax"]:  # run from a source checkout
+        import ihm_jax
+
+        hw["versions"]["ihm-jax"] = f"{ihm_jax.__version__} (source)"
+    hw.update(jax_backend=None, device_kind=None, device_count=None, x64=True)
+    state: dict[str, Any] = {}
+    if not args.isolate:
+        pin_cpus(args.cpu_affinity)
+        state["jax"] = jax_info()
     doc: dict[str, Any] = {
         "benchmark": "bench_lp",
-        "hardware": hardware_info(DISTS),
+        "hardware": hw,
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "reference": "highspy" if hw["versions"]["highspy"] else (
+            "scipy-highs" if hw["versions"]["scipy"] else "planted"),
         "rows": [],
         "complete": False,
     }
-    hw = doc["hardware"]
-    doc["reference"] = "highspy" if hw["versions"]["highspy"] else (
-        "scipy-highs" if hw["versions"]["scipy"] else "planted")
-    log(f"jax {hw['versions']['jax']} on {hw['jax_backend']} ({hw['device_kind']}), "
-        f"{hw['cpu_count']} CPUs; batches {args.batch}; writing {args.out}")
+    log(f"jax {hw['versions']['jax']}, {hw['cpu_count']} CPUs; batches {args.batch}; "
+        f"JAX rows {'in child processes' if args.isolate else 'in this process'}; "
+        f"writing {args.out}")
     out_json, out_md = args.out / "bench_lp.json", args.out / "bench_lp.md"
 
     def save() -> None:
         doc["elapsed_s"] = time.perf_counter() - t_start
+        hw.update(state.get("jax", {}))
+        doc["reference"] = state.get("reference", doc["reference"])
         write_atomic(out_json, json.dumps(_jsonable(doc), indent=2) + "\n")
         write_atomic(out_md, render_markdown(doc))
 
     def emit(row: Row) -> None:
-        if row.settings.get("reference"):
-            doc["reference"] = row.settings["reference"]
         doc["rows"].append(dataclasses.asdict(row))
         save()
-        if args.row_timeout > 0:
+        if watchdog:
             faulthandler.dump_traceback_later(args.row_timeout, exit=True)
 
-    if args.row_timeout > 0:
+    watchdog = args.row_timeout > 0 and not args.isolate  # children have their own limit
+    if watchdog:
         faulthandler.dump_traceback_later(args.row_timeout, exit=True)
     try:
         for B in args.batch:
-            run_batch(B, args, emit)
+            run_batch(B, args, emit, state)
     finally:
         faulthandler.cancel_dump_traceback_later()
+    if "jax" not in state:
+        state["jax"] = jax_info()
     doc["complete"] = True
     save()
     sys.stdout.write(render_markdown(doc))
