@@ -1,4 +1,5 @@
-"""2R finger against autodiff, finite differences, the Lagrangian and docs/model.md's Newton–Euler."""
+"""2R finger against autodiff, finite differences, the Lagrangian and the Newton–Euler rows
+of docs/model.md."""
 
 import dataclasses
 import functools
