@@ -10,6 +10,10 @@ Rows, per batch size, all on the same problems (``random_feasible_lp``, planted 
 Objectives are compared with highspy's (scipy's HiGHS where highspy is missing) on the
 first ``--subset`` LPs of each batch. Peers that are missing or fail get a row saying why.
 
+Each JAX row runs in a child process (``--isolate``): with jaxlib 0.10 on a small CPU host,
+batched LAPACK calls (getrf, gesdd, trsm) can deadlock XLA's thread pool, so an idle child
+is killed, rerun, and finally run pinned to one CPU; the row says so.
+
     python -m experiments.bench_lp --batch 1000 10000 [--out results/bench_lp]
     python -m experiments.bench_lp --quick
 """
@@ -172,8 +176,8 @@ def _scipy_loop(P: RandomLP, k: int):
     return solve
 
 
-def run_loop_peer(row: Row, make: Callable, P: RandomLP, k: int, warmup: int) -> np.ndarray:
-    """Time ``make(P, k)`` over the first k LPs; returns the objectives."""
+def run_loop_peer(row: Row, make: Callable, P: RandomLP, k: int, warmup: int):
+    """Time ``make(P, k)`` over the first k LPs; returns (objectives, codes, iterations)."""
     solve = make(P, k)
     for i in range(min(warmup, k)):
         solve(i)
@@ -185,7 +189,8 @@ def run_loop_peer(row: Row, make: Callable, P: RandomLP, k: int, warmup: int) ->
     row.family, row.timed_lps = "loop", k
     row.steady_s, row.steady_all_s = dt, [dt]
     row.lps_per_s = k / dt
-    row.note += f"loop over {k} of {row.batch} LPs, rate extrapolated; "
+    row.note += (f"loop over {k} of {row.batch} LPs, rate extrapolated; " if k < row.batch
+                 else f"loop over all {k} LPs; ")
     row.solved_frac = float(code.mean())
     return obj, code, iters
 
@@ -350,10 +355,6 @@ def run_jax_spec(spec: dict[str, str], P: RandomLP, args, ref: np.ndarray, cache
     log(f"batch {B}: {row.solver} {row.dtype} on {n_lp} LPs")
 
     def go():
-        key = (spec["dtype"], n_lp)
-        if key not in cache:
-            cache.clear()  # one copy on the device at a time
-            cache[key] = tuple(jnp.asarray(getattr(P, a)[:n_lp], spec["dtype"]) for a in ARRAYS)
         if spec["key"] == "ihm_jax":
             opts = {k: v for k, v in (("max_iter", args.max_iter), ("refine", args.refine),
                                       ("ruiz_iters", args.ruiz_iters)) if v is not None}
@@ -364,6 +365,10 @@ def run_jax_spec(spec: dict[str, str], P: RandomLP, args, ref: np.ndarray, cache
             solver = qpax_solver(args)
         else:
             solver = mpax_solver(args, spec["key"].split("-", 1)[1])
+        key = (spec["dtype"], n_lp)
+        if key not in cache:
+            cache.clear()  # one copy on the device at a time
+            cache[key] = tuple(jnp.asarray(getattr(P, a)[:n_lp], spec["dtype"]) for a in ARRAYS)
         run_jax_peer(row, solver, cache[key], args, ref, P.objective)
 
     _guard(row, go)
@@ -589,7 +594,7 @@ def parse_args(argv=None):
     ap.add_argument("--subset", type=int, default=2000,
                     help="LPs solved by the loop peers and compared against the reference")
     ap.add_argument("--quick", action="store_true",
-                    help="smoke test: batch 256, subset 100, 1 repeat, BoxOSQP maxiter ≤ 1000, "
+                    help="smoke test: batch 256, subset 100, BoxOSQP maxiter ≤ 1000, "
                          "no raPDHG, in-process on 1 CPU")
     ap.add_argument("--out", type=Path, default=Path("results/bench_lp"))
     ap.add_argument("--peers", nargs="+", default=list(PEERS), choices=PEERS,
@@ -637,7 +642,7 @@ def parse_args(argv=None):
     g.add_argument("--pdhg-max-iter", type=int, default=20_000)
     args = ap.parse_args(argv)
     if args.quick:  # < 60 s on 2 CPU cores; ihm_jax compiles dominate
-        args.batch, args.subset, args.repeats = [256], 100, 1
+        args.batch, args.subset = [256], 100
         # One CPU cannot deadlock (see --isolate) and needs no child processes.
         args.cpu_affinity, args.isolate = args.cpu_affinity or 1, False
         args.osqp_maxiter = min(args.osqp_maxiter, 1000)
