@@ -64,29 +64,11 @@ def highs_subset(prims, opts, p, n_prims: int):
     from scipy.optimize import linprog
 
     from ihm_jax.dynamics import mechanism as mech
-    from ihm_jax.dynamics.finger import forward_kinematics, link_kinematics
-    from ihm_jax.planner import _ipm_data
+    from ihm_jax.planner import _ipm_data, step_lp
 
     @jax.jit
     def step_lps(prim, q, qd, qdd, pose, vel, acc, sa):
-        pts = forward_kinematics(prim.scene.finger, q)
-        lk = link_kinematics(prim.scene.finger, q, qd, qdd)
-        lp = mech.assemble(
-            opts.kind,
-            opts.ground_model,
-            opts.cone,
-            prim.scene,
-            com1=lk.com1,
-            com2=lk.com2,
-            joint2=pts.joint2,
-            tip=pts.tip,
-            acc1=lk.acc1,
-            acc2=lk.acc2,
-            alpha1=lk.alpha1,
-            alpha2=lk.alpha2,
-            motion=mech.ObjectMotion(pose, vel, acc),
-            actuation=1.0,
-        )
+        lp = step_lp(prim.scene, opts, q, qd, qdd, mech.ObjectMotion(pose, vel, acc), 1.0)
         return _ipm_data(lp, opts.objective)
 
     vstep = jax.vmap(step_lps, in_axes=(None, 0, 0, 0, 0, 0, 0, None))

@@ -167,6 +167,36 @@ def _kinematics(prim: Primitive, opts: PlanOptions, t: Array):
     return path, motion, pk, q, qd, qdd, reachable, singular
 
 
+def step_lp(
+    scene: mech.Scene,
+    opts: PlanOptions,
+    q: Array,
+    qd: Array,
+    qdd: Array,
+    motion: mech.ObjectMotion,
+    actuation: float,
+) -> mech.StepLP:
+    """The mechanism LP of one step from the joint state (q, q̇, q̈) (2,) and object motion."""
+    pts = forward_kinematics(scene.finger, q)
+    lk = link_kinematics(scene.finger, q, qd, qdd)
+    return mech.assemble(
+        opts.kind,
+        opts.ground_model,
+        opts.cone,
+        scene,
+        com1=lk.com1,
+        com2=lk.com2,
+        joint2=pts.joint2,
+        tip=pts.tip,
+        acc1=lk.acc1,
+        acc2=lk.acc2,
+        alpha1=lk.alpha1,
+        alpha2=lk.alpha2,
+        motion=motion,
+        actuation=actuation,
+    )
+
+
 def _ipm_data(lp: mech.StepLP, objective: str):
     """Add |T| auxiliaries: x̂ = [x (10), u1, u2]; minimise u1 + u2 or u1 (max)."""
     dt = lp.A.dtype
@@ -235,40 +265,7 @@ def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
     t = grid.times
     _path, motion, pk, q, qd, qdd, reachable, singular = _kinematics(prim, opts, t)
     scene = prim.scene
-    pts = jax.vmap(lambda q_: forward_kinematics(scene.finger, q_))(q)
-    lk = jax.vmap(lambda a, b, c: link_kinematics(scene.finger, a, b, c))(q, qd, qdd)
-    tip = pts.tip  # equals the contact point where reachable
-
-    lps = jax.vmap(
-        lambda c1, c2, j2, tp, a1, a2, al1, al2, pose, vel, acc: mech.assemble(
-            opts.kind,
-            opts.ground_model,
-            opts.cone,
-            scene,
-            com1=c1,
-            com2=c2,
-            joint2=j2,
-            tip=tp,
-            acc1=a1,
-            acc2=a2,
-            alpha1=al1,
-            alpha2=al2,
-            motion=mech.ObjectMotion(pose, vel, acc),
-            actuation=1.0,
-        )
-    )(
-        lk.com1,
-        lk.com2,
-        pts.joint2,
-        tip,
-        lk.acc1,
-        lk.acc2,
-        lk.alpha1,
-        lk.alpha2,
-        motion.pose,
-        motion.vel,
-        motion.acc,
-    )
+    lps = jax.vmap(lambda a, b, c, m: step_lp(scene, opts, a, b, c, m, 1.0))(q, qd, qdd, motion)
     branches = {"positive": (1.0,), "negative": (-1.0,), "either": (1.0, -1.0)}[opts.actuation]
     x, obj, st = _solve_steps(lps, opts, branches)
     # Materialise the solution once: without the barrier XLA re-fuses (and recomputes)

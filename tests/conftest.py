@@ -13,6 +13,6 @@ if hasattr(os, "sched_setaffinity"):
     except OSError:
         pass
 
-import jax  # noqa: E402
+import jax
 
 jax.config.update("jax_enable_x64", True)

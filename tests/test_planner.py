@@ -53,31 +53,13 @@ def test_exact_path_equals_ipm_and_highs(planned):
     np.testing.assert_allclose(q.objective, p.objective, rtol=0, atol=1e-9)
     # HiGHS on the same per-step LPs, rebuilt from the plan's kinematics.
     from ihm_jax.dynamics import mechanism as mech
-    from ihm_jax.dynamics.finger import forward_kinematics, link_kinematics
-    from ihm_jax.planner import _ipm_data
+    from ihm_jax.planner import _ipm_data, step_lp
 
     for k in range(0, p.t.shape[0], 17):
-        pts = forward_kinematics(prim.scene.finger, p.q[k])
-        lk = link_kinematics(prim.scene.finger, p.q[k], p.qd[k], p.qdd[k])
         motion = mech.ObjectMotion(p.object_pose[k], p.object_vel[k], p.object_acc[k])
         best = np.inf
         for sa in (1.0, -1.0):
-            lp = mech.assemble(
-                opts.kind,
-                opts.ground_model,
-                opts.cone,
-                prim.scene,
-                com1=lk.com1,
-                com2=lk.com2,
-                joint2=pts.joint2,
-                tip=pts.tip,
-                acc1=lk.acc1,
-                acc2=lk.acc2,
-                alpha1=lk.alpha1,
-                alpha2=lk.alpha2,
-                motion=motion,
-                actuation=sa,
-            )
+            lp = step_lp(prim.scene, opts, p.q[k], p.qd[k], p.qdd[k], motion, sa)
             d = {k2: np.asarray(v) for k2, v in _ipm_data(lp, opts.objective).items()}
             status, obj = highs(d["c"], d["A_eq"], d["b_eq"], d["G"], d["h"], d["lb"], d["ub"])
             if status == 0:
