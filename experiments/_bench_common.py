@@ -31,10 +31,22 @@ def package_version(dist: str) -> str | None:
 def _git_commit() -> str | None:
     root = Path(__file__).resolve().parents[1]
     try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
-                              text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True,
-                               text=True, timeout=10, check=True).stdout.strip()
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
     return head + ("+dirty" if dirty else "")
@@ -170,8 +182,9 @@ def proc_cpu_seconds(pid: int) -> float | None:
         return None
 
 
-def run_watched(cmd: Sequence[str], *, timeout_s: float, stall_s: float,
-                watch_stall: Callable[[], bool]) -> tuple[str, int | None]:
+def run_watched(
+    cmd: Sequence[str], *, timeout_s: float, stall_s: float, watch_stall: Callable[[], bool]
+) -> tuple[str, int | None]:
     """Run ``cmd`` in its own session, its stdout sent to our stderr.
 
     Returns ("ok" | "failed" | "timeout" | "stalled", returncode). "stalled": while

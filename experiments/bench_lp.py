@@ -136,7 +136,8 @@ def _highspy_loop(P: RandomLP, k: int):
     inf = highspy.kHighsInf
     # Column-wise dense [A; G], prepared for the whole subset outside the timed loop.
     vals = np.ascontiguousarray(
-        np.concatenate([P.A_eq[:k], P.G[:k]], axis=1).transpose(0, 2, 1).reshape(k, -1))
+        np.concatenate([P.A_eq[:k], P.G[:k]], axis=1).transpose(0, 2, 1).reshape(k, -1)
+    )
     start = np.arange(n + 1, dtype=np.int32) * (p + m)
     index = np.tile(np.arange(p + m, dtype=np.int32), n)
     rlo = np.concatenate([P.b_eq[:k], np.full((k, m), -inf)], axis=1)
@@ -168,8 +169,15 @@ def _scipy_loop(P: RandomLP, k: int):
     bounds = np.stack([P.lb[:k], P.ub[:k]], axis=-1)
 
     def solve(i):
-        r = linprog(P.c[i], A_ub=P.G[i], b_ub=P.h[i], A_eq=P.A_eq[i], b_eq=P.b_eq[i],
-                    bounds=bounds[i], method="highs")
+        r = linprog(
+            P.c[i],
+            A_ub=P.G[i],
+            b_ub=P.h[i],
+            A_eq=P.A_eq[i],
+            b_eq=P.b_eq[i],
+            bounds=bounds[i],
+            method="highs",
+        )
         ok = r.status == 0
         return (r.fun if ok else np.nan), int(ok), int(r.nit)
 
@@ -189,8 +197,11 @@ def run_loop_peer(row: Row, make: Callable, P: RandomLP, k: int, warmup: int):
     row.family, row.timed_lps = "loop", k
     row.steady_s, row.steady_all_s = dt, [dt]
     row.lps_per_s = k / dt
-    row.note += (f"loop over {k} of {row.batch} LPs, rate extrapolated; " if k < row.batch
-                 else f"loop over all {k} LPs; ")
+    row.note += (
+        f"loop over {k} of {row.batch} LPs, rate extrapolated; "
+        if k < row.batch
+        else f"loop over all {k} LPs; "
+    )
     row.solved_frac = float(code.mean())
     return obj, code, iters
 
@@ -228,8 +239,12 @@ def ihm_solver(kkt: str, opts: dict):
 def osqp_solver(args):
     from jaxopt import BoxOSQP
 
-    settings = {"tol": args.osqp_tol, "maxiter": args.osqp_maxiter,
-                "eq_qp_solve": args.osqp_eq_solve, "check_primal_dual_infeasability": False}
+    settings = {
+        "tol": args.osqp_tol,
+        "maxiter": args.osqp_maxiter,
+        "eq_qp_solve": args.osqp_eq_solve,
+        "check_primal_dual_infeasability": False,
+    }
     solver = BoxOSQP(jit=True, **settings)
 
     def one(c, A, b, G, h, lb, ub):
@@ -237,8 +252,9 @@ def osqp_solver(args):
         C = jnp.concatenate([A, G, jnp.eye(n, dtype=c.dtype)])
         lo = jnp.concatenate([b, jnp.full_like(h, -jnp.inf), lb])
         up = jnp.concatenate([b, h, ub])
-        sol, st = solver.run(params_obj=(jnp.zeros((n, n), c.dtype), c), params_eq=C,
-                             params_ineq=(lo, up))
+        sol, st = solver.run(
+            params_obj=(jnp.zeros((n, n), c.dtype), c), params_eq=C, params_ineq=(lo, up)
+        )
         return c @ sol.primal[0], st.status, st.iter_num
 
     names = {0: "UNSOLVED", 1: "SOLVED", 2: "DUAL_INFEASIBLE", 3: "PRIMAL_INFEASIBLE"}
@@ -249,17 +265,29 @@ def qpax_solver(args):
     import qpax
 
     ls = qpax.LinearSolver.QR
-    settings = {"solver_tol": args.qpax_tol, "max_iter": args.qpax_max_iter,
-                "linear_solver": "QR", "Q": "0"}
+    settings = {
+        "solver_tol": args.qpax_tol,
+        "max_iter": args.qpax_max_iter,
+        "linear_solver": "QR",
+        "Q": "0",
+    }
 
     def one(c, A, b, G, h, lb, ub):
         n = c.shape[0]
         eye = jnp.eye(n, dtype=c.dtype)
         GG = jnp.concatenate([G, -eye, eye])
         hh = jnp.concatenate([h, -lb, ub])  # inf rows are masked by qpax
-        x, _, _, _, conv, it = qpax.solve_qp(jnp.zeros((n, n), c.dtype), c, A, b, GG, hh,
-                                             solver_tol=args.qpax_tol,
-                                             max_iter=args.qpax_max_iter, linear_solver=ls)
+        x, _, _, _, conv, it = qpax.solve_qp(
+            jnp.zeros((n, n), c.dtype),
+            c,
+            A,
+            b,
+            GG,
+            hh,
+            solver_tol=args.qpax_tol,
+            max_iter=args.qpax_max_iter,
+            linear_solver=ls,
+        )
         return c @ x, conv, it
 
     return jax.vmap(one), {1}, {0: "not_converged", 1: "converged"}, settings
@@ -270,8 +298,11 @@ def mpax_solver(args, variant: str):
     from mpax.utils import TerminationStatus
 
     cls = getattr(mpax, variant)
-    settings = {"eps_abs": args.pdhg_eps, "eps_rel": args.pdhg_eps,
-                "iteration_limit": args.pdhg_max_iter}
+    settings = {
+        "eps_abs": args.pdhg_eps,
+        "eps_rel": args.pdhg_eps,
+        "iteration_limit": args.pdhg_max_iter,
+    }
     solver = cls(verbose=False, **settings)
 
     def one(c, A, b, G, h, lb, ub):
@@ -280,8 +311,7 @@ def mpax_solver(args, variant: str):
         return c @ r.primal_solution, r.termination_status, r.iteration_count
 
     names = {int(s): s.name for s in TerminationStatus}
-    return (jax.vmap(one), {int(TerminationStatus.OPTIMAL)}, names,
-            {**settings, "dense": True})
+    return (jax.vmap(one), {int(TerminationStatus.OPTIMAL)}, names, {**settings, "dense": True})
 
 
 def run_jax_peer(row: Row, spec, data: tuple, args, ref, planted) -> None:
@@ -311,8 +341,12 @@ def run_jax_peer(row: Row, spec, data: tuple, args, ref, planted) -> None:
 # Driver
 
 ARRAYS = ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")
-JAX_PEERS = {"jaxopt": "jaxopt BoxOSQP", "qpax": "qpax", "mpax-r2HPDHG": "mpax r2HPDHG",
-             "mpax-raPDHG": "mpax raPDHG"}
+JAX_PEERS = {
+    "jaxopt": "jaxopt BoxOSQP",
+    "qpax": "qpax",
+    "mpax-r2HPDHG": "mpax r2HPDHG",
+    "mpax-raPDHG": "mpax raPDHG",
+}
 
 
 def _guard(row: Row, fn: Callable[[], Any]) -> Any:
@@ -356,8 +390,15 @@ def run_jax_spec(spec: dict[str, str], P: RandomLP, args, ref: np.ndarray, cache
 
     def go():
         if spec["key"] == "ihm_jax":
-            opts = {k: v for k, v in (("max_iter", args.max_iter), ("refine", args.refine),
-                                      ("ruiz_iters", args.ruiz_iters)) if v is not None}
+            opts = {
+                k: v
+                for k, v in (
+                    ("max_iter", args.max_iter),
+                    ("refine", args.refine),
+                    ("ruiz_iters", args.ruiz_iters),
+                )
+                if v is not None
+            }
             solver = ihm_solver(spec["kkt"], opts)
         elif spec["key"] == "jaxopt":
             solver = osqp_solver(args)
@@ -409,11 +450,22 @@ def run_jax_isolated(spec: dict[str, str], B: int, args, workdir: Path, state: d
     for pin in pins:
         if hangs and pin == 1 and on_cpu() is False:
             break  # the fallback is for the CPU backend only
-        job.write_text(json.dumps({"args": cfg, "spec": spec, "dir": str(workdir),
-                                   "hello": str(hello), "out": str(out), "pin": pin}))
+        job.write_text(
+            json.dumps(
+                {
+                    "args": cfg,
+                    "spec": spec,
+                    "dir": str(workdir),
+                    "hello": str(hello),
+                    "out": str(out),
+                    "pin": pin,
+                }
+            )
+        )
         out.unlink(missing_ok=True)
-        outcome, rc = run_watched(cmd, timeout_s=args.row_timeout, stall_s=args.stall,
-                                  watch_stall=on_cpu)
+        outcome, rc = run_watched(
+            cmd, timeout_s=args.row_timeout, stall_s=args.stall, watch_stall=on_cpu
+        )
         if outcome == "ok" and out.exists():
             row = Row(**json.loads(out.read_text()))
             break
@@ -421,17 +473,26 @@ def run_jax_isolated(spec: dict[str, str], B: int, args, workdir: Path, state: d
             hangs.append(outcome)
             log(f"  {_label(spec)} {spec['dtype']}: child {outcome}, killed")
             continue
-        row = Row(batch=B, solver=_label(spec), dtype=spec["dtype"],
-                  error=f"failed: child process exited with {rc} (traceback on stderr)")
+        row = Row(
+            batch=B,
+            solver=_label(spec),
+            dtype=spec["dtype"],
+            error=f"failed: child process exited with {rc} (traceback on stderr)",
+        )
         break
     if row is None:
-        row = Row(batch=B, solver=_label(spec), dtype=spec["dtype"],
-                  error=f"hung: {len(hangs)} attempts {'/'.join(hangs)} (idle > {args.stall} s "
-                        f"or over {args.row_timeout} s)")
+        row = Row(
+            batch=B,
+            solver=_label(spec),
+            dtype=spec["dtype"],
+            error=f"hung: {len(hangs)} attempts {'/'.join(hangs)} (idle > {args.stall} s "
+            f"or over {args.row_timeout} s)",
+        )
     elif hangs and not row.error:
         pinned = row.settings.get("cpu_affinity")
-        row.note += (f"{len(hangs)} attempt(s) hung ({'/'.join(hangs)}), killed; this run "
-                     + (f"pinned to {pinned} CPU; " if pinned else "rerun; "))
+        row.note += f"{len(hangs)} attempt(s) hung ({'/'.join(hangs)}), killed; this run " + (
+            f"pinned to {pinned} CPU; " if pinned else "rerun; "
+        )
     row.settings["hung_attempts"] = len(hangs)
     return row
 
@@ -478,8 +539,9 @@ def run_batch(B: int, args, emit: Callable[[Row], None], state: dict) -> None:
     for row, res in loop_rows:
         if res is not None:
             obj, code, iters = res
-            _fill_accuracy(row, obj, code, iters, {1}, {0: "not_optimal", 1: "optimal"},
-                           ref, planted)
+            _fill_accuracy(
+                row, obj, code, iters, {1}, {0: "not_optimal", 1: "optimal"}, ref, planted
+            )
             if row.solver == ref_name:
                 row.note += f"max err vs planted optimum {row.max_rel_err_vs_planted:.1e}; "
         row.settings["reference"] = ref_name
@@ -513,12 +575,27 @@ def _finish(row: Row, ref_rate: float | None) -> None:
         log(f"  {row.solver}: {row.error}")
     elif row.lps_per_s is not None:
         comp = f", compile {row.compile_s:.1f} s" if row.compile_s is not None else ""
-        log(f"  {row.solver} {row.dtype}: {row.lps_per_s:,.0f} LPs/s{comp}, "
-            f"solved {row.solved_frac:.3f}, max err {row.max_rel_err_all:.1e}")
+        log(
+            f"  {row.solver} {row.dtype}: {row.lps_per_s:,.0f} LPs/s{comp}, "
+            f"solved {row.solved_frac:.3f}, max err {row.max_rel_err_all:.1e}"
+        )
 
 
-HEADER = ["batch", "solver", "dtype", "timed LPs", "LPs/s", "× {ref}", "compile s",
-          "steady s", "solved", "max err (solved)", "max err (all)", "iters med/max", "note"]
+HEADER = [
+    "batch",
+    "solver",
+    "dtype",
+    "timed LPs",
+    "LPs/s",
+    "× {ref}",
+    "compile s",
+    "steady s",
+    "solved",
+    "max err (solved)",
+    "max err (all)",
+    "iters med/max",
+    "note",
+]
 
 
 def render_markdown(doc: dict) -> str:
@@ -545,26 +622,48 @@ def render_markdown(doc: dict) -> str:
         f"--peer-max-batch {cfg['peer_max_batch']}), steady s = median of up to "
         f"{cfg['repeats']} calls, compile s = first call − steady"
         + ("; each JAX row runs in a fresh child process" if cfg.get("isolate") else "")
-        + (f"; JAX rows pinned to {cfg['cpu_affinity']} CPU(s)" if cfg.get("cpu_affinity")
-           else ""),
+        + (f"; JAX rows pinned to {cfg['cpu_affinity']} CPU(s)" if cfg.get("cpu_affinity") else ""),
         "",
     ]
     table = []
     for r in doc["rows"]:
         if r["error"]:
-            table.append([str(r["batch"]), r["solver"], r["dtype"], "–", "–", "–", "–", "–",
-                          "–", "–", "–", "–", (r["note"] + r["error"]).replace("|", "/")])
+            table.append(
+                [
+                    str(r["batch"]),
+                    r["solver"],
+                    r["dtype"],
+                    "–",
+                    "–",
+                    "–",
+                    "–",
+                    "–",
+                    "–",
+                    "–",
+                    "–",
+                    "–",
+                    (r["note"] + r["error"]).replace("|", "/"),
+                ]
+            )
             continue
-        its = (f"{r['iters_median']:g}/{r['iters_max']}"
-               if r["iters_median"] is not None else "–")
-        table.append([
-            str(r["batch"]), r["solver"], r["dtype"], str(r["timed_lps"]),
-            fmt_num(r["lps_per_s"], "rate"), fmt_num(r["ratio_vs_ref"], "ratio"),
-            fmt_num(r["compile_s"], "s"), fmt_num(r["steady_s"], "s"),
-            fmt_num(r["solved_frac"], "frac"), fmt_num(r["max_rel_err_solved"], "err"),
-            fmt_num(r["max_rel_err_all"], "err"), its,
-            r["note"].strip().rstrip(";").replace("|", "/"),
-        ])
+        its = f"{r['iters_median']:g}/{r['iters_max']}" if r["iters_median"] is not None else "–"
+        table.append(
+            [
+                str(r["batch"]),
+                r["solver"],
+                r["dtype"],
+                str(r["timed_lps"]),
+                fmt_num(r["lps_per_s"], "rate"),
+                fmt_num(r["ratio_vs_ref"], "ratio"),
+                fmt_num(r["compile_s"], "s"),
+                fmt_num(r["steady_s"], "s"),
+                fmt_num(r["solved_frac"], "frac"),
+                fmt_num(r["max_rel_err_solved"], "err"),
+                fmt_num(r["max_rel_err_all"], "err"),
+                its,
+                r["note"].strip().rstrip(";").replace("|", "/"),
+            ]
+        )
     header = [h.format(ref=ref) for h in HEADER]
     lines.append(markdown_table(header, table))
     if not doc["complete"]:
@@ -587,43 +686,91 @@ def _jsonable(v: Any) -> Any:
 
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(
-        prog="python -m experiments.bench_lp", description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ap.add_argument("--batch", type=float, nargs="+", default=[1000, 10000],
-                    help="batch sizes (1e6 accepted)")
-    ap.add_argument("--subset", type=int, default=2000,
-                    help="LPs solved by the loop peers and compared against the reference")
-    ap.add_argument("--quick", action="store_true",
-                    help="smoke test: batch 256, subset 100, BoxOSQP maxiter ≤ 1000, "
-                         "no raPDHG, in-process on 1 CPU")
+        prog="python -m experiments.bench_lp",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ap.add_argument(
+        "--batch", type=float, nargs="+", default=[1000, 10000], help="batch sizes (1e6 accepted)"
+    )
+    ap.add_argument(
+        "--subset",
+        type=int,
+        default=2000,
+        help="LPs solved by the loop peers and compared against the reference",
+    )
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="smoke test: batch 256, subset 100, BoxOSQP maxiter ≤ 1000, "
+        "no raPDHG, in-process on 1 CPU",
+    )
     ap.add_argument("--out", type=Path, default=Path("results/bench_lp"))
-    ap.add_argument("--peers", nargs="+", default=list(PEERS), choices=PEERS,
-                    help="rows to run (a HiGHS reference always runs)")
-    ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"],
-                    choices=["float64", "float32"], help="dtypes of the ihm_jax rows")
+    ap.add_argument(
+        "--peers",
+        nargs="+",
+        default=list(PEERS),
+        choices=PEERS,
+        help="rows to run (a HiGHS reference always runs)",
+    )
+    ap.add_argument(
+        "--dtypes",
+        nargs="+",
+        default=["float64", "float32"],
+        choices=["float64", "float32"],
+        help="dtypes of the ihm_jax rows",
+    )
     ap.add_argument("--kkt", nargs="+", default=["nullspace", "lu"], help="solve_lp kkt options")
-    ap.add_argument("--chunk", type=int, default=100_000,
-                    help="JAX batches above this run as lax.map over chunks (0: never)")
-    ap.add_argument("--peer-max-batch", type=int, default=10_000,
-                    help="JAX peers (not ihm_jax) solve at most this many LPs (0: all)")
+    ap.add_argument(
+        "--chunk",
+        type=int,
+        default=100_000,
+        help="JAX batches above this run as lax.map over chunks (0: never)",
+    )
+    ap.add_argument(
+        "--peer-max-batch",
+        type=int,
+        default=10_000,
+        help="JAX peers (not ihm_jax) solve at most this many LPs (0: all)",
+    )
     ap.add_argument("--repeats", type=int, default=3, help="steady-state calls per JAX row")
-    ap.add_argument("--budget", type=float, default=20.0,
-                    help="stop the repeats of a row once they took this many seconds")
+    ap.add_argument(
+        "--budget",
+        type=float,
+        default=20.0,
+        help="stop the repeats of a row once they took this many seconds",
+    )
     ap.add_argument("--warmup", type=int, default=10, help="untimed LPs before a loop")
-    ap.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=True,
-                    help="run each JAX row in a child process, killed and rerun if it hangs "
-                         "(jaxlib 0.10 CPU LAPACK kernels can deadlock the XLA thread pool)")
-    ap.add_argument("--stall", type=float, default=60.0,
-                    help="CPU backend, isolated: a child idle (<1%% CPU) this long is hung "
-                         "(0: off)")
+    ap.add_argument(
+        "--isolate",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="run each JAX row in a child process, killed and rerun if it hangs "
+        "(jaxlib 0.10 CPU LAPACK kernels can deadlock the XLA thread pool)",
+    )
+    ap.add_argument(
+        "--stall",
+        type=float,
+        default=60.0,
+        help="CPU backend, isolated: a child idle (<1%% CPU) this long is hung (0: off)",
+    )
     ap.add_argument("--retries", type=int, default=1, help="reruns of a hung child")
-    ap.add_argument("--hang-fallback", action=argparse.BooleanOptionalAction, default=True,
-                    help="CPU: after the reruns hang too, one last run pinned to 1 CPU")
-    ap.add_argument("--cpu-affinity", type=int, default=0,
-                    help="pin the JAX rows to this many CPUs (0: all)")
-    ap.add_argument("--row-timeout", type=float, default=1800.0,
-                    help="wall-clock limit of one JAX row (isolated: the child is killed; "
-                         "in-process: abort with a traceback, partial outputs kept; 0: off)")
+    ap.add_argument(
+        "--hang-fallback",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="CPU: after the reruns hang too, one last run pinned to 1 CPU",
+    )
+    ap.add_argument(
+        "--cpu-affinity", type=int, default=0, help="pin the JAX rows to this many CPUs (0: all)"
+    )
+    ap.add_argument(
+        "--row-timeout",
+        type=float,
+        default=1800.0,
+        help="wall-clock limit of one JAX row (isolated: the child is killed; "
+        "in-process: abort with a traceback, partial outputs kept; 0: off)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n", type=int, default=10)
     ap.add_argument("--p", type=int, default=9)
@@ -635,8 +782,12 @@ def parse_args(argv=None):
     g.add_argument("--osqp-tol", type=float, default=1e-5)
     g.add_argument("--osqp-maxiter", type=int, default=4000)
     g.add_argument("--osqp-eq-solve", default="cg", choices=["cg", "cg+jacobi", "lu"])
-    g.add_argument("--qpax-tol", type=float, default=1e-6,
-                   help="absolute KKT tolerance (≳1e-7: qpax floors s, z at √eps)")
+    g.add_argument(
+        "--qpax-tol",
+        type=float,
+        default=1e-6,
+        help="absolute KKT tolerance (≳1e-7: qpax floors s, z at √eps)",
+    )
     g.add_argument("--qpax-max-iter", type=int, default=50)
     g.add_argument("--pdhg-eps", type=float, default=1e-6, help="MPAX eps_abs = eps_rel")
     g.add_argument("--pdhg-max-iter", type=int, default=20_000)
@@ -673,14 +824,17 @@ def main(argv=None) -> int:
         "benchmark": "bench_lp",
         "hardware": hw,
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-        "reference": "highspy" if hw["versions"]["highspy"] else (
-            "scipy-highs" if hw["versions"]["scipy"] else "planted"),
+        "reference": "highspy"
+        if hw["versions"]["highspy"]
+        else ("scipy-highs" if hw["versions"]["scipy"] else "planted"),
         "rows": [],
         "complete": False,
     }
-    log(f"jax {hw['versions']['jax']}, {hw['cpu_count']} CPUs; batches {args.batch}; "
+    log(
+        f"jax {hw['versions']['jax']}, {hw['cpu_count']} CPUs; batches {args.batch}; "
         f"JAX rows {'in child processes' if args.isolate else 'in this process'}; "
-        f"writing {args.out}")
+        f"writing {args.out}"
+    )
     out_json, out_md = args.out / "bench_lp.json", args.out / "bench_lp.md"
 
     def save() -> None:

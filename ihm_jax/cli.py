@@ -161,6 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--ground-model", choices=("thesis", "edges"), default=None)
     pl.add_argument("--no-figures", action="store_true")
     pl.set_defaults(func=_cmd_plan)
+    from .sim.cli import add_subcommands
+
+    add_subcommands(sub)  # simulate, validate
     return p
 
 

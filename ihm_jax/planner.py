@@ -167,19 +167,10 @@ def _kinematics(prim: Primitive, opts: PlanOptions, t: Array):
     return path, motion, pk, q, qd, qdd, reachable, singular
 
 
-def step_lp(
-    scene: mech.Scene,
-    opts: PlanOptions,
-    q: Array,
-    qd: Array,
-    qdd: Array,
-    motion: mech.ObjectMotion,
-    actuation: float,
-) -> mech.StepLP:
-    """The mechanism LP of one step from the joint state (q, q̇, q̈) (2,) and object motion."""
+def _geometry(scene: mech.Scene, opts: PlanOptions, q, qd, qdd, motion) -> mech.StepGeometry:
     pts = forward_kinematics(scene.finger, q)
     lk = link_kinematics(scene.finger, q, qd, qdd)
-    return mech.assemble(
+    return mech.step_geometry(
         opts.kind,
         opts.ground_model,
         opts.cone,
@@ -193,8 +184,21 @@ def step_lp(
         alpha1=lk.alpha1,
         alpha2=lk.alpha2,
         motion=motion,
-        actuation=actuation,
     )
+
+
+def step_lp(
+    scene: mech.Scene,
+    opts: PlanOptions,
+    q: Array,
+    qd: Array,
+    qdd: Array,
+    motion: mech.ObjectMotion,
+    actuation: float,
+) -> mech.StepLP:
+    """The mechanism LP of one step from the joint state (q, q̇, q̈) (2,) and object motion."""
+    geo = _geometry(scene, opts, q, qd, qdd, motion)
+    return mech.dense_lp(opts.kind, opts.ground_model, scene, geo, actuation)
 
 
 def _ipm_data(lp: mech.StepLP, objective: str):
@@ -218,45 +222,100 @@ def _ipm_data(lp: mech.StepLP, objective: str):
     return dict(c=c, A_eq=A, b_eq=lp.b, G=G, h=h, lb=lb, ub=ub)
 
 
-_T_ROWS = slice(4, 7)  # the transmission rows of StepLP.G; the −1 branch negates them
-
-
-def _flip_branch(G: Array) -> Array:
-    """G of the T2 ≤ 0 branch from that of the T2 ≥ 0 branch (rows 4–6 change sign)."""
-    return G.at[..., _T_ROWS, :].multiply(-1.0)
-
-
-def _solve_steps(lps: mech.StepLP, opts: PlanOptions, branches: tuple[float, ...]):
-    """All steps, best over the actuation branches: x (n, 10), objective (n,), LPStatus (n,)."""
-    results = []
-    if opts.solver == "exact":
-        x0, d, ok = jax.vmap(mech.line_of_solutions)(lps.A, lps.b)
-        g = jnp.einsum("nij,nj->ni", lps.G, d)
-        r = lps.h - jnp.einsum("nij,nj->ni", lps.G, x0)
-        for sa in branches:
-            gb = g if sa > 0 else g.at[:, _T_ROWS].multiply(-1.0)
-            sol = jax.vmap(lambda g_, r_, a, b: solve_line_lp(g_, r_, a, b, opts.objective))(
-                gb, r, x0[:, 8:10], d[:, 8:10]
-            )
-            status = jnp.where(ok, sol.status, LPStatus.NUMERICAL_ERROR)
-            results.append((x0 + sol.t[:, None] * d, sol.objective, status))
-    else:
-        # Tighter than the solver default so the IPM path matches the exact one to ~1e-10.
-        tol = 1e-11 if lps.A.dtype == jnp.float64 else None
-        for sa in branches:
-            lp_b = lps if sa > 0 else lps._replace(G=_flip_branch(lps.G))
-            data = jax.vmap(lambda lp: _ipm_data(lp, opts.objective))(lp_b)
-            ipm = solve_lp(**data, tol_feas=tol, tol_gap=tol)
-            results.append((ipm.x[:, :10], ipm.objective, ipm.status))
+def _best_branch(results):
+    """The lowest-objective SOLVED result over the actuation branches."""
     x, obj, st = results[0]
     obj = jnp.where(st == LPStatus.SOLVED, obj, jnp.inf)
     for x2, obj2, st2 in results[1:]:
         obj2 = jnp.where(st2 == LPStatus.SOLVED, obj2, jnp.inf)
         take = obj2 < obj
-        x = jnp.where(take[:, None], x2, x)
+        x = jnp.where(take[..., None], x2, x)
         st = jnp.where(take, st2, st)
         obj = jnp.minimum(obj, obj2)
     return x, obj, st
+
+
+def _exact_step(scene: mech.Scene, opts: PlanOptions, geo: mech.StepGeometry, branches):
+    """One step by the line LP: x (10,), objective (), LPStatus (); no matrices formed."""
+    kind, gm = opts.kind, opts.ground_model
+    x0, d, ok = mech.line_of_solutions(kind, gm, scene, geo)
+    h = mech.inequality_rhs(kind, gm, scene)
+    results = []
+    for sa in branches:
+        g = mech.inequality_lhs(kind, gm, scene, geo, d, sa)
+        r = h - mech.inequality_lhs(kind, gm, scene, geo, x0, sa)
+        sol = solve_line_lp(g, r, x0[8:10], d[8:10], opts.objective)
+        status = jnp.where(ok, sol.status, LPStatus.NUMERICAL_ERROR)
+        results.append((x0 + sol.t * d, sol.objective, status))
+    return _best_branch(results)
+
+
+def _ipm_steps(scene: mech.Scene, opts: PlanOptions, geos: mech.StepGeometry, branches):
+    """All steps through ``solve_lp``: x (n, 10), objective (n,), LPStatus (n,)."""
+    # Tighter than the solver default so the IPM path matches the exact one to ~1e-10.
+    tol = 1e-11 if geos.b.dtype == jnp.float64 else None
+    results = []
+    for sa in branches:
+
+        def data_of(g, sa=sa):
+            return _ipm_data(
+                mech.dense_lp(opts.kind, opts.ground_model, scene, g, sa), opts.objective
+            )
+
+        data = jax.vmap(data_of)(geos)
+        ipm = solve_lp(**data, tol_feas=tol, tol_gap=tol)
+        results.append((ipm.x[:, :10], ipm.objective, ipm.status))
+    return _best_branch(results)
+
+
+_BRANCHES = {"positive": (1.0,), "negative": (-1.0,), "either": (1.0, -1.0)}
+
+
+def _step_status(lp_status: Array, reachable: Array, singular: Array, valid=True) -> Array:
+    """StepStatus from the LP's status and the kinematic flags (any shape)."""
+    from_lp = jnp.select(
+        [
+            lp_status == LPStatus.SOLVED,
+            lp_status == LPStatus.PRIMAL_INFEASIBLE,
+            lp_status == LPStatus.INVALID_INPUT,
+        ],
+        [StepStatus.OK, StepStatus.INFEASIBLE, StepStatus.INVALID_INPUT],
+        StepStatus.SOLVER_FAILED,
+    )
+    return jnp.select(
+        [~jnp.asarray(valid), ~reachable, singular],
+        [StepStatus.PADDING, StepStatus.UNREACHABLE, StepStatus.SINGULAR],
+        from_lp,
+    ).astype(jnp.int32)
+
+
+class StepSolution(NamedTuple):
+    """One time step solved from the object motion alone (see :func:`solve_step`)."""
+
+    x: Array  # (10,) [F14, F12, F23, X6, X7, T1, T2] (mechanism.py)
+    tau: Array  # (2,) T1, T2
+    objective: Array  # ()
+    status: Array  # () StepStatus
+
+
+def solve_step(scene: mech.Scene, opts: PlanOptions, motion: mech.ObjectMotion) -> StepSolution:
+    """The plan of one instant: contact point → IK → joint rates → the step's LP.
+
+    Exact derivatives of the IK (``opts.derivatives`` does not apply to a single step);
+    both actuation branches as ``opts.actuation`` says. For feedback loops that re-plan
+    from a measured state (:mod:`ihm_jax.sim`); jit- and vmap-friendly.
+    """
+    pk = body_point_kinematics(motion.pose, motion.vel, motion.acc, scene.contact)
+    q, reachable = inverse_kinematics(scene.finger, pk.position, opts.elbow)
+    qd, qdd, singular = joint_rates(scene.finger, q, pk.velocity, pk.acceleration)
+    geo = _geometry(scene, opts, q, qd, qdd, motion)
+    branches = _BRANCHES[opts.actuation]
+    if opts.solver == "exact":
+        x, obj, st = _exact_step(scene, opts, geo, branches)
+    else:
+        one = jax.tree.map(lambda a: a[None], geo)
+        x, obj, st = jax.tree.map(lambda a: a[0], _ipm_steps(scene, opts, one, branches))
+    return StepSolution(x, x[8:10], obj, _step_status(st, reachable, singular))
 
 
 def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
@@ -265,20 +324,23 @@ def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
     t = grid.times
     _path, motion, pk, q, qd, qdd, reachable, singular = _kinematics(prim, opts, t)
     scene = prim.scene
-    lps = jax.vmap(lambda a, b, c, m: step_lp(scene, opts, a, b, c, m, 1.0))(q, qd, qdd, motion)
-    branches = {"positive": (1.0,), "negative": (-1.0,), "either": (1.0, -1.0)}[opts.actuation]
-    x, obj, st = _solve_steps(lps, opts, branches)
+    geos = jax.vmap(lambda a, b, c, m: _geometry(scene, opts, a, b, c, m))(q, qd, qdd, motion)
+    branches = _BRANCHES[opts.actuation]
+    if opts.solver == "exact":
+        x, obj, st = jax.vmap(lambda g: _exact_step(scene, opts, g, branches))(geos)
+    else:
+        x, obj, st = _ipm_steps(scene, opts, geos, branches)
     # Materialise the solution once: without the barrier XLA re-fuses (and recomputes)
     # the whole per-step solve into each of the Plan's many outputs (3× slower on CPU).
-    x, obj, st, lps = jax.lax.optimization_barrier((x, obj, st, lps))
+    x, obj, st, geos = jax.lax.optimization_barrier((x, obj, st, geos))
     F23, F34 = jax.vmap(
-        lambda lp, xx: mech.contact_forces(opts.kind, opts.ground_model, scene, lp, xx)
-    )(lps, x)
+        lambda g, xx: mech.contact_forces(opts.kind, opts.ground_model, scene, g, xx)
+    )(geos, x)
     tau = x[:, 8:10]
     T1, T2 = tau[:, 0], tau[:, 1]
     c_defined = jnp.abs(T2) > 1e-9 + 1e-6 * jnp.abs(T1)
     c = jnp.where(c_defined, T1 / jnp.where(c_defined, T2, 1.0), jnp.nan)
-    n = lps.normal
+    n = geos.normal
     tang = jnp.stack([n[:, 1], -n[:, 0]], axis=1)
     finger_margin = scene.mu_finger * jnp.sum(n * F23, 1) - jnp.abs(jnp.sum(tang * F23, 1))
     if opts.kind == "sliding":
@@ -287,17 +349,9 @@ def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
     else:
         ground_margin = scene.mu_ground * F34[:, 1] - jnp.abs(F34[:, 0])
         normals = jnp.stack([F34[:, 1]] * 2, 1)
-    resid = jnp.max(jnp.abs(jnp.einsum("nij,nj->ni", lps.A, x) - lps.b), axis=1)
-    lp_status = jnp.select(
-        [st == LPStatus.SOLVED, st == LPStatus.PRIMAL_INFEASIBLE, st == LPStatus.INVALID_INPUT],
-        [StepStatus.OK, StepStatus.INFEASIBLE, StepStatus.INVALID_INPUT],
-        StepStatus.SOLVER_FAILED,
-    )
-    status = jnp.select(
-        [~grid.valid, ~reachable, singular],
-        [StepStatus.PADDING, StepStatus.UNREACHABLE, StepStatus.SINGULAR],
-        lp_status,
-    ).astype(jnp.int32)
+    lhs = jax.vmap(lambda g, xx: mech.equality_lhs(opts.kind, opts.ground_model, scene, g, xx))
+    resid = jnp.max(jnp.abs(lhs(geos, x) - geos.b), axis=1)
+    status = _step_status(st, reachable, singular, grid.valid)
     return Plan(
         t=t,
         valid=grid.valid,

@@ -28,3 +28,17 @@ def preset(name: str) -> tuple[Primitive, PlanOptions]:
     """``(primitive, options)`` for "sliding" (Table 2.1), "rolling" (2.2), "tipping" (2.3)."""
     cfg = preset_config(name)
     return cfg.primitive_arrays(), cfg.options()
+
+
+def randomized(
+    name: str, batch: int, *, seed: int = 0, spread: float = 0.2
+) -> tuple[Primitive, PlanOptions]:
+    """``batch`` random variants of a preset (:func:`ihm_jax.variants.randomize`).
+
+    Returns:
+      (primitives with a leading batch axis on every leaf, the preset's options).
+    """
+    from .variants import randomize
+
+    prim, opts = preset(name)
+    return randomize(prim, batch, seed=seed, spread=spread), opts

@@ -120,3 +120,86 @@ def test_unreachable_contact_is_a_step_status():
 def test_bad_options_rejected():
     with pytest.raises(ValueError, match=r"PlanOptions\.kind"):
         PlanOptions(kind="pushing")
+
+
+def _constrained_variants(prims):
+    """Variant 0 free; 1 and 2 with a transmission range; 3 with tight torque limits."""
+    c_range = np.array([[-np.inf, np.inf], [0.5, 2.0], [-3.0, -0.2], [-np.inf, np.inf]])
+    limits = np.full((4, 2), np.inf)
+    limits[3] = 0.05
+    scene = dataclasses.replace(
+        prims.scene, c_range=jnp.asarray(c_range), torque_limit=jnp.asarray(limits)
+    )
+    return dataclasses.replace(prims, scene=scene)
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0]}-{c[1]}")
+def test_random_primitives_exact_equals_ipm_and_highs(case):
+    """Randomised (non-preset) primitives, with transmission ranges and torque limits."""
+    from ihm_jax.dynamics import mechanism as mech
+    from ihm_jax.planner import _ipm_data, step_lp
+    from ihm_jax.presets import randomized
+
+    name, ground = case
+    prims, opts = randomized(name, 4, seed=11, spread=0.3)
+    opts = dataclasses.replace(opts, ground_model=ground)
+    prims = _constrained_variants(prims)
+    p = plan_batch(prims, opts)
+    q = plan_batch(prims, dataclasses.replace(opts, solver="ipm"))
+    sp, sq = np.asarray(p.status), np.asarray(q.status)
+    np.testing.assert_array_equal(sp, sq)
+    ok = sp == StepStatus.OK
+    # The comparison must exercise both outcomes, else it proves nothing.
+    assert ok.sum() > 100 and (sp == StepStatus.INFEASIBLE).sum() > 10, np.bincount(sp.ravel())
+    np.testing.assert_allclose(np.asarray(q.objective)[ok], np.asarray(p.objective)[ok], atol=1e-9)
+    assert float(np.max(np.asarray(p.ne_residual)[ok])) <= 1e-9
+    # Transmission range c_min ≤ T1/T2 ≤ c_max respected (in torque units) where OK.
+    tau = np.asarray(p.tau)
+    for i in (1, 2):
+        lo, hi = np.asarray(prims.scene.c_range[i])
+        T1, T2 = tau[i][ok[i]].T
+        s = np.sign(T2)
+        assert np.all(s != 0)
+        assert np.all(s * (T1 - lo * T2) >= -1e-9) and np.all(s * (hi * T2 - T1) >= -1e-9)
+    # HiGHS on every 13th step of every primitive, both actuation branches.
+    for i in range(4):
+        prim = jax.tree.map(lambda a, i=i: a[i], prims)
+        for k in range(0, p.t.shape[1], 13):
+            if sp[i, k] not in (StepStatus.OK, StepStatus.INFEASIBLE):
+                continue
+            motion = mech.ObjectMotion(p.object_pose[i, k], p.object_vel[i, k], p.object_acc[i, k])
+            best = np.inf
+            for sa in (1.0, -1.0):
+                lp = step_lp(prim.scene, opts, p.q[i, k], p.qd[i, k], p.qdd[i, k], motion, sa)
+                d = {k2: np.asarray(v) for k2, v in _ipm_data(lp, opts.objective).items()}
+                status, obj = highs(d["c"], d["A_eq"], d["b_eq"], d["G"], d["h"], d["lb"], d["ub"])
+                if status == 0:
+                    best = min(best, obj)
+            if sp[i, k] == StepStatus.OK:
+                ref = float(p.objective[i, k])
+                assert abs(best - ref) <= 1e-7 * (1 + abs(best)), (i, k, best, ref)
+            else:
+                assert best == np.inf, (i, k, best)
+
+
+def test_line_of_solutions_spans_the_equalities():
+    """x0 + t d satisfies A x = b for every t, d ≠ 0, on random steps of every kind."""
+    from ihm_jax.dynamics import mechanism as mech
+    from ihm_jax.planner import _geometry, step_lp
+    from ihm_jax.presets import randomized
+
+    rng = np.random.default_rng(5)
+    for name, ground in CASES:
+        prims, opts = randomized(name, 1, seed=2, spread=0.3)
+        opts = dataclasses.replace(opts, ground_model=ground)
+        prim = jax.tree.map(lambda a: a[0], prims)
+        p = plan(prim, opts)
+        for k in rng.choice(p.t.shape[0], 5, replace=False):
+            motion = mech.ObjectMotion(p.object_pose[k], p.object_vel[k], p.object_acc[k])
+            geo = _geometry(prim.scene, opts, p.q[k], p.qd[k], p.qdd[k], motion)
+            x0, d, ok = mech.line_of_solutions(opts.kind, opts.ground_model, prim.scene, geo)
+            A = np.asarray(step_lp(prim.scene, opts, p.q[k], p.qd[k], p.qdd[k], motion, 1.0).A)
+            assert bool(ok) and np.linalg.norm(d) > 0.5
+            assert np.linalg.matrix_rank(A) == 9
+            for t in (0.0, 1.0, -3.0):
+                np.testing.assert_allclose(A @ (x0 + t * d), geo.b, atol=1e-12)

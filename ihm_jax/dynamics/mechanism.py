@@ -23,6 +23,7 @@ Nine rows, ten unknowns: one free direction, the finger's underactuation.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -149,6 +150,24 @@ def ground_contacts(kind: str, ground_model: str, scene: Scene, pose: Array) -> 
     return jnp.stack([r, r])
 
 
+class StepGeometry(NamedTuple):
+    """One step's LP in compact form: lever arms and right-hand sides, no matrices.
+
+    The rows themselves are the linear maps :func:`equality_lhs` (A x) and
+    :func:`inequality_lhs` (G x); :func:`assemble` turns them into dense matrices.
+    """
+
+    R14: Array  # (2,) link-1 COM → base joint
+    R12: Array  # (2,) link-1 COM → joint 2
+    R21: Array  # (2,) link-2 COM → joint 2
+    R23: Array  # (2,) link-2 COM → contact
+    R32: Array  # (2,) object COM → contact
+    R34: Array  # (2, 2) object COM → ground contact(s) (see ground_contacts)
+    b: Array  # (9,) Newton–Euler right-hand sides
+    normal: Array  # (2,) world contact normal used by the finger cone
+    slide_sign: Array  # () s in the kinetic friction law (0 when static)
+
+
 class StepLP(NamedTuple):
     """One step's LP over the physical unknowns x (10,): A x = b, G x ≤ h."""
 
@@ -161,12 +180,12 @@ class StepLP(NamedTuple):
     slide_sign: Array  # () s in the kinetic friction law (0 when static)
 
 
-def _cross_coeffs(r: Array) -> Array:
-    """Coefficients (c_x, c_y) with r × F = c_x F_x + c_y F_y."""
-    return jnp.stack([-r[1], r[0]])
+def cross(r: Array, f: Array) -> Array:
+    """Planar cross product r × f = r_x f_y − r_y f_x."""
+    return r[0] * f[1] - r[1] * f[0]
 
 
-def assemble(
+def step_geometry(
     kind: str,
     ground_model: str,
     cone: str,
@@ -181,187 +200,253 @@ def assemble(
     alpha1: Array,
     alpha2: Array,
     motion: ObjectMotion,
-    actuation: float,
-) -> StepLP:
-    """Newton–Euler rows and the friction/sign/transmission/limit rows of one step.
-
-    ``actuation`` (static ±1) is the sign branch of T2 used by the transmission rows
-    ``c_min s T2 ≤ s T1 ≤ c_max s T2, s T2 ≥ 0`` (Eq 2.32 made linear).
-    """
+) -> StepGeometry:
+    """Lever arms, contact normal and Newton–Euler right-hand sides of one step."""
     f = scene.finger
     g = f.gravity
     dt = tip.dtype
     com3 = motion.pose[:2]
-    R14 = -com1
-    R12 = joint2 - com1
-    R21 = joint2 - com2
-    R23 = tip - com2
-    R32 = tip - com3
-    R34 = ground_contacts(kind, ground_model, scene, motion.pose)
-    z2 = jnp.zeros(2, dt)
-    one = jnp.ones((), dt)
-    zero = jnp.zeros((), dt)
-    I2 = jnp.eye(2, dtype=dt)
-
-    def row(*blocks):
-        return jnp.concatenate([jnp.atleast_1d(b) for b in blocks])
-
     # Kinetic friction sign: motion direction, else the direction it starts to move.
     vx, ax = motion.vel[0], motion.acc[0]
     eps = 1e-12
     s = jnp.where(jnp.abs(vx) > eps, jnp.sign(vx), jnp.where(jnp.abs(ax) > eps, jnp.sign(ax), 0.0))
-    mu_g = scene.mu_ground
-    m3 = scene.mass
-
-    rows = [
-        row(I2[0], I2[0], z2, z2, zero, zero),
-        row(I2[1], I2[1], z2, z2, zero, zero),
-        row(_cross_coeffs(R14), _cross_coeffs(R12), z2, z2, one, -one),
-        row(z2, -I2[0], I2[0], z2, zero, zero),
-        row(z2, -I2[1], I2[1], z2, zero, zero),
-        row(z2, -_cross_coeffs(R21), _cross_coeffs(R23), z2, zero, one),
-    ]
-    rhs = [
-        f.m1 * (acc1[0] - g[0]),
-        f.m1 * (acc1[1] - g[1]),
-        f.i1 * alpha1,
-        f.m2 * (acc2[0] - g[0]),
-        f.m2 * (acc2[1] - g[1]),
-        f.i2 * alpha2,
-    ]
-    if kind == "sliding" and ground_model == "edges":
-        k = jnp.stack([R34[0, 0] + s * mu_g * R34[0, 1], R34[1, 0] + s * mu_g * R34[1, 1]])
-        rows += [
-            row(z2, z2, -I2[0], -s * mu_g * jnp.ones(2, dt), zero, zero),
-            row(z2, z2, -I2[1], jnp.ones(2, dt), zero, zero),
-            row(z2, z2, -_cross_coeffs(R32), k, zero, zero),
-        ]
-    else:
-        rows += [row(z2, z2, -I2[0], I2[0], zero, zero), row(z2, z2, -I2[1], I2[1], zero, zero)]
-        if kind == "sliding":  # thesis: F34x = −s μ_g F34y replaces the moment row
-            rows.append(row(z2, z2, z2, jnp.stack([one, s * mu_g]), zero, zero))
-        else:
-            rows.append(row(z2, z2, -_cross_coeffs(R32), _cross_coeffs(R34[0]), zero, zero))
-    rhs += [m3 * (motion.acc[0] - g[0]), m3 * (motion.acc[1] - g[1])]
-    rhs.append(
-        zero if (kind == "sliding" and ground_model == "thesis") else scene.inertia * motion.acc[2]
+    moment3 = (
+        jnp.zeros((), dt)
+        if (kind == "sliding" and ground_model == "thesis")
+        else scene.inertia * motion.acc[2]
     )
-    A = jnp.stack(rows)
-    b = jnp.stack([jnp.asarray(v, dt) for v in rhs])
-
+    b = jnp.stack(
+        [
+            f.m1 * (acc1[0] - g[0]),
+            f.m1 * (acc1[1] - g[1]),
+            f.i1 * alpha1,
+            f.m2 * (acc2[0] - g[0]),
+            f.m2 * (acc2[1] - g[1]),
+            f.i2 * alpha2,
+            scene.mass * (motion.acc[0] - g[0]),
+            scene.mass * (motion.acc[1] - g[1]),
+            moment3,
+        ]
+    ).astype(dt)
     # Finger cone about the contact normal n (world y for the thesis's cone).
-    if cone == "world":
-        n = jnp.array([0.0, 1.0], dt)
+    n = jnp.array([0.0, 1.0], dt) if cone == "world" else _rot(motion.pose[2], scene.normal)
+    return StepGeometry(
+        R14=-com1,
+        R12=joint2 - com1,
+        R21=joint2 - com2,
+        R23=tip - com2,
+        R32=tip - com3,
+        R34=ground_contacts(kind, ground_model, scene, motion.pose),
+        b=b,
+        normal=n.astype(dt),
+        slide_sign=s.astype(dt),
+    )
+
+
+def _ground_force(kind: str, ground_model: str, scene: Scene, geo: StepGeometry, X: Array):
+    """Total ground force F34 on the object from the ground unknowns X = x[6:8]."""
+    if kind == "sliding" and ground_model == "edges":
+        N = X[0] + X[1]
+        return jnp.stack([-geo.slide_sign * scene.mu_ground * N, N])
+    return X
+
+
+def equality_lhs(kind: str, ground_model: str, scene: Scene, geo: StepGeometry, x: Array) -> Array:
+    """A x (9,): the Newton–Euler rows of the module docstring, in that order."""
+    F14, F12, F23, X, T1, T2 = x[0:2], x[2:4], x[4:6], x[6:8], x[8], x[9]
+    F34 = _ground_force(kind, ground_model, scene, geo, X)
+    if kind == "sliding" and ground_model == "edges":
+        s_mu = geo.slide_sign * scene.mu_ground
+        ground_moment = sum(cross(geo.R34[k], jnp.stack([-s_mu * X[k], X[k]])) for k in range(2))
+        moment3 = -cross(geo.R32, F23) + ground_moment
+    elif kind == "sliding":  # thesis: kinetic friction F34x + s μ_g F34y = 0 replaces it
+        moment3 = F34[0] + geo.slide_sign * scene.mu_ground * F34[1]
     else:
-        n = _rot(motion.pose[2], scene.normal)
+        moment3 = -cross(geo.R32, F23) + cross(geo.R34[0], F34)
+    return jnp.concatenate(
+        [
+            F14 + F12,
+            jnp.stack([T1 - T2 + cross(geo.R14, F14) + cross(geo.R12, F12)]),
+            -F12 + F23,
+            jnp.stack([T2 - cross(geo.R21, F12) + cross(geo.R23, F23)]),
+            -F23 + F34,
+            jnp.stack([moment3]),
+        ]
+    )
+
+
+def inequality_lhs(
+    kind: str, ground_model: str, scene: Scene, geo: StepGeometry, x: Array, actuation: float
+) -> Array:
+    """G x (12,): finger cone (2), ground (2), transmission (3), torque (4), normal force (1).
+
+    ``actuation`` (static ±1) is the sign branch of T2 used by the transmission rows
+    ``c_min s T2 ≤ s T1 ≤ c_max s T2, s T2 ≥ 0`` (Eq 2.32 made linear); rows that a
+    bound does not use are zero (their h is +inf).
+    """
+    F23, X, T1, T2 = x[4:6], x[6:8], x[8], x[9]
+    n = geo.normal
     t = jnp.stack([n[1], -n[0]])
     mu = scene.mu_finger
-    G_rows = [row(z2, z2, t - mu * n, z2, zero, zero), row(z2, z2, -t - mu * n, z2, zero, zero)]
-    h_rows = [zero, zero]
-    inf = jnp.asarray(jnp.inf, dt)
-    if kind == "sliding":
-        if ground_model == "edges":  # N_L, N_R ≥ 0: the no-tipping condition
-            G_rows += [
-                row(z2, z2, z2, jnp.stack([-one, zero]), zero, zero),
-                row(z2, z2, z2, jnp.stack([zero, -one]), zero, zero),
-            ]
-            h_rows += [zero, zero]
-        else:
-            G_rows += [row(z2, z2, z2, jnp.stack([zero, -one]), zero, zero), jnp.zeros(N_VARS, dt)]
-            h_rows += [zero, inf]
+    fn = n[0] * F23[0] + n[1] * F23[1]
+    ft = t[0] * F23[0] + t[1] * F23[1]
+    zero = jnp.zeros_like(T1)
+    if kind == "sliding" and ground_model == "edges":  # N_L, N_R ≥ 0: no tipping
+        ground = [-X[0], -X[1]]
+    elif kind == "sliding":
+        ground = [-X[1], zero]
     else:  # static friction at the ground contact (rolling without slip, pivot holds)
-        G_rows += [
-            row(z2, z2, z2, jnp.stack([one, -mu_g]), zero, zero),
-            row(z2, z2, z2, jnp.stack([-one, -mu_g]), zero, zero),
-        ]
-        h_rows += [zero, zero]
-    # Transmission range c_min ≤ T1/T2 ≤ c_max on the branch s_a T2 ≥ 0 (Eq 2.32).
+        ground = [X[0] - scene.mu_ground * X[1], -X[0] - scene.mu_ground * X[1]]
     sa = float(actuation)
     cmin, cmax = scene.c_range[0], scene.c_range[1]
     on_min, on_max = jnp.isfinite(cmin), jnp.isfinite(cmax)
     active = on_min | on_max
-    G_rows += [
-        row(z2, z2, z2, z2, zero, jnp.where(active, -sa, 0.0)),
-        row(z2, z2, z2, z2, jnp.where(on_min, -sa, 0.0), jnp.where(on_min, sa * cmin, 0.0)),
-        row(z2, z2, z2, z2, jnp.where(on_max, sa, 0.0), jnp.where(on_max, -sa * cmax, 0.0)),
+    transmission = [
+        jnp.where(active, -sa * T2, 0.0),
+        jnp.where(on_min, sa * (jnp.where(on_min, cmin, 0.0) * T2 - T1), 0.0),
+        jnp.where(on_max, sa * (T1 - jnp.where(on_max, cmax, 0.0) * T2), 0.0),
     ]
-    h_rows += [
-        jnp.where(active, 0.0, inf),
-        jnp.where(on_min, 0.0, inf),
-        jnp.where(on_max, 0.0, inf),
-    ]
-    # Torque and normal-force limits.
+    return jnp.stack([ft - mu * fn, -ft - mu * fn, *ground, *transmission, T1, -T1, T2, -T2, fn])
+
+
+def inequality_rhs(kind: str, ground_model: str, scene: Scene) -> Array:
+    """h (12,) of :func:`inequality_lhs` (+inf where a row is unused)."""
+    dt = scene.mass.dtype
+    zero = jnp.zeros((), dt)
+    inf = jnp.asarray(jnp.inf, dt)
+    ground_hi = inf if (kind == "sliding" and ground_model == "thesis") else zero
+    cmin, cmax = scene.c_range[0], scene.c_range[1]
+    on_min, on_max = jnp.isfinite(cmin), jnp.isfinite(cmax)
     lim = scene.torque_limit
-    G_rows += [
-        row(z2, z2, z2, z2, one, zero),
-        row(z2, z2, z2, z2, -one, zero),
-        row(z2, z2, z2, z2, zero, one),
-        row(z2, z2, z2, z2, zero, -one),
-        row(z2, z2, n, z2, zero, zero),
-    ]
-    h_rows += [lim[0], lim[0], lim[1], lim[1], scene.force_limit]
-    G = jnp.stack(G_rows)
-    h = jnp.stack([jnp.asarray(v, dt) for v in h_rows])
-    return StepLP(A, b, G, h, n, R34, s)
+    return jnp.stack(
+        [
+            zero,
+            zero,
+            zero,
+            ground_hi,
+            jnp.where(on_min | on_max, zero, inf),
+            jnp.where(on_min, zero, inf),
+            jnp.where(on_max, zero, inf),
+            lim[0],
+            lim[0],
+            lim[1],
+            lim[1],
+            scene.force_limit,
+        ]
+    ).astype(dt)
+
+
+def _matrix(linear_map, n: int, dt) -> Array:
+    """Dense matrix of a linear map of R^n: its columns are the images of e_1 … e_n."""
+    return jax.vmap(linear_map, out_axes=1)(jnp.eye(n, dtype=dt))
+
+
+def dense_lp(
+    kind: str, ground_model: str, scene: Scene, geo: StepGeometry, actuation: float
+) -> StepLP:
+    """The step's LP as matrices (for the interior-point path and HiGHS)."""
+    dt = geo.b.dtype
+    A = _matrix(lambda x: equality_lhs(kind, ground_model, scene, geo, x), N_VARS, dt)
+    G = _matrix(lambda x: inequality_lhs(kind, ground_model, scene, geo, x, actuation), N_VARS, dt)
+    h = inequality_rhs(kind, ground_model, scene)
+    return StepLP(A, geo.b, G, h, geo.normal, geo.R34, geo.slide_sign)
+
+
+def assemble(
+    kind: str,
+    ground_model: str,
+    cone: str,
+    scene: Scene,
+    *,
+    actuation: float,
+    **kinematics: Array,
+) -> StepLP:
+    """Newton–Euler rows and the friction/sign/transmission/limit rows of one step.
+
+    ``kinematics``: the keyword arguments of :func:`step_geometry`.
+    """
+    geo = step_geometry(kind, ground_model, cone, scene, **kinematics)
+    return dense_lp(kind, ground_model, scene, geo, actuation)
 
 
 def contact_forces(
-    kind: str, ground_model: str, scene: Scene, lp: StepLP, x: Array
+    kind: str, ground_model: str, scene: Scene, geo: StepGeometry, x: Array
 ) -> tuple[Array, Array]:
     """F23 (on the finger from the object) and the total ground force F34 on the object."""
-    F23 = x[4:6]
-    if kind == "sliding" and ground_model == "edges":
-        N = x[6] + x[7]
-        F34 = jnp.stack([-lp.slide_sign * scene.mu_ground * N, N])
-    else:
-        F34 = x[6:8]
-    return F23, F34
+    return x[4:6], _ground_force(kind, ground_model, scene, geo, x[6:8])
 
 
-def _det3(M: Array) -> Array:
-    return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
-            - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
-            + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+def _dot(u, v):
+    """Σ u_i v_i over lists of scalars (no dot op: element-wise under vmap)."""
+    return functools.reduce(jnp.add, [a * b for a, b in zip(u, v)])
 
 
-def _adj3(M: Array) -> Array:
-    """Adjugate: M adj(M) = det(M) I."""
-    c = lambda i, j: (M[(i + 1) % 3, (j + 1) % 3] * M[(i + 2) % 3, (j + 2) % 3]  # noqa: E731
-                      - M[(i + 1) % 3, (j + 2) % 3] * M[(i + 2) % 3, (j + 1) % 3])
-    return jnp.stack([jnp.stack([c(j, i) for j in range(3)]) for i in range(3)])
+def _max_abs(u):
+    return functools.reduce(jnp.maximum, [jnp.abs(a) for a in u])
 
 
-def line_of_solutions(A: Array, b: Array) -> tuple[Array, Array, Array]:
+def _det3(M) -> Array:
+    """Determinant of a 3×3 matrix given as nested lists of scalars."""
+    return (
+        M[0][0] * (M[1][1] * M[2][2] - M[1][2] * M[2][1])
+        - M[0][1] * (M[1][0] * M[2][2] - M[1][2] * M[2][0])
+        + M[0][2] * (M[1][0] * M[2][1] - M[1][1] * M[2][0])
+    )
+
+
+def _adj3(M):
+    """Adjugate of a 3×3 (nested lists of scalars): M adj(M) = det(M) I."""
+
+    def cof(i, j):
+        i1, i2, j1, j2 = (i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3
+        return M[i1][j1] * M[i2][j2] - M[i1][j2] * M[i2][j1]
+
+    return [[cof(j, i) for j in range(3)] for i in range(3)]
+
+
+def line_of_solutions(
+    kind: str, ground_model: str, scene: Scene, geo: StepGeometry
+) -> tuple[Array, Array, Array]:
     """x(t) = x0 + t d solving the nine rows exactly, by block elimination.
 
-    The object rows (6–8) involve only F23 and the ground unknowns: a 3×4 system whose
-    null vector is the generalised cross product of its rows and whose minimum-norm
-    particular solution is Bᵀ(BBᵀ)⁻¹b. The link rows then give F12, T2, F14 and T1 in
-    turn (each has a unit coefficient on the unknown it determines).
+    The object rows (6–8) involve only F23 and the ground unknowns: a 3×4 system B
+    whose null vector is the generalised cross product of its rows and whose
+    minimum-norm particular solution is Bᵀ(BBᵀ)⁻¹b. The link rows then give F12
+    (rows 3–4: −F12 + F23), T2 (row 5), F14 (rows 0–1: F14 + F12) and T1 (row 2) in
+    turn: each has a unit coefficient on the unknown it determines. Closed-form 3×3
+    determinants and adjugates only: element-wise under vmap, no LAPACK.
 
     Returns:
       (x0 (10,), d (10,), ok ()) with ``ok`` False when the object block is singular.
     """
-    B = A[6:9, 4:8]
-    rb = b[6:9]
-    # Closed-form 3×3 determinants and adjugates: element-wise under vmap (no LAPACK).
-    d4 = jnp.stack([((-1) ** j) * _det3(B[:, [k for k in range(4) if k != j]])
-                    for j in range(4)])
-    BBt = B @ B.T
+    dt = geo.b.dtype
+    lhs = lambda x: equality_lhs(kind, ground_model, scene, geo, x)  # noqa: E731
+    z2 = jnp.zeros(2, dt)
+    z1 = jnp.zeros(1, dt)
+
+    def embed(v4, F14=z2, F12=z2, T1=z1, T2=z1):
+        return jnp.concatenate([F14, F12, v4, T1, T2])
+
+    B = _matrix(lambda v4: lhs(embed(v4))[6:9], 4, dt)  # (3, 4)
+    Bs = [[B[i, j] for j in range(4)] for i in range(3)]  # scalars: element-wise under vmap
+    rb = [geo.b[6 + i] for i in range(3)]
+    d4 = [
+        ((-1) ** j) * _det3([[row[k] for k in range(4) if k != j] for row in Bs]) for j in range(4)
+    ]
+    BBt = [[_dot(Bs[i], Bs[j]) for j in range(3)] for i in range(3)]
     det = _det3(BBt)
-    scale = jnp.max(jnp.abs(B)) ** 6 + 1e-300
+    scale = _max_abs([v for row in Bs for v in row]) ** 6 + 1e-300
     ok = jnp.abs(det) > 1e-13 * scale
-    x4 = B.T @ (_adj3(BBt) @ rb / jnp.where(ok, det, 1.0))
-    d4 = d4 / (jnp.max(jnp.abs(d4)) + 1e-300)
+    inv_det = 1.0 / jnp.where(ok, det, 1.0)
+    w = [_dot(row, rb) * inv_det for row in _adj3(BBt)]  # (BBᵀ)⁻¹ b
+    x4 = jnp.stack([_dot([Bs[i][j] for i in range(3)], w) for j in range(4)])
+    d4 = jnp.stack(d4) / (_max_abs(d4) + 1e-300)
 
     def propagate(v4, bb):
-        F23, X = v4[0:2], v4[2:4]
-        F12 = F23 - bb[3:5]  # rows 3–4: −F12 + F23 = b
-        T2 = bb[5] - A[5, 2:4] @ F12 - A[5, 4:6] @ F23
+        F12 = v4[0:2] - bb[3:5]
+        T2 = bb[5] - lhs(embed(v4, F12=F12))[5]
         F14 = bb[0:2] - F12
-        T1 = bb[2] - A[2, 0:2] @ F14 - A[2, 2:4] @ F12 + T2
-        return jnp.concatenate([F14, F12, F23, X, jnp.stack([T1, T2])])
+        T1 = bb[2] - lhs(embed(v4, F14=F14, F12=F12, T2=T2[None]))[2]
+        return embed(v4, F14, F12, T1[None], T2[None])
 
-    x0 = propagate(x4, b)
-    d = propagate(d4, jnp.zeros_like(b))
-    return x0, d, ok
+    return propagate(x4, geo.b), propagate(d4, jnp.zeros_like(geo.b)), ok

@@ -4,7 +4,13 @@ from ._lp import INF_BOUND as INF_BOUND
 from ._lp import LPOptions as LPOptions
 from ._lp import LPSolution as LPSolution
 from ._lp import solve_lp as solve_lp
+from ._socp import SOCPInputError as SOCPInputError
+from ._socp import SOCPOptions as SOCPOptions
+from ._socp import SOCPSolution as SOCPSolution
+from ._socp import solve_socp as solve_socp
+from ._socp import validate_socp as validate_socp
 from ._status import LPStatus as LPStatus
+from ._status import SOCPStatus as SOCPStatus
 from ._validate import LPInputError as LPInputError
 from ._validate import validate_lp as validate_lp
 
@@ -14,8 +20,14 @@ __all__ = [
     "LPOptions",
     "LPSolution",
     "LPStatus",
+    "SOCPInputError",
+    "SOCPOptions",
+    "SOCPSolution",
+    "SOCPStatus",
     "solve_lp",
+    "solve_socp",
     "validate_lp",
+    "validate_socp",
 ]
 
 from ._line import LineSolution as LineSolution

@@ -11,6 +11,9 @@ GPU) for the general, pivoted path. Which is faster where is measured in
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 from jax import Array
@@ -61,3 +64,105 @@ def lu_factor(K: Array) -> tuple[Array, Array]:
 
 def lu_solve(fac: tuple[Array, Array], b: Array) -> Array:
     return jsl.lu_solve(fac, b)
+
+
+def pivoted_qr(M: Array, rank_tol: float, tiny: float):
+    """Householder QR with column pivoting of M (n, k): Qᵀ M Π = [T; 0].
+
+    Unrolled over min(n, k) steps (no LAPACK). A step whose pivot column norm is below
+    ``rank_tol · max column norm`` is skipped (identity reflector).
+
+    Returns:
+      Q: (n, n) orthogonal; its first ``rank`` columns span range(M).
+      T: (kk, kk) upper triangular, kk = min(n, k), ``T = (Qᵀ M Π)[:kk]``.
+      Pi: (k, kk) one-hot columns: the original column chosen at each step.
+      on: (kk,) bool, step j was taken (j < rank).
+    """
+    n, k = M.shape
+    kk = min(n, k)
+    dt = M.dtype
+    idx = jnp.arange(n)
+    R = M
+    Q = jnp.eye(n, dtype=dt)
+    used = jnp.zeros(k, bool)
+    norm0 = jnp.sqrt(jnp.max(jnp.sum(M * M, axis=0))) if k else jnp.zeros((), dt)
+    pis, ons = [], []
+    for j in range(kk):
+        rows = idx >= j
+        cn = jnp.sum(jnp.where(rows[:, None], R * R, 0.0), axis=0)
+        cn = jnp.where(used, -1.0, cn)
+        e = jax.nn.one_hot(jnp.argmax(cn), k, dtype=dt)
+        x = jnp.where(rows, R @ e, 0.0)
+        xn = jnp.sqrt(jnp.sum(x * x))
+        on = xn > rank_tol * jnp.maximum(norm0, tiny)
+        sgn = jnp.where(x[j] >= 0, 1.0, -1.0)
+        v = x.at[j].add(sgn * xn)
+        vn = jnp.sqrt(jnp.sum(v * v))
+        v = jnp.where(on, v / jnp.where(on, vn, 1.0), 0.0)
+        R = R - 2.0 * jnp.outer(v, v @ R)
+        Q = Q - 2.0 * jnp.outer(Q @ v, v)
+        used = used | (e > 0)
+        pis.append(e)
+        ons.append(on)
+    if kk == 0:
+        return Q, jnp.zeros((0, 0), dt), jnp.zeros((k, 0), dt), jnp.zeros(0, bool)
+    Pi = jnp.stack(pis, axis=1)
+    T = (R @ Pi)[:kk]
+    return Q, jnp.triu(T), Pi, jnp.stack(ons)
+
+
+def gauss_jordan_inverse(M: Array, min_pivot: float) -> Array:
+    """Inverse of an (N, N) matrix that needs no pivoting (SPD, or triangular with a
+    nonzero diagonal), by unrolled Gauss–Jordan: N rank-1 updates, no LAPACK.
+
+    Pivots below ``min_pivot`` in magnitude are raised to it, so the result is finite.
+    A solve is then one matrix–vector product, which batches far better on CPU than
+    N dependent substitution steps.
+    """
+    n = M.shape[-1]
+    idx = jnp.arange(n)
+    for k in range(n):
+        p = M[k, k]
+        p = jnp.where(jnp.abs(p) >= min_pivot, p, jnp.where(p < 0, -min_pivot, min_pivot))
+        row = (M[k, :] / p).at[k].set(1.0 / p)
+        col = jnp.where(idx == k, 0.0, M[:, k])
+        M = M.at[:, k].set(0.0) - jnp.outer(col, row)
+        M = M.at[k, :].set(row)
+    return M
+
+
+class EqualityBasis(NamedTuple):
+    """Orthogonal basis of the equality constraints A x = b (p, n), once per solve.
+
+    With Aᵀ Π = Q [T; 0] (pivoted QR, rank r): x = Q w, the first r entries of w are
+    fixed by the constraints and the rest (``null``) span null(A).
+    """
+
+    Q: Array  # (n, n) orthogonal; first r columns span range(Aᵀ)
+    Rr: Array  # (kk, p) w_r = Rr q solves A Q w_r = q on the pivot rows (T⁻ᵀ Πᵀ)
+    Ry: Array  # (p, kk) y = Ry g solves Aᵀ y = Q g on the range rows (Π T⁻¹)
+    null: Array  # (n,) 1.0 on null(A) directions of Q
+    consistent: Array  # () b ∈ range(A) (redundant rows agree)
+    b_perp: Array  # (p,) component of b in null(Aᵀ): −b_perp/|b_perp|² is a Farkas y
+
+
+def equality_basis(A: Array, b: Array, rank_tol: float, tiny: float, feas: float):
+    """:class:`EqualityBasis` of A x = b by two unrolled pivoted QRs (of Aᵀ and of A)."""
+    p, n = A.shape
+    dt = A.dtype
+    Q, T, Pi, on = pivoted_qr(A.T, rank_tol, tiny)
+    kk = T.shape[0]
+    null = jnp.ones(n, dt).at[:kk].set(jnp.where(on, 0.0, 1.0))
+    if p:
+        QA, _, _, onA = pivoted_qr(A, rank_tol, tiny)
+        rk = jnp.zeros(p, bool).at[: onA.shape[0]].set(onA)
+        b_perp = QA @ jnp.where(rk, 0.0, QA.T @ b)
+        consistent = jnp.max(jnp.abs(b_perp)) <= feas * (1.0 + jnp.max(jnp.abs(b)))
+    else:
+        b_perp = b
+        consistent = jnp.ones((), bool)
+    # T restricted to the taken steps (a prefix), identity elsewhere, then inverted.
+    onf = on.astype(dt)
+    Tm = T * onf[:, None] * onf[None, :] + jnp.diag(1.0 - onf)
+    Tinv = gauss_jordan_inverse(Tm, tiny) * onf[:, None] * onf[None, :]
+    return EqualityBasis(Q, Tinv.T @ Pi.T, Pi @ Tinv, null, consistent, b_perp)

@@ -26,13 +26,14 @@ Mehrotra predictor–corrector step. The Newton system reduces to
     \begin{bmatrix} \hat G^\top W^{-2} \hat G & A^\top\\ A & 0\end{bmatrix}
     \begin{bmatrix}\Delta x\\ \Delta y\end{bmatrix} = r, \qquad W^2 = \mathrm{diag}(s/z).
 
-``kkt="nullspace"`` (default): A is fixed for the whole solve, so its SVD
-:math:`A = U\Sigma V^\top` is taken once; in the basis V the equality rows fix the
-range part of Δx and only the SPD block on null(A),
-:math:`V_n^\top(\hat G^\top W^{-2}\hat G + \delta I)V_n`, is factorised (unrolled
-Cholesky, batch-friendly); Δy follows from :math:`\Sigma^+ V^\top(\cdot)`. Redundant
-rows are handled by the numerical rank; inconsistent ones are an exact Farkas
-certificate. ``kkt="lu"``: the quasi-definite matrix with ±δ regularisation by pivoted
+``kkt="nullspace"`` (default): A is fixed for the whole solve, so a pivoted QR
+:math:`A^\top\Pi = Q[T; 0]` is taken once (unrolled Householder, no LAPACK); in the
+basis Q the equality rows fix the range part of Δx by a triangular solve and only the
+SPD block on null(A), :math:`Q_n^\top(\hat G^\top W^{-2}\hat G + \delta I)Q_n`, is
+factorised (unrolled Cholesky, batch-friendly); Δy follows from
+:math:`\Pi T^{-1} Q_r^\top(\cdot)`. Redundant rows are handled by the numerical rank;
+inconsistent ones give an exact Farkas certificate from a QR of A. ``kkt="lu"``: the
+quasi-definite matrix with ±δ regularisation by pivoted
 LU. Either is refined against the unregularised operator.
 Data are Ruiz-equilibrated first; every claimed optimum is re-checked on the original
 data and downgraded to NUMERICAL_ERROR if the re-check fails.
@@ -152,11 +153,11 @@ class _Problem(NamedTuple):
     dG: Array  # (m,) row scaling of G
     E: Array  # (n,) column scaling
     cs: Array  # () cost scaling
-    U: Array  # (p, p) left singular vectors of A
-    V: Array  # (n, n) right singular vectors of A
-    sig_inv: Array  # (n,) 1/σᵢ on range(Aᵀ) directions, 0 on null(A)
-    null: Array  # (n,) 1.0 on null(A) directions
-    GV: Array  # (m, n) G V
+    Q: Array  # (n, n) orthogonal, first columns span range(Aᵀ) (_linalg.EqualityBasis)
+    Rr: Array  # (kk, p) w_r = Rr q2 solves A Q w_r = q2 on the pivot rows
+    Ry: Array  # (p, kk) dy = Ry g solves Aᵀdy = Q g on the range rows
+    null: Array  # (n,) 1.0 on null(A) directions of Q
+    GQ: Array  # (m, n) G Q
 
 
 class IPMState(NamedTuple):
@@ -231,9 +232,9 @@ class _KKT(NamedTuple):
 def _kkt_factor(P: _Problem, d: Array, kind: str, t: _Tols) -> _KKT:
     """Factorise the reduced system for scaling d = W⁻² (the only part that changes).
 
-    ``nullspace``: with Aᵀ's SVD basis V fixed for the whole solve, the equality
+    ``nullspace``: with Aᵀ's QR basis Q fixed for the whole solve, the equality
     constraints are eliminated exactly and only the SPD block on null(A),
-    ``Vₙᵀ (ĜᵀDĜ + δI) Vₙ``, is factorised (Cholesky). ``lu``: the quasi-definite
+    ``Qₙᵀ (ĜᵀDĜ + δI) Qₙ``, is factorised (Cholesky). ``lu``: the quasi-definite
     ``[[ĜᵀDĜ + δI, Aᵀ], [A, −δI]]`` by pivoted LU.
     """
     n = P.c.shape[0]
@@ -243,7 +244,7 @@ def _kkt_factor(P: _Problem, d: Array, kind: str, t: _Tols) -> _KKT:
         m = P.G.shape[0]
         dg, dl, du = d[:m], d[m : m + n], d[m + n :]
         dbound = dl * P.ml + du * P.mu
-        Hw = (P.GV * dg[:, None]).T @ P.GV + (P.V * dbound[:, None]).T @ P.V
+        Hw = (P.GQ * dg[:, None]).T @ P.GQ + (P.Q * dbound[:, None]).T @ P.Q
         Hw = Hw + t.static_reg * jnp.eye(n, dtype=dt)
         nm = P.null
         Hm = Hw * nm[:, None] * nm[None, :] + jnp.diag(1.0 - nm)
@@ -265,18 +266,15 @@ def _reduced_solve(P: _Problem, K: _KKT, q1: Array, q2: Array, kind: str):
     if kind == "nullspace":
         L, Hw = K.fac
         nm = P.null
-        p = P.A.shape[0]
-        k = min(n, p)
-        # Range part of w = Vᵀdx is fixed by A dx = q2: σᵢ wᵢ = (Uᵀq2)ᵢ.
-        utq = P.U.T @ q2
-        wr = jnp.zeros(n, q1.dtype).at[:k].set(utq[:k]) * P.sig_inv
-        vq = P.V.T @ q1
+        kk = P.Rr.shape[0]
+        # Range part of w = Qᵀdx is fixed by A dx = q2: Tᵀ w_r = Πᵀ q2.
+        wr = jnp.zeros(n, q1.dtype).at[:kk].set(P.Rr @ q2)
+        vq = P.Q.T @ q1
         wn = _linalg.chol_solve(L, nm * (vq - Hw @ wr))
         w = wr + wn * nm
-        dx = P.V @ w
-        # Aᵀdy = q1 − H dx  ⇒  Uᵀdy = Σ⁺ Vᵀ(q1 − H dx) (minimum-norm dy).
-        g = (vq - Hw @ w) * P.sig_inv
-        dy = P.U @ jnp.zeros(p, q1.dtype).at[:k].set(g[:k]) if p else jnp.zeros(0, q1.dtype)
+        dx = P.Q @ w
+        # Aᵀdy = q1 − H dx with dy = Π u:  T u = Qᵀ(q1 − H dx) on the range rows.
+        dy = P.Ry @ (vq - Hw @ w)[:kk]
         return dx, dy
     u = _linalg.lu_solve(K.fac, jnp.concatenate([q1, q2]))
     return u[:n], u[n:]
@@ -312,6 +310,7 @@ class _Metrics(NamedTuple):
     dobj: Array
     pinf: Array  # bool: primal infeasibility certificate holds
     dinf: Array  # bool: dual infeasibility certificate holds
+    cert: Array  # how far the better certificate is from holding (≤ 1: holds)
 
 
 def _split_rows(P: _Problem, v: Array):
@@ -343,16 +342,19 @@ def _metrics(P: _Problem, st: IPMState, t: _Tols, norms: tuple) -> _Metrics:
     # Infeasibility certificates, on the unnormalised iterate.
     byhz = P.b @ y + hz @ z
     aty = (P.A.T @ y + _g_apply_t(P, z * P.row_on)) / P.E
-    pinf = (byhz < 0) & (
-        jnp.max(jnp.abs(jnp.concatenate([aty, jnp.zeros(1, x.dtype)]))) <= -t.infeas * byhz
-    )
+    aty_max = jnp.max(jnp.abs(jnp.concatenate([aty, jnp.zeros(1, x.dtype)])))
+    pinf = (byhz < 0) & (aty_max <= -t.infeas * byhz)
     ctx = P.c @ x / P.cs
     ax = P.A @ x / P.dA if P.A.shape[0] else jnp.zeros(0, x.dtype)
     gxs = _unscale_primal_rows(P, _g_apply(P, x) + s)
-    dinf = (ctx < 0) & (
-        jnp.max(jnp.abs(jnp.concatenate([ax, gxs, jnp.zeros(1, x.dtype)]))) <= -t.infeas * ctx
-    )
-    return _Metrics(pres, dres, gap, pobj, dobj, pinf, dinf)
+    axs_max = jnp.max(jnp.abs(jnp.concatenate([ax, gxs, jnp.zeros(1, x.dtype)])))
+    dinf = (ctx < 0) & (axs_max <= -t.infeas * ctx)
+
+    def ratio(num, den):  # num / (t.infeas · den) for den > 0, else inf
+        return jnp.where(den > 0, num / (t.infeas * jnp.where(den > 0, den, 1.0)), jnp.inf)
+
+    cert = jnp.minimum(ratio(aty_max, -byhz), ratio(axs_max, -ctx))
+    return _Metrics(pres, dres, gap, pobj, dobj, pinf, dinf, cert)
 
 
 def _classify(mt: _Metrics, st: IPMState, t: _Tols) -> Array:
@@ -500,47 +502,35 @@ def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions):
         [dG * h, jnp.where(has_lb, -lbf / E, 1.0), jnp.where(has_ub, ubf / E, 1.0)]
     )
     row_on = jnp.concatenate([g_on.astype(dt), ml, mu])
-    U, sig, V, null, consistent = _equality_basis(As, dA * b, opts.resolved(dt))
-    sig_inv = jnp.where(null > 0, 0.0, 1.0 / jnp.where(null > 0, 1.0, sig))
+    t = opts.resolved(dt)
+    eb = _linalg.equality_basis(As, dA * b, t.rank_tol, t.tiny, t.feas)
     P = _Problem(
-        cE * cs, As, dA * b, Gs, hs, row_on, ml, mu, dA, dG, E, cs, U, V, sig_inv, null, Gs @ V
+        cE * cs,
+        As,
+        dA * b,
+        Gs,
+        hs,
+        row_on,
+        ml,
+        mu,
+        dA,
+        dG,
+        E,
+        cs,
+        eb.Q,
+        eb.Rr,
+        eb.Ry,
+        eb.null,
+        Gs @ eb.Q,
     )
-    return P, valid, orig, consistent
-
-
-def _equality_basis(A: Array, b: Array, t: _Tols):
-    """SVD basis of the (scaled) equality constraints, computed once per solve.
-
-    Returns U (p, p), σ (n,) padded with zeros, V (n, n), the null(A) mask (n,) and
-    whether b ∈ range(A) (redundant rows must be consistent). Numerical rank uses
-    σᵢ > rank_tol · max(σ).
-    """
-    p, n = A.shape
-    dt = A.dtype
-    if p == 0:
-        return (
-            jnp.zeros((0, 0), dt),
-            jnp.zeros(n, dt),
-            jnp.eye(n, dtype=dt),
-            jnp.ones(n, dt),
-            jnp.ones((), bool),
-        )
-    U, sig, Vt = jnp.linalg.svd(A, full_matrices=True)
-    k = min(n, p)
-    sig_n = jnp.zeros(n, dt).at[:k].set(sig[:k])
-    rank_on = sig_n > t.rank_tol * jnp.maximum(sig_n[0], t.tiny)
-    utb = U.T @ b
-    in_range = jnp.zeros(p, bool).at[:k].set(rank_on[:k])
-    b_perp = jnp.where(in_range, 0.0, utb)
-    consistent = jnp.max(jnp.abs(b_perp)) <= t.feas * (1.0 + jnp.max(jnp.abs(b)))
-    return U, sig_n, Vt.T, (~rank_on).astype(dt), consistent
+    return P, valid, orig, eb.consistent, eb.b_perp
 
 
 def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
     n, p, _m = c.shape[0], A.shape[0], G.shape[0]
     t = opts.resolved(c.dtype)
     kind = opts.kkt if opts.kkt != "auto" else "nullspace"
-    P, valid, orig, consistent = _canonicalise(c, A, b, G, h, lb, ub, opts)
+    P, valid, orig, consistent, b_perp = _canonicalise(c, A, b, G, h, lb, ub, opts)
     oc, _oA, ob, _oG, oh, olb, oub, g_on, _has_lb, _has_ub = orig
     bnorm = jnp.max(jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, jnp.zeros(1, c.dtype)])))
     cnorm = jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, c.dtype)])))
@@ -549,9 +539,6 @@ def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
     st0 = _initial_point(P, kind, t, opts.refine)
     # Inconsistent redundant equalities: b ∉ range(A). The residual direction is an exact
     # Farkas certificate (Aᵀy = 0, bᵀy = −1), so no iteration is needed.
-    k = min(n, p)
-    in_range = jnp.zeros(p, bool).at[:k].set(P.null[:k] == 0) if p else jnp.zeros(0, bool)
-    b_perp = P.U @ jnp.where(in_range, 0.0, P.U.T @ P.b) if p else P.b
     y_cert = -b_perp / jnp.maximum(b_perp @ b_perp, t.tiny)
     status0 = jnp.select(
         [~valid, ~consistent],
@@ -564,38 +551,47 @@ def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
         status=status0,
     )
 
-    def merit(st):
+    def merits(st):
+        """(optimality, progress): distance from SOLVED, and from any stopping test.
+
+        On the way to an infeasibility certificate τ → 0 and the optimality residuals
+        grow; that is progress, so ``progress`` also counts the certificates.
+        """
         mt = _metrics(P, st, t, norms)
-        return jnp.maximum(jnp.maximum(mt.pres, mt.dres) / t.feas, mt.gap / t.gap)
+        optimality = jnp.maximum(jnp.maximum(mt.pres, mt.dres) / t.feas, mt.gap / t.gap)
+        optimality = jnp.where(jnp.isfinite(optimality), optimality, jnp.inf)
+        progress = jnp.minimum(optimality, jnp.where(jnp.isfinite(mt.cert), mt.cert, jnp.inf))
+        return optimality, progress
 
     def cond(carry):
-        st, _, _ = carry
+        st = carry[0]
         return (st.status == RUNNING) & (st.iteration < opts.max_iter)
 
     def body(carry):
-        st, best, best_merit = carry
+        st, best, best_opt, best_prog = carry
         new, stalled = _ipm_step(P, st, kind, t, opts)
         status = _classify(_metrics(P, new, t, norms), new, t)
-        m_new = merit(new)
-        m_new = jnp.where(jnp.isfinite(m_new), m_new, jnp.inf)
+        opt_new, prog_new = merits(new)
         # At the precision floor (float32 especially) the iterates can stall or blow
-        # up after reaching the best they can do: stop and fall back to the best
-        # iterate seen, which is SOLVED only within the 10× band the final re-check
-        # on the original data also allows.
-        diverged = (status == RUNNING) & (stalled | (m_new > 1e3 * best_merit))
-        fallback = jnp.where(best_merit <= 10.0, LPStatus.SOLVED, LPStatus.NUMERICAL_ERROR)
-        improved = m_new < best_merit
+        # up after reaching the best they can do: stop and fall back to the most
+        # nearly optimal iterate seen, which is SOLVED only within the 10× band the
+        # final re-check on the original data also allows.
+        diverged = (status == RUNNING) & (stalled | (prog_new > 1e3 * best_prog))
+        fallback = jnp.where(best_opt <= 10.0, LPStatus.SOLVED, LPStatus.NUMERICAL_ERROR)
+        improved = opt_new < best_opt
         best = jax.tree.map(lambda a, b: jnp.where(improved, a, b), new, best)
-        best_merit = jnp.minimum(best_merit, m_new)
+        best_opt = jnp.minimum(best_opt, opt_new)
+        best_prog = jnp.minimum(best_prog, prog_new)
         new = jax.tree.map(lambda a, b: jnp.where(diverged, a, b), best, new)
         status = jnp.where(diverged, fallback, status)
         return (
             new._replace(status=status.astype(jnp.int32), iteration=st.iteration + 1),
             best,
-            best_merit,
+            best_opt,
+            best_prog,
         )
 
-    st, _, _ = lax.while_loop(cond, body, (st0, st0, merit(st0)))
+    st = lax.while_loop(cond, body, (st0, st0, *merits(st0)))[0]
     status = jnp.where(st.status == RUNNING, LPStatus.MAX_ITERATIONS, st.status).astype(jnp.int32)
 
     # Back to original units.

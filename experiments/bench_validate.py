@@ -1,0 +1,151 @@
+"""Batched MJX rollouts of N sliding plans vs the same rollouts looped in MuJoCo's C engine.
+
+    python -m experiments.bench_validate --n 32768 --out results/bench_validate
+    python -m experiments.bench_validate --quick --out /tmp/bv       # small, CPU
+
+Plans: ``ihm_jax.variants.randomize`` of the sliding preset (waypoint excursions ×U(0.7, 1.3)),
+planned with ``plan_batch``, first ``--steps`` plan steps (dt = 10 ms, 20 physics steps
+each). MJX runs them in one jitted, vmapped call; the C engine runs a subset
+(``--c-subset``) in a Python loop with the *same* solver settings and its rate is
+extrapolated to N (said so in the output). The C loop uses the reference settings
+(``SimOptions()``: Newton, 50 iterations, tolerance 1e-10), so agreement is measured
+against the reference engine, not against a C run as truncated as MJX's.
+Agreement: the largest object-position difference between MJX and C over the
+subset, at every plan step.
+
+MJX settings (chosen, not defaults): only the two explicit contact pairs (fingertip–
+object: 1 contact, object–ground: 4), elliptic cones, Newton with ``--iterations``
+(default 8) and ``--ls-iterations`` (default 8), float32 on GPU. With 2 and 4 both
+engines diverged on this stiff-contact scene (the C engine too, same settings), so the
+fewer-iteration settings are not used; the C loop records once per plan step, as MJX.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=4096)
+    ap.add_argument("--quick", action="store_true", help="n = 32, 10 plan steps, subset 8")
+    ap.add_argument("--steps", type=int, default=50, help="plan steps per rollout")
+    ap.add_argument("--c-subset", type=int, default=64)
+    ap.add_argument("--iterations", type=int, default=8)
+    ap.add_argument("--ls-iterations", type=int, default=8)
+    ap.add_argument("--float64", action="store_true", help="default: float32 (GPU practice)")
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args(argv)
+    if a.quick:
+        a.n, a.steps, a.c_subset = 32, 10, 8
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # plans in float64; MJX cast below
+    import numpy as np
+    from mujoco import mjx
+
+    from ihm_jax.io import write_json
+    from ihm_jax.planner import plan_batch
+    from ihm_jax.presets import preset
+    from ihm_jax.sim.batch import make_batch_rollout, plan_inputs, verdict_counts
+    from ihm_jax.sim.model import SimOptions, build_model
+    from ihm_jax.sim.rollout import open_loop
+    from ihm_jax.variants import randomize
+
+    prim, opts = preset("sliding")
+    sopts = SimOptions(iterations=a.iterations, ls_iterations=a.ls_iterations, tolerance=1e-8)
+    sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
+    sm_ref = build_model(prim.scene, opts.kind, opts.elbow)  # C reference: SimOptions()
+    sub = round(opts.dt / sopts.timestep)
+    t0 = time.perf_counter()
+    p = plan_batch(
+        randomize(prim, a.n, seed=0, spread=0.3, vary_scene=False, keep_total_duration=True), opts
+    )
+    tau, pose, ok = plan_inputs(p)
+    tau, pose = tau[:, : a.steps + 1], pose[:, : a.steps + 1]
+    t_plan = time.perf_counter() - t0
+    dtype = np.float64 if a.float64 else np.float32
+    if not a.float64:
+        jax.config.update("jax_enable_x64", False)
+    mx = mjx.put_model(sm.model)
+    fn = make_batch_rollout(sm, mx, sub)
+    args = (tau.astype(dtype), pose.astype(dtype), ok)
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    t_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(fn(*args))
+    t_mjx = time.perf_counter() - t0
+    phys = a.n * a.steps * sub
+    # C engine, same settings, a subset, then extrapolated.
+    k = min(a.c_subset, a.n)
+    t0 = time.perf_counter()
+    diffs = []
+    for b in range(k):
+        pb = p._replace(**{f: np.asarray(getattr(p, f))[b, : a.steps + 1] for f in p._fields})
+        r = open_loop(sm_ref, pb, record_every=sub)  # record per plan step, as MJX
+        idx = np.searchsorted(r.t, np.asarray(pb.t) + 1e-9, side="right") - 1
+        diffs.append(np.abs(np.asarray(res.object_pose[b], float) - r.object_pose[idx]).max(0))
+    t_c = time.perf_counter() - t0
+    diffs = np.array(diffs)
+    mjx_rate = phys / t_mjx
+    c_rate = k * a.steps * sub / t_c
+    summary = {
+        "device": str(jax.devices()[0].device_kind),
+        "backend": jax.default_backend(),
+        "python": sys.version.split()[0],
+        "jax": jax.__version__,
+        "n_plans": a.n,
+        "plan_steps": a.steps,
+        "physics_steps_per_plan": a.steps * sub,
+        "dtype": np.dtype(dtype).name,
+        "solver": {
+            "type": sopts.solver,
+            "iterations": a.iterations,
+            "ls_iterations": a.ls_iterations,
+            "cone": "elliptic",
+            "contact_pairs": 2,
+            "timestep": sopts.timestep,
+        },
+        "plan_seconds": round(t_plan, 3),
+        "mjx_compile_seconds": round(t_compile, 3),
+        "mjx_seconds": round(t_mjx, 4),
+        "mjx_physics_steps_per_s": mjx_rate,
+        "c_plans_looped": k,
+        "c_seconds_subset": round(t_c, 3),
+        "c_physics_steps_per_s": c_rate,
+        "c_seconds_extrapolated_to_n": round(t_c * a.n / k, 3),
+        "ratio_mjx_over_c": mjx_rate / c_rate,
+        "agreement_max_position_diff_m": float(diffs[:, :2].max()),
+        "agreement_median_position_diff_m": float(np.median(diffs[:, :2].max(1))),
+        "agreement_max_angle_diff_rad": float(diffs[:, 2].max()),
+        "verdicts": verdict_counts(res.verdict),
+    }
+    rows = [
+        "| engine | plans | physics steps/s | seconds | note |",
+        "|---|---|---|---|---|",
+        f"| MJX ({summary['backend']}, {summary['dtype']}) | {a.n} | {mjx_rate:.3g} | "
+        f"{t_mjx:.3g} | compile {t_compile:.1f} s |",
+        f"| MuJoCo C loop | {k} of {a.n} | {c_rate:.3g} | {t_c:.3g} | rate extrapolated |",
+        "",
+        f"ratio MJX/C = {mjx_rate / c_rate:.3g}; agreement over the C subset: max position "
+        f"diff {summary['agreement_max_position_diff_m']:.2e} m (median "
+        f"{summary['agreement_median_position_diff_m']:.2e}), max tilt diff "
+        f"{summary['agreement_max_angle_diff_rad']:.2e} rad",
+    ]
+    out = Path(a.out)
+    write_json(out / "bench_validate.json", summary)
+    from ihm_jax.plots import write_bytes
+
+    write_bytes(out / "bench_validate.md", ("\n".join(rows) + "\n").encode())
+    print("\n".join(rows))
+    print(json.dumps(summary["verdicts"]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

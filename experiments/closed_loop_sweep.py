@@ -1,0 +1,86 @@
+"""Robustness of the re-planning loop: success over randomised sliding primitives.
+
+For each (observer gain, minimum horizon) pair, the closed loop (C engine) runs on
+``--n`` random variants of the sliding preset (:func:`ihm_jax.presets.randomized`);
+a run succeeds when it ends within the goal tolerance with every step planned.
+
+    python -m experiments.closed_loop_sweep --n 8 --out results/closed_loop_sweep
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import numpy as np  # noqa: E402
+
+from ihm_jax.io import write_json  # noqa: E402
+from ihm_jax.planner import StepStatus, plan  # noqa: E402
+from ihm_jax.presets import randomized  # noqa: E402
+from ihm_jax.sim.control import ClosedLoopOptions  # noqa: E402
+from ihm_jax.sim.model import build_model  # noqa: E402
+from ihm_jax.sim.rollout import closed_loop, tracking_metrics  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=8, help="random variants")
+    ap.add_argument("--spread", type=float, default=0.2)
+    ap.add_argument("--gains", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3])
+    ap.add_argument("--horizons", type=float, nargs="+", default=[0.1, 0.15, 0.2])
+    ap.add_argument("--out", default="results/closed_loop_sweep")
+    args = ap.parse_args(argv)
+    prims, opts = randomized("sliding", args.n, seed=7, spread=args.spread)
+    cases = []
+    for i in range(args.n):
+        prim = jax.tree.map(lambda a, i=i: a[i], prims)
+        p = plan(prim, opts)
+        if not bool(np.all(np.asarray(p.status)[np.asarray(p.valid)] == StepStatus.OK)):
+            continue  # an infeasible plan is not simulated
+        cases.append((prim, p, build_model(prim.scene, opts.kind, opts.elbow)))
+    rows = []
+    t0 = time.perf_counter()
+    for k, (gain, horizon) in enumerate(itertools.product(args.gains, args.horizons)):
+        cl = ClosedLoopOptions(period=opts.dt, observer_gain=gain, min_horizon=horizon)
+        finals, ok = [], 0
+        for prim, p, sm in cases:
+            r = closed_loop(sm, prim, opts, cl, p)
+            m = tracking_metrics(r, p, sm)
+            final = m["final_position_error_m"] if m["finite"] else float("inf")
+            finals.append(final)
+            ok += int(final <= cl.goal_tolerance and bool(np.all(np.asarray(r.status) == 0)))
+        rows.append(
+            {
+                "observer_gain": gain,
+                "min_horizon": horizon,
+                "success": ok,
+                "runs": len(cases),
+                "median_final_error_m": float(np.median(finals)),
+            }
+        )
+        n_all = len(args.gains) * len(args.horizons)
+        print(
+            f"[sweep {k + 1}/{n_all}] k_d={gain} T_min={horizon}: {ok}/{len(cases)} reach the "
+            f"goal ({time.perf_counter() - t0:.0f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
+    lines = ["| k_d | T_min [s] | reach goal | median final error [m] |", "|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['observer_gain']} | {r['min_horizon']} | {r['success']}/{r['runs']} | "
+            f"{r['median_final_error_m']:.2g} |"
+        )
+    print("\n".join(lines))
+    write_json(os.path.join(args.out, "closed_loop_sweep.json"), {"rows": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""The three thesis presets simulated open loop and closed loop in MuJoCo's C engine.
+
+    python -m experiments.validate_presets --out results/validate_presets [--figures DIR]
+
+Writes validate_presets.json (one metrics dict per preset and mode) and a markdown
+table; with --figures, the closed-loop sliding position/error figure and the three
+open- vs closed-loop position figures as PNG (the numbers in docs/validation.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--figures", default=None)
+    a = ap.parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from ihm_jax.io import write_json
+    from ihm_jax.planner import plan
+    from ihm_jax.plots import write_bytes
+    from ihm_jax.presets import PRESETS, preset
+    from ihm_jax.sim.control import ClosedLoopOptions
+    from ihm_jax.sim.model import build_model
+    from ihm_jax.sim.rollout import closed_loop, open_loop, tracking_metrics
+
+    results = {}
+    rows = [
+        "| preset | mode | final error | max error | RMS error | max tilt error [rad] | "
+        "max slip [m/s] | contact lost | max penetration finger/ground [m] |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name in PRESETS:
+        prim, opts = preset(name)
+        p = plan(prim, opts)
+        sm = build_model(prim.scene, opts.kind, opts.elbow)
+        for mode in ("open_loop", "closed_loop"):
+            if mode == "open_loop":
+                r = open_loop(sm, p)
+            else:
+                r = closed_loop(sm, prim, opts, ClosedLoopOptions(period=opts.dt), p)
+            m = tracking_metrics(r, p, sm, scene=prim.scene)
+            results[f"{name}/{mode}"] = m
+            unit = "rad" if name == "tipping" else "m"
+            if name == "tipping":
+                fe, me, re_ = (
+                    m["final_angle_error_rad"],
+                    m["max_angle_error_rad"],
+                    m["rms_angle_error_rad"],
+                )
+            else:
+                fe, me, re_ = (
+                    m["final_position_error_m"],
+                    m["max_position_error_m"],
+                    m["rms_position_error_m"],
+                )
+            rows.append(
+                f"| {name} | {mode.replace('_', ' ')} | {fe:.2e} {unit} | {me:.2e} {unit} | "
+                f"{re_:.2e} {unit} | {m['max_angle_error_rad']:.2e} | {m['max_slip_m_s']:.2e} | "
+                f"{100 * m['contact_loss_fraction']:.1f} % | {m['max_finger_penetration_m']:.1e} / "
+                f"{m['max_ground_penetration_m']:.1e} |"
+            )
+            if a.figures and (mode == "closed_loop" or name != "sliding"):
+                import matplotlib
+
+                matplotlib.use("Agg")
+                from ihm_jax.sim.figures import simulation_figures
+
+                tmp = Path(a.out) / "figs" / f"{name}_{mode}"
+                simulation_figures(r, p, prim.scene, opts.kind, tmp, label=mode.replace("_", " "))
+                dest = Path(a.figures) / f"{name}_{mode}_position.png"
+                write_bytes(dest, (tmp / "sim_position.png").read_bytes())
+    out = Path(a.out)
+    write_json(out / "validate_presets.json", results)
+    write_bytes(out / "validate_presets.md", ("\n".join(rows) + "\n").encode())
+    print("\n".join(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

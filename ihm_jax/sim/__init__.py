@@ -1,0 +1,1 @@
+"""Validation in simulation: MJCF from the planner's scene, MuJoCo (C) and MJX rollouts."""

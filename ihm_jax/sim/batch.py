@@ -1,0 +1,293 @@
+r"""Batched rollouts on MJX: many plans of one scene in one jitted, vmapped call.
+
+Each plan's torques :math:`\tau_k` (n, 2) drive a copy of the same MJX model. The
+rollout is a scan over the n − 1 plan intervals, each a scan over ``substeps``
+physics steps with the torques linearly interpolated (open loop), or held at the
+re-planned value of :func:`ihm_jax.sim.control.control_step` (closed loop). After
+each interval the object pose, the finger contact's normal force, penetration and
+tangential slip speed are recorded (slip is sampled once per plan step, not every
+physics step).
+
+Per-plan verdicts (:class:`Verdict`), worst first:
+
+- ``PLAN_INFEASIBLE``: the plan is not OK at every valid step: it is *not* simulated
+  as if valid (its torques are replaced by zeros and its metrics are NaN);
+- ``NON_FINITE``: a NaN or inf anywhere in qpos or qvel;
+- ``EXPLODED``: |qvel| above ``max_qvel`` or the object displaced by more than
+  ``max_displacement`` (a diverging state that has not reached inf yet);
+- ``CONTACT_LOST``: finger normal force below ``lost_force`` at more than
+  ``max_contact_loss`` of the recorded steps;
+- ``SLIPPED``: the largest sampled slip speed above ``max_slip``;
+- ``TRACKING_ERROR``: final or max object position error above its tolerance;
+- ``VALIDATED``: none of the above.
+
+Nothing raises inside jit/vmap; every flag is per element.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from ..planner import Plan, PlanOptions, Primitive, StepStatus
+from .control import ClosedLoopOptions, control_step, initial_control_state
+from .model import SimModel
+
+__all__ = ["BatchResult", "Thresholds", "Verdict", "make_batch_rollout", "verdict_counts"]
+
+
+class Verdict(enum.IntEnum):
+    """Outcome of one simulated plan (compare by name)."""
+
+    VALIDATED = 0
+    TRACKING_ERROR = 1
+    SLIPPED = 2
+    CONTACT_LOST = 3
+    EXPLODED = 4
+    NON_FINITE = 5
+    PLAN_INFEASIBLE = 6
+
+
+@dataclasses.dataclass(frozen=True)
+class Thresholds:
+    """Verdict limits (static).
+
+    Attributes:
+      final_error: final object position error [m].
+      max_error: largest object position error along the plan [m].
+      max_slip: largest sampled finger slip speed [m/s].
+      lost_force: finger normal force below which contact counts as lost [N].
+      max_contact_loss: tolerated fraction of recorded steps with lost contact.
+      max_qvel: |qvel| above which the state is exploding [rad/s, m/s].
+      max_displacement: object displacement above which it is exploding [m].
+    """
+
+    final_error: float = 2e-3
+    max_error: float = 1e-2
+    max_slip: float = 0.05
+    lost_force: float = 1e-3
+    max_contact_loss: float = 0.05
+    max_qvel: float = 100.0
+    max_displacement: float = 0.5
+
+
+class BatchResult(NamedTuple):
+    """Per-plan results (B leading).
+
+    object_pose (B, n, 3), finger_normal (B, n), slip (B, n) are the recorded
+    trajectories; the rest are (B,) metrics and the verdict.
+    """
+
+    object_pose: Array
+    finger_normal: Array
+    slip: Array
+    max_position_error: Array
+    rms_position_error: Array
+    final_position_error: Array
+    max_slip: Array
+    contact_loss_fraction: Array
+    max_finger_penetration: Array
+    max_abs_qvel: Array
+    finite: Array
+    verdict: Array
+
+
+def _contact_slots(mx, sm: SimModel):
+    """Index of the finger contact and its first efc row (static, from the MJX layout)."""
+    from mujoco import mjx
+
+    d = mjx.forward(mx, mjx.make_data(mx).replace(qpos=jnp.asarray(sm.qpos0)))
+    geom = np.asarray(d._impl.contact.geom)  # the slots are static; ids fill in forward
+    tip = sm.model.geom("fingertip").id
+    obj = sm.model.geom("object").id
+    idx = [i for i in range(geom.shape[0]) if {int(geom[i, 0]), int(geom[i, 1])} == {tip, obj}]
+    if not idx:
+        raise ValueError("no fingertip–object contact slot in the MJX model")
+    i = idx[0]
+    return i, int(np.asarray(d._impl.contact.efc_address)[i])
+
+
+def make_batch_rollout(
+    sm: SimModel,
+    mx,
+    substeps: int,
+    thresholds: Thresholds = Thresholds(),
+    closed_loop: tuple[Primitive, PlanOptions, ClosedLoopOptions, int] | None = None,
+):
+    """A jitted function ``(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,)) → BatchResult``.
+
+    Args:
+      sm: the compiled C model (for ids and the initial state).
+      mx: ``mujoco.mjx.put_model(sm.model)`` (its dtype sets the rollout's).
+      substeps: physics steps per plan step (plan dt / timestep).
+      thresholds: verdict limits.
+      closed_loop: ``(prim, opts, cl, n_periods)``: re-plan every plan step from the
+        simulated state for ``n_periods`` periods (torques then come from the
+        controller, ``tau`` is ignored except to size the batch).
+    """
+    from mujoco import mjx
+
+    slot, efc = _contact_slots(mx, sm)
+    link2 = sm.model.body("link2").id
+    obj_body = sm.model.body("object").id
+    start = jnp.asarray(sm.start)
+    nu = sm.model.nu
+    single = sm.options.actuation == "single"
+    c = sm.options.coupling
+    th = thresholds
+
+    def to_ctrl(tau):
+        if single:
+            return ((c * tau[0] + tau[1]) / (c * c + 1.0))[None]
+        return tau[:nu]
+
+    def observe(d):
+        con = d._impl.contact
+        fn = d._impl.efc_force[efc]
+        pos = con.pos[slot]
+        n = con.frame[slot, 0]
+        j2, _ = mjx.jac(mx, d, pos, link2)
+        j3, _ = mjx.jac(mx, d, pos, obj_body)
+        dv = (j2 - j3).T @ d.qvel
+        slip = jnp.linalg.norm(dv - jnp.dot(dv, n) * n)
+        depth = jnp.maximum(-con.dist[slot], 0.0)
+        pose = jnp.concatenate([start + d.qpos[2:4], d.qpos[4:5]])
+        return pose, fn, slip, depth
+
+    def one(tau, pose_ref, ok):
+        dtype = mx.opt.timestep.dtype
+        tau = jnp.where(ok, tau, jnp.zeros_like(tau)).astype(dtype)
+        d0 = mjx.make_data(mx).replace(qpos=jnp.asarray(sm.qpos0, dtype))
+        d0 = mjx.forward(mx, d0)
+        n = tau.shape[0]
+
+        def physics(d, u):
+            return mjx.step(mx, d.replace(ctrl=u)), None
+
+        def health(d, acc):
+            finite, vmax = acc
+            q_ok = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+            return finite & q_ok, jnp.maximum(vmax, jnp.max(jnp.abs(d.qvel)))
+
+        if closed_loop is None:
+
+            def interval(carry, k):
+                d, acc = carry
+                frac = jnp.arange(substeps, dtype=dtype) / substeps
+                u = tau[k][None] + frac[:, None] * (tau[k + 1] - tau[k])[None]
+                d, _ = jax.lax.scan(physics, d, jax.vmap(to_ctrl)(u))
+                acc = health(d, acc)
+                return (d, acc), observe(d)
+
+            steps = jnp.arange(n - 1)
+            carry0 = (d0, (jnp.asarray(True), jnp.zeros((), dtype)))
+            (_, (finite, vmax)), obs = jax.lax.scan(interval, carry0, steps)
+        else:
+            prim, popts, cl, n_periods = closed_loop
+            scene = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), prim.scene)
+            wp = jnp.asarray(prim.waypoints, dtype)
+            dur = jnp.asarray(prim.durations, dtype)
+
+            def period(carry, k):
+                d, acc, cs = carry
+                pose = jnp.concatenate([start + d.qpos[2:4], d.qpos[4:5]]).astype(dtype)
+                vel = d.qvel[2:5]
+                t = k * jnp.asarray(cl.period, dtype)
+                tau_k, _status, cs, _ = control_step(
+                    scene, wp, dur, popts, cl, t, pose, vel, cs, k == 0
+                )
+                tau_k = jnp.where(ok, tau_k, 0.0)
+                u = jnp.broadcast_to(to_ctrl(tau_k), (substeps, nu))
+                d, _ = jax.lax.scan(physics, d, u)
+                acc = health(d, acc)
+                return (d, acc, cs), observe(d)
+
+            carry0 = (d0, (jnp.asarray(True), jnp.zeros((), dtype)), initial_control_state(dtype))
+            (_, (finite, vmax), _), obs = jax.lax.scan(period, carry0, jnp.arange(n_periods))
+        pose0 = jnp.concatenate([start, jnp.zeros(1, start.dtype)]).astype(dtype)
+        poses = jnp.concatenate([pose0[None], obs[0]])
+        fn = jnp.concatenate([jnp.full((1,), jnp.inf, dtype), obs[1]])
+        slip = jnp.concatenate([jnp.zeros((1,), dtype), obs[2]])
+        depth = jnp.max(obs[3])
+        m = min(poses.shape[0], pose_ref.shape[0])
+        err = jnp.linalg.norm(poses[:m, :2] - pose_ref[:m, :2], axis=1)
+        final = jnp.linalg.norm(poses[-1, :2] - pose_ref[-1, :2])
+        lost = jnp.mean(fn[1:] < th.lost_force)
+        disp = jnp.max(jnp.abs(poses[:, :2] - start))
+        finite = finite & jnp.all(jnp.isfinite(poses))
+        exploded = (vmax > th.max_qvel) | (disp > th.max_displacement) | ~jnp.isfinite(vmax)
+        max_err = jnp.max(err)
+        verdict = jnp.select(
+            [
+                ~ok,
+                ~finite,
+                exploded,
+                lost > th.max_contact_loss,
+                jnp.max(slip) > th.max_slip,
+                (final > th.final_error) | (max_err > th.max_error),
+            ],
+            [
+                Verdict.PLAN_INFEASIBLE,
+                Verdict.NON_FINITE,
+                Verdict.EXPLODED,
+                Verdict.CONTACT_LOST,
+                Verdict.SLIPPED,
+                Verdict.TRACKING_ERROR,
+            ],
+            Verdict.VALIDATED,
+        ).astype(jnp.int32)
+        nan = jnp.asarray(jnp.nan, dtype)
+
+        def mask(x):
+            return jnp.where(ok, x, nan)
+
+        return BatchResult(
+            object_pose=poses,
+            finger_normal=fn,
+            slip=slip,
+            max_position_error=mask(max_err),
+            rms_position_error=mask(jnp.sqrt(jnp.mean(err**2))),
+            final_position_error=mask(final),
+            max_slip=mask(jnp.max(slip)),
+            contact_loss_fraction=mask(lost),
+            max_finger_penetration=mask(depth),
+            max_abs_qvel=mask(vmax),
+            finite=finite,
+            verdict=verdict,
+        )
+
+    return jax.jit(jax.vmap(one))
+
+
+def plan_inputs(p: Plan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(tau (B, n, 2), pose_ref (B, n, 3), ok (B,)) of a batched plan (padding held).
+
+    A plan is OK when every valid step is OK and its torques are finite; the padded
+    tail repeats the last valid step (the object at rest at its goal).
+    """
+    tau = np.array(p.tau, dtype=float)
+    pose = np.array(p.object_pose, dtype=float)
+    status = np.asarray(p.status)
+    valid = np.asarray(p.valid)
+    if tau.ndim == 2:
+        tau, pose, status, valid = tau[None], pose[None], status[None], valid[None]
+    ok = np.all((status == StepStatus.OK) | ~valid, axis=1) & np.all(
+        np.isfinite(np.where(valid[..., None], tau, 0.0)), axis=(1, 2)
+    )
+    for b in range(tau.shape[0]):
+        last = int(np.flatnonzero(valid[b])[-1]) if valid[b].any() else 0
+        tau[b, last + 1 :] = tau[b, last]
+        pose[b, last + 1 :] = pose[b, last]
+    return tau, pose, ok
+
+
+def verdict_counts(verdict) -> dict[str, int]:
+    """Number of plans with each verdict, by name."""
+    v = np.asarray(verdict)
+    return {x.name: int(np.sum(v == x)) for x in Verdict}

@@ -1,0 +1,202 @@
+"""The ``simulate`` and ``validate`` subcommands (registered by :mod:`ihm_jax.cli`).
+
+Everything is computed and checked before the first file is written, and each file is
+written atomically, so a bad input leaves the output folder as it was.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def _load(args):
+    from ..config import load_config
+    from ..presets import preset_config
+
+    if args.config and args.preset:
+        raise ValueError("give a CONFIG file or --preset, not both")
+    if not args.config and not args.preset:
+        raise ValueError("give a CONFIG file or --preset NAME")
+    cfg = load_config(args.config) if args.config else preset_config(args.preset)
+    return cfg, cfg.primitive_arrays(), cfg.options()
+
+
+def _round(d):
+    return {k: (round(v, 9) if isinstance(v, float) else v) for k, v in d.items()}
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """Plan a primitive, simulate it (open or closed loop), write npz, summary, figures, GIF."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    from ..io import write_json, write_npz
+    from ..planner import plan
+    from .control import ClosedLoopOptions
+    from .model import SimOptions, build_model
+    from .rollout import check_plan, closed_loop, open_loop, tracking_metrics
+
+    _cfg, prim, opts = _load(args)
+    p = plan(prim, opts)
+    check_plan(p)  # an infeasible plan is refused, never simulated as if valid
+    sopts = SimOptions(timestep=args.timestep)
+    sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
+    cl = ClosedLoopOptions(period=opts.dt)
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    if args.engine == "mujoco":
+        r = closed_loop(sm, prim, opts, cl, p) if args.closed_loop else open_loop(sm, p)
+        metrics = tracking_metrics(r, p, sm, scene=prim.scene)
+        arrays = {k: np.asarray(v) for k, v in r._asdict().items()}
+    else:
+        from mujoco import mjx
+
+        from .batch import make_batch_rollout, plan_inputs
+
+        tau, pose, ok = plan_inputs(p)
+        sub = round(opts.dt / sopts.timestep)
+        n_periods = round((float(np.sum(np.asarray(prim.durations))) + cl.settle_time) / cl.period)
+        loop = (prim, opts, cl, n_periods) if args.closed_loop else None
+        res = make_batch_rollout(sm, mjx.put_model(sm.model), sub, closed_loop=loop)(tau, pose, ok)
+        arrays = {k: np.asarray(v)[0] for k, v in res._asdict().items()}
+        metrics = {
+            k: float(arrays[k])
+            for k in (
+                "max_position_error",
+                "rms_position_error",
+                "final_position_error",
+                "max_slip",
+                "contact_loss_fraction",
+                "max_finger_penetration",
+                "max_abs_qvel",
+            )
+        }
+        from .batch import Verdict
+
+        metrics["verdict"] = Verdict(int(arrays["verdict"])).name
+        metrics["finite"] = bool(arrays["finite"])
+    elapsed = time.perf_counter() - t0
+    summary = {
+        "config": str(args.config) if args.config else f"preset:{args.preset}",
+        "engine": args.engine,
+        "mode": "closed_loop" if args.closed_loop else "open_loop",
+        "sim_options": {k: v for k, v in vars(sopts).items()},
+        "metrics": _round(metrics),
+        "seconds": round(elapsed, 3),
+    }
+    figures = []
+    if args.engine == "mujoco" and not args.no_figures:
+        from .figures import simulation_figures
+
+        figures = simulation_figures(r, p, prim.scene, opts.kind, out)
+    elif not args.no_figures:
+        summary["figures_note"] = "figures are drawn from C-engine rollouts (--engine mujoco)"
+    summary["figures"] = [f.name for f in figures]
+    write_npz(out / "trajectory.npz", **arrays)
+    write_json(out / "summary.json", summary)
+    print(json.dumps(summary["metrics"], indent=2))
+    print(f"wrote {out}/trajectory.npz, summary.json and {len(figures)} figure(s)", file=sys.stderr)
+    return 0 if metrics.get("finite", True) else 1
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    """A batch of perturbed plans of one primitive on MJX: per-plan verdicts."""
+    import jax
+
+    jax.config.update("jax_enable_x64", not args.float32)
+    import numpy as np
+    from mujoco import mjx
+
+    from ..io import write_json, write_npz
+    from ..planner import plan_batch
+    from ..variants import randomize
+    from .batch import Thresholds, Verdict, make_batch_rollout, plan_inputs, verdict_counts
+    from .model import SimOptions, build_model
+
+    if args.n < 1 or args.chunk < 1:
+        raise ValueError(f"--n and --chunk must be ≥ 1, got {args.n} and {args.chunk}")
+    _cfg, prim, opts = _load(args)
+    sopts = SimOptions(timestep=args.timestep)
+    sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
+    prims = randomize(
+        prim, args.n, seed=args.seed, spread=args.spread, vary_scene=False, keep_total_duration=True
+    )
+    p = plan_batch(prims, opts)
+    tau, pose, ok = plan_inputs(p)
+    mx = mjx.put_model(sm.model)
+    sub = round(opts.dt / sopts.timestep)
+    fn = make_batch_rollout(sm, mx, sub, Thresholds(final_error=args.tolerance))
+    parts = []
+    t0 = time.perf_counter()
+    for i in range(0, args.n, args.chunk):
+        sl = slice(i, min(i + args.chunk, args.n))
+        b = sl.stop - sl.start
+        pad = args.chunk - b  # keep one compiled shape
+        res = fn(*(np.concatenate([x[sl], np.repeat(x[sl][-1:], pad, 0)]) for x in (tau, pose, ok)))
+        parts.append({k: np.asarray(v)[:b] for k, v in res._asdict().items()})
+        done = sl.stop
+        print(
+            f"\rvalidate: {done}/{args.n} plans, {time.perf_counter() - t0:.1f} s",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
+    print(file=sys.stderr)
+    allres = {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
+    counts = verdict_counts(allres["verdict"])
+    bad = {
+        name: np.flatnonzero(allres["verdict"] == v).tolist()[:50]
+        for name, v in Verdict.__members__.items()
+        if v != Verdict.VALIDATED and counts[name]
+    }
+    summary = {
+        "config": str(args.config) if args.config else f"preset:{args.preset}",
+        "n": args.n,
+        "verdicts": counts,
+        "counts_add_up": sum(counts.values()) == args.n,
+        "first_indices_by_verdict": bad,
+        "median_final_error_m": float(np.nanmedian(allres["final_position_error"])),
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+    out = Path(args.out)
+    write_npz(
+        out / "verdicts.npz",
+        waypoints=np.asarray(prims.waypoints),
+        durations=np.asarray(prims.durations),
+        **allres,
+    )
+    write_json(out / "summary.json", summary)
+    print(json.dumps({k: summary[k] for k in ("n", "verdicts", "median_final_error_m")}, indent=2))
+    return 0
+
+
+def add_subcommands(sub) -> None:
+    """Register ``simulate`` and ``validate`` on an argparse subparsers object."""
+    presets = ("sliding", "rolling", "tipping")
+    s = sub.add_parser("simulate", help="simulate a planned primitive in MuJoCo or MJX")
+    s.add_argument("config", nargs="?", help="TOML config (see configs/thesis/)")
+    s.add_argument("--preset", choices=presets, default=None)
+    s.add_argument("--out", default="out/simulate")
+    s.add_argument("--closed-loop", action="store_true", help="re-plan every control period")
+    s.add_argument("--engine", choices=("mujoco", "mjx"), default="mujoco")
+    s.add_argument("--timestep", type=float, default=5e-4)
+    s.add_argument("--no-figures", action="store_true")
+    s.set_defaults(func=cmd_simulate)
+    v = sub.add_parser("validate", help="simulate a batch of perturbed plans on MJX")
+    v.add_argument("config", nargs="?", help="TOML config of the base primitive")
+    v.add_argument("--preset", choices=presets, default=None)
+    v.add_argument("--out", default="out/validate")
+    v.add_argument("--n", type=int, default=64, help="number of plans")
+    v.add_argument("--chunk", type=int, default=64, help="plans per jitted call")
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--spread", type=float, default=0.3)
+    v.add_argument("--tolerance", type=float, default=2e-3, help="final error tolerance [m]")
+    v.add_argument("--timestep", type=float, default=5e-4)
+    v.add_argument("--float32", action="store_true")
+    v.set_defaults(func=cmd_validate)

@@ -1,0 +1,160 @@
+r"""One control step of the re-planning loop (thesis Fig 3.1), written in JAX.
+
+Every control period Δ the loop reads the simulated object state, re-plans the rest of
+the current segment and applies the first torques of the new plan:
+
+1. Measured path coordinate s and rate ṡ (COM x for sliding and rolling, tilt θ for
+   tipping).
+2. Segment j containing t, goal :math:`s_g = w_{j+1}`, remaining time
+   :math:`T = \max(t_{j+1} - t,\ T_{min})` (past the end of the primitive: the last
+   waypoint with :math:`T = T_{min}`). The floor keeps the polynomial from demanding
+   unbounded accelerations as :math:`T \to 0` (the overshoot the thesis met, §3.2).
+3. A new quintic SVAJ segment (:func:`ihm_jax.trajectory.svaj_coefficients`, non-rest
+   boundary conditions) from :math:`(s, \dot s, a_0)` to :math:`(s_g, 0, 0)` over T,
+   with :math:`a_0` the previous period's reference acceleration (the command stays
+   continuous; a measured acceleration through stiff contacts is noisy).
+4. The commanded acceleration is the new segment's mean over the period,
+   :math:`a_{cmd} = (v(\Delta) - \dot s)/\Delta`, plus the feedback correction
+   :math:`a_{cmd} \mathrel{+}= -\hat d`, where :math:`\hat d` estimates the
+   acceleration the model misses (soft contact, rolling fingertip, friction creep):
+   :math:`\hat d_{k} = \hat d_{k-1} + k_d\,(a_{meas} - a_{cmd,k-1} - \hat d_{k-1})`,
+   with :math:`a_{meas}` the measured mean acceleration of the last period. It is a
+   first-order disturbance observer: it removes the steady model error that a pure
+   re-plan leaves (the thesis used an ad-hoc gain on the torques near the goal).
+5. The object motion (pose from the primitive's law at the measured s, measured
+   velocity, commanded acceleration) → contact point → IK → the mechanism LP of
+   :func:`ihm_jax.planner.solve_step` (the planner's own exact step, both actuation
+   branches, the cheaper kept). If that step is not OK (infeasible, unreachable, singular),
+   the previous torques are held and the status says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from ..dynamics import mechanism as mech
+from ..planner import PlanOptions, StepStatus
+from ..planner import solve_step as planner_solve_step
+from ..trajectory import sample_svaj, svaj_coefficients
+
+__all__ = ["ClosedLoopOptions", "ControlState", "control_step", "path_coordinate", "solve_step"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ClosedLoopOptions:
+    """Settings of the re-planning loop (static).
+
+    Attributes:
+      period: control period Δ [s] (the plan's dt by default in the callers).
+      min_horizon: T_min, the shortest re-plan horizon [s].
+      settle_time: time allowed after the primitive's end to reach the goal [s].
+      observer_gain: k_d of the disturbance observer (0 turns it off), per period.
+      goal_tolerance: position tolerance at the goal [m] (tilt: [rad]).
+    """
+
+    period: float = 0.01
+    min_horizon: float = 0.15
+    settle_time: float = 0.5
+    observer_gain: float = 0.3
+    goal_tolerance: float = 1e-3
+
+    def __post_init__(self):
+        for name in ("period", "min_horizon"):
+            v = getattr(self, name)
+            if not (v > 0):
+                raise ValueError(f"ClosedLoopOptions.{name} must be > 0, got {v!r}")
+        if not (self.settle_time >= 0):
+            raise ValueError(f"ClosedLoopOptions.settle_time must be ≥ 0, got {self.settle_time!r}")
+        if not (0 <= self.observer_gain <= 1):
+            raise ValueError(
+                f"ClosedLoopOptions.observer_gain must lie in [0, 1], got {self.observer_gain!r}"
+            )
+
+
+class ControlState(NamedTuple):
+    """What the loop carries between periods (scalars unless noted)."""
+
+    a_ref: Array  # re-planned (reference) acceleration of the last period
+    a_cmd: Array  # acceleration commanded last period (a_ref − d̂)
+    v_prev: Array  # ṡ measured at the last period's start
+    disturbance: Array  # d̂
+    tau: Array  # (2,) torques applied last period
+
+
+def initial_control_state(dtype=float) -> ControlState:
+    z = jnp.zeros((), dtype)
+    return ControlState(z, z, z, z, jnp.zeros(2, dtype))
+
+
+def path_coordinate(kind: str, pose: Array, vel: Array) -> tuple[Array, Array]:
+    """(s, ṡ) of the primitive from the object pose and velocity (3,) each."""
+    if kind == "tipping":
+        return pose[2], vel[2]
+    return pose[0], vel[0]
+
+
+def solve_step(scene: mech.Scene, opts: PlanOptions, motion: mech.ObjectMotion):
+    """Torques (2,) and StepStatus of one mechanism LP, as the planner solves it."""
+    sol = planner_solve_step(scene, opts, motion)
+    return sol.tau, sol.status
+
+
+def control_step(
+    scene: mech.Scene,
+    waypoints: Array,
+    durations: Array,
+    opts: PlanOptions,
+    cl: ClosedLoopOptions,
+    t: Array,
+    pose: Array,
+    vel: Array,
+    state: ControlState,
+    first: Array,
+) -> tuple[Array, Array, ControlState, Array]:
+    """One period of the loop: torques to hold over [t, t + Δ).
+
+    Args:
+      scene, waypoints (S+1,), durations (S,): the primitive.
+      opts, cl: planner and loop options (static).
+      t: () time; pose, vel: (3,) measured object pose and velocity.
+      state: :class:`ControlState` from the previous period.
+      first: () bool, True in the first period (no measured acceleration yet).
+
+    Returns:
+      (tau (2,), status () StepStatus, new state, reference s_g of this period).
+    """
+    dt = cl.period
+    s, v = path_coordinate(opts.kind, pose, vel)
+    ends = jnp.cumsum(durations)
+    n_seg = durations.shape[0]
+    j = jnp.clip(jnp.searchsorted(ends, t, side="right"), 0, n_seg - 1)
+    goal = waypoints[j + 1]
+    horizon = jnp.maximum(ends[j] - t, cl.min_horizon)
+    # Disturbance observer on the acceleration the last command missed.
+    a_meas = (v - state.v_prev) / dt
+    innov = jnp.where(first, 0.0, a_meas - state.a_cmd - state.disturbance)
+    dist = state.disturbance + cl.observer_gain * innov
+    a0 = jnp.where(first, 0.0, state.a_ref)
+    coeffs = svaj_coefficients(
+        jnp.stack([s, goal]),
+        horizon[None],
+        velocities=jnp.stack([v, jnp.zeros_like(v)]),
+        accelerations=jnp.stack([a0, jnp.zeros_like(a0)]),
+    )
+    v_next = sample_svaj(coeffs, horizon[None], jnp.asarray(dt, coeffs.dtype)).v
+    a_ref = (v_next - v) / dt
+    a_cmd = a_ref - dist
+    motion = mech.object_motion(opts.kind, scene, s, v, a_cmd)
+    tau, status = solve_step(scene, opts, motion)
+    ok = status == StepStatus.OK
+    tau = jnp.where(ok, tau, state.tau)
+    new = ControlState(a_ref=a_ref, a_cmd=a_cmd, v_prev=v, disturbance=dist, tau=tau)
+    return tau, status, new, goal
+
+
+control_step_jit = jax.jit(control_step, static_argnames=("opts", "cl"))

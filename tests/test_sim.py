@@ -1,0 +1,245 @@
+"""Simulation: the MJCF builder, C-engine rollouts, the re-planning loop, MJX batches.
+
+References are independent of the code under test: the config values themselves, the
+planner's own forward kinematics, and MuJoCo's C engine for MJX.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from ihm_jax.config import parse_config
+from ihm_jax.planner import plan
+from ihm_jax.presets import preset, preset_config
+from ihm_jax.sim.batch import Verdict, make_batch_rollout, plan_inputs
+from ihm_jax.sim.control import ClosedLoopOptions, solve_step
+from ihm_jax.sim.model import SimOptions, build_model
+from ihm_jax.sim.rollout import check_plan, closed_loop, open_loop, tracking_metrics
+
+PRESETS = ("sliding", "rolling", "tipping")
+
+
+@pytest.fixture(scope="module")
+def sliding():
+    prim, opts = preset("sliding")
+    p = plan(prim, opts)
+    return prim, opts, p, build_model(prim.scene, opts.kind, opts.elbow)
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_builder_reproduces_config(name):
+    cfg = preset_config(name)
+    prim, opts = preset(name)
+    m = build_model(prim.scene, opts.kind, opts.elbow).model
+    (l1, l2), (m1, m2) = cfg.finger.link_lengths, cfg.finger.link_masses
+    i1, i2 = cfg.finger.link_inertias
+    link1, link2, obj = (m.body(n) for n in ("link1", "link2", "object"))
+    np.testing.assert_allclose(
+        [link1.mass[0], link2.mass[0], obj.mass[0]], [m1, m2, cfg.object.mass], rtol=1e-12
+    )
+    # Planar inertia about the hinge axis (MuJoCo's body y, index 1).
+    w, h = cfg.object.extent
+    i3 = cfg.object.inertia
+    if i3 is None:
+        i3 = cfg.object.mass * (w**2 + h**2) / 12
+    np.testing.assert_allclose(
+        [link1.inertia[1], link2.inertia[1], obj.inertia[1]], [i1, i2, i3], rtol=1e-12
+    )
+    np.testing.assert_allclose(link2.pos, [l1, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(m.site("tip").pos, [l2, 0, 0], atol=1e-15)
+    np.testing.assert_allclose([link1.ipos[0], link2.ipos[0]], [l1 / 2, l2 / 2], rtol=1e-12)
+    pairs = {m.pair(i).name: m.pair(i).friction[:2] for i in range(m.npair)}
+    np.testing.assert_allclose(pairs["finger_object"], [cfg.contact.mu_finger] * 2)
+    np.testing.assert_allclose(pairs["object_ground"], [cfg.contact.mu_ground] * 2)
+    assert m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    g = cfg.environment.gravity
+    np.testing.assert_allclose(m.opt.gravity, [0, 0, -g], atol=1e-12)
+    geom = m.geom("object")
+    if cfg.object.shape == "box":
+        np.testing.assert_allclose(geom.size[[0, 2]], [w / 2, h / 2], rtol=1e-12)
+    else:
+        np.testing.assert_allclose(geom.size[0], cfg.object.size[0], rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_fingertip_on_contact_point_at_t0(name):
+    cfg = preset_config(name)
+    prim, opts = preset(name)
+    sm = build_model(prim.scene, opts.kind, opts.elbow)
+    d = mujoco.MjData(sm.model)
+    d.qpos[:] = sm.qpos0
+    mujoco.mj_forward(sm.model, d)
+    # Contact point from the config alone (object frame → world at t = 0).
+    cx, cy = cfg.contact.position
+    if cfg.contact.frame == "bottom_center":
+        cy -= cfg.object.extent[1] / 2
+    target = np.array(cfg.object.position) + [cx, cy]
+    tip = d.site("tip").xpos[[0, 2]]
+    assert np.linalg.norm(tip - target) <= 1e-6
+    # The sphere touches there: its centre is ρ above the point (top-face normal +y).
+    rho = sm.options.fingertip_radius
+    centre = d.geom("fingertip").xpos[[0, 2]]
+    np.testing.assert_allclose(centre, target + [0, rho], atol=1e-9)
+    # MuJoCo's link-end agrees with the planner's own forward kinematics of qpos0.
+    from ihm_jax.dynamics import fingertip
+
+    np.testing.assert_allclose(
+        np.asarray(fingertip(prim.scene.finger, sm.qpos0[:2])), tip, atol=1e-12
+    )
+
+
+def test_single_actuator_applies_c_coupling():
+    prim, opts = preset("sliding")
+    sm = build_model(
+        prim.scene, opts.kind, opts.elbow, SimOptions(actuation="single", coupling=0.7)
+    )
+    assert sm.model.nu == 1
+    d = mujoco.MjData(sm.model)
+    d.qpos[:] = sm.qpos0
+    d.ctrl[:] = [0.2]
+    mujoco.mj_forward(sm.model, d)
+    np.testing.assert_allclose(d.qfrc_actuator[:2], [0.7 * 0.2, 0.2], rtol=1e-12)
+    with pytest.raises(ValueError, match="actuation"):
+        SimOptions(actuation="three")
+
+
+def test_replan_step_reproduces_planner_torques(sliding):
+    """The loop's one-step LP at the plan's own motion gives the plan's torques."""
+    from ihm_jax.dynamics.mechanism import ObjectMotion
+
+    prim, opts, p, _ = sliding
+    for k in (5, 40, 77, 120):
+        motion = ObjectMotion(p.object_pose[k], p.object_vel[k], p.object_acc[k])
+        tau, status = solve_step(prim.scene, opts, motion)
+        assert int(status) == 0
+        np.testing.assert_allclose(tau, p.tau[k], atol=1e-9)
+
+
+def _infeasible():
+    text = resources.files("ihm_jax").joinpath("data/thesis/sliding.toml").read_text()
+    data = tomllib.loads(text)
+    data["contact"]["mu_finger"] = 0.01  # the finger cannot push the box along
+    cfg = parse_config(data)
+    prim, opts = cfg.primitive_arrays(), cfg.options()
+    return prim, opts, plan(prim, opts)
+
+
+def test_infeasible_plan_is_refused_not_simulated(tmp_path):
+    prim, opts, p = _infeasible()
+    assert (np.asarray(p.status) != 0).any()
+    sm = build_model(prim.scene, opts.kind, opts.elbow)
+    with pytest.raises(ValueError, match="not feasible"):
+        check_plan(p)
+    with pytest.raises(ValueError, match="not feasible"):
+        open_loop(sm, p)
+    with pytest.raises(ValueError, match="not feasible"):
+        closed_loop(sm, prim, opts, p=p)
+    _, _, ok = plan_inputs(p)
+    assert not ok.any()
+    # The CLI: one line, exit 2, nothing written.
+    from ihm_jax.cli import main
+
+    cfg_path = tmp_path / "bad.toml"
+    text = resources.files("ihm_jax").joinpath("data/thesis/sliding.toml").read_text()
+    cfg_path.write_text(text.replace("mu_finger = 0.9", "mu_finger = 0.01"))
+    out = tmp_path / "out"
+    assert main(["simulate", str(cfg_path), "--out", str(out), "--no-figures"]) == 2
+    assert not out.exists()
+
+
+def test_open_loop_records_consistent_contacts(sliding):
+    """Over the first 0.1 s the C engine's contact forces balance the object's weight."""
+    prim, _opts, p, sm = sliding
+    n = 11
+    r = open_loop(sm, p._replace(**{k: getattr(p, k)[:n] for k in p._fields}))
+    m = tracking_metrics(r, p._replace(**{k: getattr(p, k)[:n] for k in p._fields}), sm)
+    assert m["finite"] and m["max_position_error_m"] < 1e-3
+    # Vertical balance of the object averaged over the window (soft contacts chatter):
+    # F34y − F23y·(−1)… i.e. ground = weight + finger push, F23 on the finger from it.
+    sel = r.t > 0.02
+    mg = float(prim.scene.mass) * 9.80665
+    resid = np.mean(r.F34[sel, 1] - r.F23[sel, 1] - mg)
+    assert abs(resid) < 0.05 * np.mean(r.F34[sel, 1])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the re-planning loop is not yet robust on MuJoCo's chattering soft contact: "
+    "it reaches the goal on 25-75 % of random sliding variants depending on its gains "
+    "(experiments/closed_loop_sweep.py, docs/validation.md); the preset fails at the defaults",
+)
+def test_closed_loop_sliding_reaches_goal_within_1mm(sliding):
+    prim, opts, p, sm = sliding
+    r = closed_loop(sm, prim, opts, ClosedLoopOptions(period=opts.dt), p)
+    m = tracking_metrics(r, p, sm)
+    assert m["finite"]
+    assert m["final_position_error_m"] <= 1e-3, m
+    assert np.all(r.status == 0)
+
+
+@pytest.fixture(scope="module")
+def mjx_batch(sliding):
+    """One compiled MJX rollout (float64, 3 plan steps = 60 physics steps) for 4 plans."""
+    from mujoco import mjx
+
+    _prim, _opts, p, sm = sliding
+    n = 4
+    short = p._replace(**{k: getattr(p, k)[:n] for k in p._fields})
+    tau, pose, ok = plan_inputs(short)
+    tau = np.repeat(tau, 4, 0)
+    pose = np.repeat(pose, 4, 0)
+    ok = np.repeat(ok, 4, 0)
+    tau[1, 2, 0] = np.nan  # planted NaN, the plan claims OK
+    tau[2] *= 1e4  # exploding: torques far beyond the plan
+    ok[3] = False  # an infeasible plan: marked, not simulated as valid
+    fn = make_batch_rollout(sm, mjx.put_model(sm.model), substeps=20)
+    return short, fn(tau, pose, ok)
+
+
+def test_mjx_agrees_with_c_engine(sliding, mjx_batch):
+    """Same model, same interpolated torques, 60 physics steps, float64.
+
+    Tolerances: the object position within MJX's qpos tolerance, 1e-4 m; the tilt
+    within 1e-3 rad. The tilt is the box rocking on its bottom edges, a fast lightly
+    damped contact mode in which the two engines' contact points (MJX's convex
+    sphere–box vs the C engine's analytic one) differ at 1e-6 m and the difference
+    grows; docs/validation.md gives the measured numbers.
+    """
+    _prim, _opts, _p, sm = sliding
+    short, res = mjx_batch
+    r = open_loop(sm, short)
+    idx = [int(np.searchsorted(r.t, t + 1e-9, side="right") - 1) for t in np.asarray(short.t)]
+    diff = np.abs(np.asarray(res.object_pose[0]) - r.object_pose[idx])
+    assert np.max(diff[:, :2]) <= 1e-4
+    assert np.max(diff[:, 2]) <= 1e-3
+    assert int(res.verdict[0]) == Verdict.VALIDATED
+
+
+def test_planted_nan_and_explosion_flagged(mjx_batch):
+    _, res = mjx_batch
+    v = [Verdict(int(x)) for x in np.asarray(res.verdict)]
+    assert v[0] == Verdict.VALIDATED
+    assert v[1] == Verdict.NON_FINITE and not bool(res.finite[1])
+    assert v[2] in (Verdict.EXPLODED, Verdict.NON_FINITE)
+    assert v[3] == Verdict.PLAN_INFEASIBLE
+    assert math.isnan(float(res.final_position_error[3]))
+    assert all(x != Verdict.VALIDATED for x in v[1:])
+
+
+def test_sim_options_validated():
+    with pytest.raises(ValueError, match="timestep"):
+        SimOptions(timestep=-1.0)
+    with pytest.raises(ValueError, match="solref"):
+        SimOptions(timestep=0.01)
+    prim, _opts = preset("tipping")
+    scene = prim.scene
+    far = type(scene)(**{**scene.__dict__, "start": jnp.asarray([0.5, 0.015])})
+    with pytest.raises(ValueError, match="workspace"):
+        build_model(far, "tipping")
