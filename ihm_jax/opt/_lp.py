@@ -57,7 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
 
-from . import _linalg
+from . import _ipm, _linalg
 from ._status import RUNNING, LPStatus
 
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
@@ -350,10 +350,7 @@ def _metrics(P: _Problem, st: IPMState, t: _Tols, norms: tuple) -> _Metrics:
     axs_max = jnp.max(jnp.abs(jnp.concatenate([ax, gxs, jnp.zeros(1, x.dtype)])))
     dinf = (ctx < 0) & (axs_max <= -t.infeas * ctx)
 
-    def ratio(num, den):  # num / (t.infeas · den) for den > 0, else inf
-        return jnp.where(den > 0, num / (t.infeas * jnp.where(den > 0, den, 1.0)), jnp.inf)
-
-    cert = jnp.minimum(ratio(aty_max, -byhz), ratio(axs_max, -ctx))
+    cert = _ipm.certificate_distance(t, aty_max, byhz, axs_max, ctx)
     return _Metrics(pres, dres, gap, pobj, dobj, pinf, dinf, cert)
 
 
@@ -551,47 +548,16 @@ def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
         status=status0,
     )
 
-    def merits(st):
-        """(optimality, progress): distance from SOLVED, and from any stopping test.
-
-        On the way to an infeasibility certificate τ → 0 and the optimality residuals
-        grow; that is progress, so ``progress`` also counts the certificates.
-        """
-        mt = _metrics(P, st, t, norms)
-        optimality = jnp.maximum(jnp.maximum(mt.pres, mt.dres) / t.feas, mt.gap / t.gap)
-        optimality = jnp.where(jnp.isfinite(optimality), optimality, jnp.inf)
-        progress = jnp.minimum(optimality, jnp.where(jnp.isfinite(mt.cert), mt.cert, jnp.inf))
-        return optimality, progress
-
-    def cond(carry):
-        st = carry[0]
-        return (st.status == RUNNING) & (st.iteration < opts.max_iter)
-
-    def body(carry):
-        st, best, best_opt, best_prog = carry
-        new, stalled = _ipm_step(P, st, kind, t, opts)
-        status = _classify(_metrics(P, new, t, norms), new, t)
-        opt_new, prog_new = merits(new)
-        # At the precision floor (float32 especially) the iterates can stall or blow
-        # up after reaching the best they can do: stop and fall back to the most
-        # nearly optimal iterate seen, which is SOLVED only within the 10× band the
-        # final re-check on the original data also allows.
-        diverged = (status == RUNNING) & (stalled | (prog_new > 1e3 * best_prog))
-        fallback = jnp.where(best_opt <= 10.0, LPStatus.SOLVED, LPStatus.NUMERICAL_ERROR)
-        improved = opt_new < best_opt
-        best = jax.tree.map(lambda a, b: jnp.where(improved, a, b), new, best)
-        best_opt = jnp.minimum(best_opt, opt_new)
-        best_prog = jnp.minimum(best_prog, prog_new)
-        new = jax.tree.map(lambda a, b: jnp.where(diverged, a, b), best, new)
-        status = jnp.where(diverged, fallback, status)
-        return (
-            new._replace(status=status.astype(jnp.int32), iteration=st.iteration + 1),
-            best,
-            best_opt,
-            best_prog,
-        )
-
-    st = lax.while_loop(cond, body, (st0, st0, *merits(st0)))[0]
+    st = _ipm.iterate(
+        lambda st: _ipm_step(P, st, kind, t, opts),
+        lambda st: _metrics(P, st, t, norms),
+        lambda mt, st: _classify(mt, st, t),
+        st0,
+        opts.max_iter,
+        t,
+        LPStatus.SOLVED,
+        LPStatus.NUMERICAL_ERROR,
+    )
     status = jnp.where(st.status == RUNNING, LPStatus.MAX_ITERATIONS, st.status).astype(jnp.int32)
 
     # Back to original units.

@@ -61,7 +61,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
 
-from . import _linalg
+from . import _ipm, _linalg
 from ._status import RUNNING, SOCPStatus
 from ._validate import LPInputError
 
@@ -464,6 +464,7 @@ class _Metrics(NamedTuple):
     gap: Array
     pinf: Array  # bool: primal infeasibility certificate holds
     dinf: Array  # bool: dual infeasibility certificate holds
+    cert: Array  # how far the better certificate is from holding (≤ 1: holds)
 
 
 def _metrics(P: _Problem, st: IPMState, t: _Tols, norms: tuple) -> _Metrics:
@@ -482,12 +483,15 @@ def _metrics(P: _Problem, st: IPMState, t: _Tols, norms: tuple) -> _Metrics:
     # Certificates on the unnormalised iterate, in original units (scale-free).
     byhz = P.b @ y + P.h @ z
     aty = (P.A.T @ y + P.G.T @ z) / P.E
-    pinf = (byhz < 0) & (jnp.max(jnp.abs(jnp.concatenate([aty, zero]))) <= -t.infeas * byhz)
+    aty_max = jnp.max(jnp.abs(jnp.concatenate([aty, zero])))
+    pinf = (byhz < 0) & (aty_max <= -t.infeas * byhz)
     ctx = P.c @ x / P.cs
     ax = P.A @ x / P.dA
     gxs = (P.G @ x + s) / P.dG
-    dinf = (ctx < 0) & (jnp.max(jnp.abs(jnp.concatenate([ax, gxs, zero]))) <= -t.infeas * ctx)
-    return _Metrics(pres, dres, gap, pinf, dinf)
+    axs_max = jnp.max(jnp.abs(jnp.concatenate([ax, gxs, zero])))
+    dinf = (ctx < 0) & (axs_max <= -t.infeas * ctx)
+    cert = _ipm.certificate_distance(t, aty_max, byhz, axs_max, ctx)
+    return _Metrics(pres, dres, gap, pinf, dinf, cert)
 
 
 def _classify(mt: _Metrics, st: IPMState, t: _Tols) -> Array:
@@ -677,37 +681,16 @@ def _solve_one(K: _Cone, c, A, b, G, h, max_iter, opts: SOCPOptions) -> tuple[_R
         status=status0,
     )
 
-    def merit(st):
-        mt = _metrics(P, st, t, norms)
-        return jnp.maximum(jnp.maximum(mt.pres, mt.dres) / t.feas, mt.gap / t.gap)
-
-    def cond(carry):
-        st, _, _ = carry
-        return (st.status == RUNNING) & (st.iteration < max_iter)
-
-    def body(carry):
-        st, best, best_merit = carry
-        new, stalled = _ipm_step(K, P, st, t, opts)
-        status = _classify(_metrics(P, new, t, norms), new, t)
-        m_new = merit(new)
-        m_new = jnp.where(jnp.isfinite(m_new), m_new, jnp.inf)
-        # At the precision floor the iterates can stall or blow up after reaching the
-        # best they can do: stop and fall back to the best iterate seen, SOLVED only
-        # within the 10× band that the re-check on the original data also allows.
-        diverged = (status == RUNNING) & (stalled | (m_new > 1e3 * best_merit))
-        fallback = jnp.where(best_merit <= 10.0, SOCPStatus.SOLVED, SOCPStatus.NUMERICAL_ERROR)
-        improved = m_new < best_merit
-        best = jax.tree.map(lambda a, b: jnp.where(improved, a, b), new, best)
-        best_merit = jnp.minimum(best_merit, m_new)
-        new = jax.tree.map(lambda a, b: jnp.where(diverged, a, b), best, new)
-        status = jnp.where(diverged, fallback, status)
-        return (
-            new._replace(status=status.astype(jnp.int32), iteration=st.iteration + 1),
-            best,
-            best_merit,
-        )
-
-    st, _, _ = lax.while_loop(cond, body, (st0, st0, merit(st0)))
+    st = _ipm.iterate(
+        lambda st: _ipm_step(K, P, st, t, opts),
+        lambda st: _metrics(P, st, t, norms),
+        lambda mt, st: _classify(mt, st, t),
+        st0,
+        max_iter,
+        t,
+        SOCPStatus.SOLVED,
+        SOCPStatus.NUMERICAL_ERROR,
+    )
     status = jnp.where(st.status == RUNNING, SOCPStatus.MAX_ITERATIONS, st.status)
     status = status.astype(jnp.int32)
 
