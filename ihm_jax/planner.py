@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 from typing import NamedTuple
 
 import jax
@@ -390,9 +391,21 @@ def _n_steps(prim: Primitive, opts: PlanOptions) -> int:
 
 
 _plan_jit = jax.jit(_plan_arrays, static_argnames=("opts", "n_steps"))
-_plan_batch_jit = jax.jit(
-    jax.vmap(_plan_arrays, in_axes=(0, None, None)), static_argnames=("opts", "n_steps")
-)
+
+
+def _plan_chunks(prims: Primitive, opts: PlanOptions, n_steps: int, chunk: int | None) -> Plan:
+    one = functools.partial(_plan_arrays, opts=opts, n_steps=n_steps)
+    if chunk is None:
+        return jax.vmap(one)(prims)
+    return jax.lax.map(one, prims, batch_size=chunk)
+
+
+_plan_batch_jit = jax.jit(_plan_chunks, static_argnames=("opts", "n_steps", "chunk"))
+
+# Primitives per vmapped chunk on CPU: a chunk's intermediates stay in cache (measured
+# 2.7× the throughput of one vmap over 4,000 primitives, docs/benchmarks.md); on an
+# accelerator the whole batch goes in one vmap.
+CPU_CHUNK = 128
 
 
 def plan(prim: Primitive, opts: PlanOptions = PlanOptions()) -> Plan:
@@ -400,10 +413,19 @@ def plan(prim: Primitive, opts: PlanOptions = PlanOptions()) -> Plan:
     return _plan_jit(prim, opts, _n_steps(prim, opts))
 
 
-def plan_batch(prims: Primitive, opts: PlanOptions = PlanOptions()) -> Plan:
+def plan_batch(prims: Primitive, opts: PlanOptions = PlanOptions(), chunk: int | None = -1) -> Plan:
     """Plan a batch of primitives (leading axis on every leaf) in one call.
 
     Primitives of different durations share the grid of the longest (``n_steps``);
     the tail of a shorter one is marked PADDING and ``valid = False``.
+
+    Args:
+      chunk: primitives per vmapped chunk (``lax.map`` over chunks; results agree for
+        any chunk to rounding); None: one vmap over the whole batch; -1 (default):
+        :data:`CPU_CHUNK` on the CPU, None elsewhere.
     """
-    return _plan_batch_jit(prims, opts, _n_steps(prims, opts))
+    if chunk == -1:
+        chunk = CPU_CHUNK if jax.default_backend() == "cpu" else None
+    if chunk is not None and not (isinstance(chunk, int) and chunk >= 1):
+        raise ValueError(f"chunk must be None, -1 or an integer ≥ 1, got {chunk!r}")
+    return _plan_batch_jit(prims, opts, _n_steps(prims, opts), chunk)

@@ -90,12 +90,18 @@ def test_plan_batch_equals_loop():
     batch = dataclasses.replace(
         batch, scene=dataclasses.replace(batch.scene, mass=batch.scene.mass * scales)
     )
-    pb = plan_batch(batch, opts)
+    pb = plan_batch(batch, opts, chunk=None)
     for i in range(3):
         one = jax.tree.map(lambda a, i=i: a[i], batch)
         p = plan(one, opts)
         np.testing.assert_allclose(pb.tau[i], p.tau, rtol=1e-10, atol=1e-12)
         np.testing.assert_array_equal(pb.status[i], p.status)
+    # Chunked execution (2 + a remainder of 1) gives the same plans, to rounding.
+    pc = plan_batch(batch, opts, chunk=2)
+    for a, b in zip(pc, pb):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="chunk"):
+        plan_batch(batch, opts, chunk=0)
 
 
 def test_infeasible_steps_are_reported_not_planned():
