@@ -34,6 +34,12 @@ def main(argv=None) -> int:
     ap.add_argument("--spread", type=float, default=0.2)
     ap.add_argument("--gains", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3])
     ap.add_argument("--horizons", type=float, nargs="+", default=[0.1, 0.15, 0.2])
+    ap.add_argument("--velocity", choices=["instant", "mean"], default="instant")
+    ap.add_argument("--no-midpoint", action="store_true", help="dynamics at the measured rate")
+    ap.add_argument("--rest-velocity", type=float, default=0.0, help="dead band [m/s] (0: off)")
+    ap.add_argument(
+        "--rest-acceleration", type=float, default=0.0, help="dead band [m/s²] (0: off)"
+    )
     ap.add_argument("--out", default="results/closed_loop_sweep")
     args = ap.parse_args(argv)
     prims, opts = randomized("sliding", args.n, seed=7, spread=args.spread)
@@ -47,7 +53,15 @@ def main(argv=None) -> int:
     rows = []
     t0 = time.perf_counter()
     for k, (gain, horizon) in enumerate(itertools.product(args.gains, args.horizons)):
-        cl = ClosedLoopOptions(period=opts.dt, observer_gain=gain, min_horizon=horizon)
+        cl = ClosedLoopOptions(
+            period=opts.dt,
+            observer_gain=gain,
+            min_horizon=horizon,
+            velocity=args.velocity,
+            midpoint=not args.no_midpoint,
+            rest_velocity=args.rest_velocity,
+            rest_acceleration=args.rest_acceleration,
+        )
         finals, ok = [], 0
         for prim, p, sm in cases:
             r = closed_loop(sm, prim, opts, cl, p)

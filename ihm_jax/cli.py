@@ -164,6 +164,12 @@ def build_parser() -> argparse.ArgumentParser:
     from .sim.cli import add_subcommands
 
     add_subcommands(sub)  # simulate, validate
+    from .design.cli import add_subcommands as add_design
+
+    add_design(sub)  # tune, design-study
+    from .hand.cli import add_subcommands as add_hand_subcommands
+
+    add_hand_subcommands(sub)  # support
     return p
 
 

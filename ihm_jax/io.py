@@ -1,26 +1,52 @@
-"""Atomic file output: a failed or interrupted run never leaves a half-written file."""
+"""Atomic file output: a failed or interrupted run never leaves a half-written file.
+
+Each file is written under a temporary name in the same folder and renamed over the
+target only once complete (``os.replace`` is atomic on one file system); the result
+gets the usual file mode (``0666 & ~umask``).
+"""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 
-def _atomic(path: Path, write) -> None:
+@contextlib.contextmanager
+def atomic_target(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``path`` (same suffix); on success rename it over ``path``.
+
+    For writers that want a file name (animation writers open the file themselves).
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
+        yield Path(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _atomic(path: Path, write) -> None:
+    with atomic_target(path) as tmp, open(tmp, "wb") as f:
+        write(f)
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically."""
+    _atomic(Path(path), lambda f: f.write(data))
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> None:

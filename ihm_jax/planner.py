@@ -299,17 +299,30 @@ class StepSolution(NamedTuple):
     status: Array  # () StepStatus
 
 
-def solve_step(scene: mech.Scene, opts: PlanOptions, motion: mech.ObjectMotion) -> StepSolution:
+def solve_step(
+    scene: mech.Scene,
+    opts: PlanOptions,
+    motion: mech.ObjectMotion,
+    slide_sign: Array | None = None,
+) -> StepSolution:
     """The plan of one instant: contact point → IK → joint rates → the step's LP.
 
     Exact derivatives of the IK (``opts.derivatives`` does not apply to a single step);
     both actuation branches as ``opts.actuation`` says. For feedback loops that re-plan
     from a measured state (:mod:`ihm_jax.sim`); jit- and vmap-friendly.
+
+    Args:
+      slide_sign: () the direction s ∈ {−1, 0, 1} of sliding on the ground (kinetic
+        friction −s μ N; 0: at rest, no friction needed). Default: the sign of the
+        object's velocity, else of its acceleration. A loop with a noisy measured
+        rate near zero passes its own (with a dead band).
     """
     pk = body_point_kinematics(motion.pose, motion.vel, motion.acc, scene.contact)
     q, reachable = inverse_kinematics(scene.finger, pk.position, opts.elbow)
     qd, qdd, singular = joint_rates(scene.finger, q, pk.velocity, pk.acceleration)
     geo = _geometry(scene, opts, q, qd, qdd, motion)
+    if slide_sign is not None:
+        geo = geo._replace(slide_sign=jnp.asarray(slide_sign, geo.slide_sign.dtype))
     branches = _BRANCHES[opts.actuation]
     if opts.solver == "exact":
         x, obj, st = _exact_step(scene, opts, geo, branches)

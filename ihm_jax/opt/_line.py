@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -45,11 +46,15 @@ def solve_line_lp(
     """
     dt = g.dtype
     scale = jnp.max(jnp.abs(g)) + jnp.asarray(1e-300 if dt == jnp.float64 else 1e-30, dt)
-    slack = rtol * (1.0 + jnp.where(jnp.isfinite(r), jnp.abs(r), 0.0))
+    finite_r = jnp.isfinite(r)
+    r_f = jnp.where(finite_r, r, 0.0)
+    slack = rtol * (1.0 + jnp.abs(r_f))
     tiny = 1e-14 * scale
     pos, neg = g > tiny, g < -tiny
     safe_g = jnp.where(pos | neg, g, 1.0)
-    bound = (r + slack) / safe_g
+    # Rows with r = ±inf: the same bound, with no gradient (∂(r/g)/∂g = inf there, and
+    # inf · 0 would make every gradient of the solution NaN).
+    bound = jnp.where(finite_r, (r_f + slack) / safe_g, jax.lax.stop_gradient(r / safe_g))
     t_hi = jnp.min(jnp.where(pos, bound, jnp.inf), initial=jnp.inf)
     t_lo = jnp.max(jnp.where(neg, bound, -jnp.inf), initial=-jnp.inf)
     flat_ok = jnp.all(jnp.where(pos | neg, True, r + slack >= 0))

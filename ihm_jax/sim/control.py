@@ -55,6 +55,15 @@ class ClosedLoopOptions:
       settle_time: time allowed after the primitive's end to reach the goal [s].
       observer_gain: k_d of the disturbance observer (0 turns it off), per period.
       goal_tolerance: position tolerance at the goal [m] (tilt: [rad]).
+      velocity: the measured rate the loop uses: "instant" (the simulator's velocity at
+        the period's start) or "mean" (the pose difference over the last period).
+      midpoint: evaluate the step's dynamics at the period's mean rate ṡ + a Δ/2
+        (True) or at the measured rate (False).
+      rest_velocity, rest_acceleration: optional dead band of the sliding direction
+        [m/s], [m/s²] (0, 0: off, the planner's own rule): below both the object is
+        taken at rest (no kinetic friction planned); below the first only, it moves
+        the way it accelerates. Off by default: over random sliding variants it did
+        not raise the success rate (docs/validation.md).
     """
 
     period: float = 0.01
@@ -62,6 +71,10 @@ class ClosedLoopOptions:
     settle_time: float = 0.5
     observer_gain: float = 0.3
     goal_tolerance: float = 1e-3
+    velocity: str = "instant"
+    midpoint: bool = True
+    rest_velocity: float = 0.0
+    rest_acceleration: float = 0.0
 
     def __post_init__(self):
         for name in ("period", "min_horizon"):
@@ -70,6 +83,12 @@ class ClosedLoopOptions:
                 raise ValueError(f"ClosedLoopOptions.{name} must be > 0, got {v!r}")
         if not (self.settle_time >= 0):
             raise ValueError(f"ClosedLoopOptions.settle_time must be ≥ 0, got {self.settle_time!r}")
+        if not (self.rest_velocity >= 0 and self.rest_acceleration >= 0):
+            raise ValueError("ClosedLoopOptions.rest_velocity and rest_acceleration must be ≥ 0")
+        if self.velocity not in ("instant", "mean"):
+            raise ValueError(
+                f"ClosedLoopOptions.velocity must be 'instant' or 'mean', got {self.velocity!r}"
+            )
         if not (0 <= self.observer_gain <= 1):
             raise ValueError(
                 f"ClosedLoopOptions.observer_gain must lie in [0, 1], got {self.observer_gain!r}"
@@ -98,9 +117,9 @@ def path_coordinate(kind: str, pose: Array, vel: Array) -> tuple[Array, Array]:
     return pose[0], vel[0]
 
 
-def solve_step(scene: mech.Scene, opts: PlanOptions, motion: mech.ObjectMotion):
+def solve_step(scene: mech.Scene, opts: PlanOptions, motion: mech.ObjectMotion, slide_sign=None):
     """Torques (2,) and StepStatus of one mechanism LP, as the planner solves it."""
-    sol = planner_solve_step(scene, opts, motion)
+    sol = planner_solve_step(scene, opts, motion, slide_sign)
     return sol.tau, sol.status
 
 
@@ -149,8 +168,21 @@ def control_step(
     v_next = sample_svaj(coeffs, horizon[None], jnp.asarray(dt, coeffs.dtype)).v
     a_ref = (v_next - v) / dt
     a_cmd = a_ref - dist
-    motion = mech.object_motion(opts.kind, scene, s, v, a_cmd)
-    tau, status = solve_step(scene, opts, motion)
+    # The torques are held over the coming period: evaluate the dynamics at its mean
+    # rate, so the kinetic-friction direction is the one the object will move in (at a
+    # reversal the measured rate is ≈ 0 and its sign is chatter).
+    v_mid = v + 0.5 * dt * a_cmd if cl.midpoint else v
+    motion = mech.object_motion(opts.kind, scene, s, v_mid, a_cmd)
+    # Sliding direction with a dead band: the measured rate near a reversal or at
+    # rest is contact chatter, and a sign flipping with it flips the planned forces.
+    slide = None
+    if cl.rest_velocity > 0 or cl.rest_acceleration > 0:
+        slide = jnp.where(
+            jnp.abs(motion.vel[0]) >= cl.rest_velocity,
+            jnp.sign(motion.vel[0]),
+            jnp.where(jnp.abs(motion.acc[0]) >= cl.rest_acceleration, jnp.sign(motion.acc[0]), 0.0),
+        )
+    tau, status = solve_step(scene, opts, motion, slide)
     ok = status == StepStatus.OK
     tau = jnp.where(ok, tau, state.tau)
     new = ControlState(a_ref=a_ref, a_cmd=a_cmd, v_prev=v, disturbance=dist, tau=tau)

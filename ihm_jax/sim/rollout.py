@@ -284,9 +284,15 @@ def closed_loop(
     tau = np.zeros(2)
     rec.record(d, tau, int(StepStatus.OK), math.nan)
     wp, T = prim.waypoints, prim.durations
+    prev_pose = object_pose(sm, d.qpos)
     for k in range(n_periods):
         pose = object_pose(sm, d.qpos)
-        vel = d.qvel[2:5].copy()
+        if cl.velocity == "mean" and k > 0:
+            # Mean over the last period: averages the contact chatter out of the rate.
+            vel = (pose - prev_pose) / cl.period
+        else:
+            vel = d.qvel[2:5].copy()
+        prev_pose = pose
         tau_j, status, state, ref = control_step_jit(
             scene,
             wp,

@@ -1,0 +1,324 @@
+"""The ``tune`` and ``design-study`` subcommands (registered by :mod:`ihm_jax.cli`).
+
+Everything is computed and checked before the first file is written; each file is
+written atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+
+def _log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        if isinstance(v, float) and math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+
+
+def config_toml(data: dict, header: str = "") -> str:
+    """A config dict (``Config.model_dump()``) as TOML text; None values are omitted."""
+    lines = [f"# {h}" for h in header.splitlines()]
+    for section, fields in data.items():
+        lines.append(f"\n[{section}]")
+        for k, v in fields.items():
+            if v is not None:
+                lines.append(f"{k} = {_toml_value(v)}")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _load(args):
+    from ..config import load_config
+    from ..presets import preset_config
+
+    if args.config and args.preset:
+        raise ValueError("give a CONFIG file or --preset, not both")
+    if not args.config and not args.preset:
+        raise ValueError("give a CONFIG file or --preset NAME")
+    return load_config(args.config) if args.config else preset_config(args.preset)
+
+
+def _figure(before, after, labels, path):
+    """Torques, c(t) and friction margins before and after (one figure)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from ..io import save_figure
+
+    fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=False)
+    for p, lab, ls in ((before, labels[0], "--"), (after, labels[1], "-")):
+        v = np.asarray(p.valid)
+        t = np.asarray(p.t)[v]
+        tau = np.asarray(p.tau)[v]
+        ax[0].plot(t, tau[:, 0], ls, color="C0", label=f"T1 {lab}")
+        ax[0].plot(t, tau[:, 1], ls, color="C1", label=f"T2 {lab}")
+        ax[1].plot(t, np.asarray(p.c)[v], ls, color="C2", label=f"c {lab}")
+        ax[2].plot(t, np.asarray(p.finger_margin)[v], ls, color="C3", label=f"finger {lab}")
+        ax[2].plot(t, np.asarray(p.ground_margin)[v], ls, color="C4", label=f"ground {lab}")
+    for a, y in zip(ax, ("torque [N m]", "c = T1/T2", "friction margin [N]")):
+        a.set_ylabel(y)
+        a.set_xlabel("t [s]")
+        a.legend(fontsize=7)
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=120)
+    plt.close(fig)
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """Tune a primitive's segment durations; write the tuned config, history, figures."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    from ..config import parse_config
+    from ..io import write_json, write_npz
+    from ..planner import plan
+    from .tune import TuneOptions, tune
+
+    cfg = _load(args)
+    topts = TuneOptions(
+        objective=args.objective,
+        iterations=args.iterations,
+        learning_rate=args.learning_rate,
+        temperature=args.temperature,
+        torque_limit=args.torque_limit,
+    )
+    prim, opts = cfg.primitive_arrays(), cfg.options()
+    prims = jax.tree.map(lambda a: a[None], prim)
+    _log(f"tuning {opts.kind} durations {np.asarray(prim.durations).tolist()} for {args.objective}")
+    t0 = time.perf_counter()
+    r = tune(
+        prims,
+        opts,
+        topts,
+        progress=lambda it, loss: _log(f"iteration {it}/{topts.iterations}: loss {loss[0]:.6g}"),
+    )
+    seconds = time.perf_counter() - t0
+    if not bool(r.after.feasible[0]):
+        raise ValueError("the tuned plan is infeasible (a bug: only feasible iterates are kept)")
+    T = [float(x) for x in r.durations[0]]
+    data = cfg.model_dump()
+    data["primitive"]["durations"] = T
+    limit = float(r.torque_limit[0])
+    lim = data["limits"]
+    if math.isfinite(limit):
+        lim["torque_limit"] = [min(limit, float(x)) for x in lim["torque_limit"]]
+    for key in ("torque_limit", "force_limit"):  # inf is the default and not valid TOML input
+        if not np.all(np.isfinite(lim[key])):
+            lim.pop(key)
+    text = config_toml(data, f"Tuned by `ihm-jax tune --objective {args.objective}`.")
+    import tomllib
+
+    tuned_cfg = parse_config(tomllib.loads(text))  # the written config must load
+    n = r.n_steps
+    p0 = plan(prim, dataclasses.replace(opts, n_steps=n))
+    p1 = plan(tuned_cfg.primitive_arrays(), dataclasses.replace(tuned_cfg.options(), n_steps=n))
+
+    def metrics(m):
+        return {k: float(np.asarray(getattr(m, k))[0]) for k in m._fields}
+
+    summary = {
+        "source": str(args.config) if args.config else f"preset:{args.preset}",
+        "objective": args.objective,
+        "durations_before": [float(x) for x in r.initial_durations[0]],
+        "durations_after": T,
+        "torque_limit_imposed": limit if math.isfinite(limit) else None,
+        "objective_before": float(r.objective_before[0]),
+        "objective_after": float(r.objective_after[0]),
+        "before": metrics(r.before),
+        "after": metrics(r.after),
+        "iterations": topts.iterations,
+        "rejected_iterations": int(r.rejected[0]),
+        "seconds_including_compile": round(seconds, 2),
+    }
+    out = Path(args.out)
+    (out / "tuned.toml").parent.mkdir(parents=True, exist_ok=True)
+    from ..io import _atomic
+
+    _atomic(out / "tuned.toml", lambda f: f.write(text.encode()))
+    write_npz(out / "history.npz", loss=r.history[:, 0])
+    write_json(out / "summary.json", summary)
+    if not args.no_figures:
+        _figure(p0, p1, ("before", "after"), out / "before_after.png")
+    b, a = summary["before"], summary["after"]
+    _log(
+        f"peak torque {b['peak_torque']:.5g} → {a['peak_torque']:.5g} N m, c range "
+        f"[{b['c_min']:.4g}, {b['c_max']:.4g}] → [{a['c_min']:.4g}, {a['c_max']:.4g}], "
+        f"time {b['total_time']:.4g} → {a['total_time']:.4g} s"
+    )
+    print(json.dumps({k: summary[k] for k in ("objective", "durations_after")}, indent=2))
+    _log(
+        f"wrote {out}/tuned.toml, summary.json, history.npz"
+        + ("" if args.no_figures else ", before_after.png")
+    )
+    return 0
+
+
+def _study_spec(path: str | None):
+    import tomllib
+
+    from .study import StudySpec
+
+    if path is None:
+        return StudySpec()
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ValueError(f"study spec not found: {path}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML: {e}") from None
+    sec = data.get("study", data)
+    fields = {f.name for f in dataclasses.fields(StudySpec)}
+    unknown = sorted(set(sec) - fields)
+    if unknown:
+        raise ValueError(f"{path}: unknown study field(s) {unknown}; allowed: {sorted(fields)}")
+    if "kinds" in sec:
+        sec = {**sec, "kinds": tuple(sec["kinds"])}
+    return StudySpec(**sec)
+
+
+def cmd_design_study(args: argparse.Namespace) -> int:
+    """c ranges of a primitive library, the feasibility map and the recommended range."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    from ..io import write_json, write_npz
+    from .study import c_ranges, check_range, feasibility_map, narrowest_range
+
+    spec = _study_spec(args.spec)
+    if args.per_kind is not None:
+        spec = dataclasses.replace(spec, per_kind=args.per_kind)
+    t0 = time.perf_counter()
+    r, libs = c_ranges(spec, progress=_log)
+    fin = r.feasible & np.isfinite(r.c_min) & np.isfinite(r.c_max)
+    lo_all, hi_all = r.c_min[fin], r.c_max[fin]
+    a_lo = spec.c_lo if spec.c_lo is not None else float(min(np.quantile(lo_all, 0.01), 0.0))
+    b_hi = spec.c_hi if spec.c_hi is not None else float(max(np.quantile(hi_all, 0.99), 0.0))
+    # asinh spacing: fine near c = 0, where most primitives sit, coarse in the tails.
+    a = np.sinh(np.linspace(np.arcsinh(a_lo), np.arcsinh(b_hi), spec.grid))
+    b = a.copy()
+    frac = feasibility_map(r, a, b)
+    rec = narrowest_range(r, spec.target)
+    targets = {}
+    for p in (0.5, 0.75, 0.9, 0.95, 0.99):
+        nr = narrowest_range(r, p)
+        targets[str(p)] = list(nr) if nr else None
+    per_kind = {}
+    checks = {}
+    for ki, (kind, prims, opts) in enumerate(libs):
+        s = r.kind == ki
+        per_kind[kind] = {
+            "primitives": int(s.sum()),
+            "feasible_free_plan": int(r.feasible[s].sum()),
+            "finite_c_range": int(fin[s].sum()),
+            "c_min_quantiles_1_50_99": np.quantile(r.c_min[s & fin], [0.01, 0.5, 0.99]).tolist()
+            if (s & fin).any()
+            else None,
+            "c_max_quantiles_1_50_99": np.quantile(r.c_max[s & fin], [0.01, 0.5, 0.99]).tolist()
+            if (s & fin).any()
+            else None,
+        }
+        if rec is not None and args.check > 0:
+            k = min(args.check, int(s.sum()))
+            sub = jax.tree.map(lambda x, k=k: x[:k], prims)
+            idx = np.flatnonzero(s)[:k]
+            realised = fin[idx] & (r.c_min[idx] >= rec[0]) & (r.c_max[idx] <= rec[1])
+            checks[kind] = check_range(sub, opts, rec, realised)
+            _log(f"{kind}: checked the recommended range on {k} primitives with the planner")
+    max_frac = float(fin.mean())
+    summary = {
+        "spec": dataclasses.asdict(spec),
+        "primitives": int(r.feasible.size),
+        "feasible_free_plans": int(r.feasible.sum()),
+        "max_coverable_fraction": max_frac,
+        "target": spec.target,
+        "recommended_c_range": list(rec) if rec else None,
+        "narrowest_range_by_target": targets,
+        "per_kind": per_kind,
+        "planner_check_of_recommended_range": checks,
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+    out = Path(args.out)
+    write_npz(
+        out / "c_ranges.npz",
+        kind=r.kind,
+        c_min=r.c_min,
+        c_max=r.c_max,
+        feasible=r.feasible,
+        status_counts=r.status_counts,
+    )
+    write_npz(out / "feasibility_map.npz", c_min_grid=a, c_max_grid=b, fraction=frac)
+    _heatmap(a, b, frac, rec, spec, out / "feasibility_map.png")
+    write_json(out / "summary.json", summary)
+    print(json.dumps({k: summary[k] for k in ("primitives", "target", "recommended_c_range")}))
+    _log(f"wrote {out}/summary.json, c_ranges.npz, feasibility_map.npz/.png")
+    return 0
+
+
+def _heatmap(a, b, frac, rec, spec, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..io import save_figure
+
+    fig, ax = plt.subplots(figsize=(6, 5))
+    im = ax.pcolormesh(a, b, frac.T, shading="nearest", vmin=0, vmax=1, cmap="viridis")
+    fig.colorbar(im, ax=ax, label="fraction of the library realised")
+    if rec is not None:
+        ax.plot([rec[0]], [rec[1]], "r*", ms=12, label=f"narrowest for {spec.target:.0%}")
+        ax.legend(loc="lower right", fontsize=8)
+    ax.set_xscale("symlog", linthresh=0.1)
+    ax.set_yscale("symlog", linthresh=0.1)
+    ax.set_xlabel("mechanism c_min")
+    ax.set_ylabel("mechanism c_max")
+    ax.set_title(
+        f"{frac.shape[0]}×{frac.shape[1]} ranges, kinds {', '.join(spec.kinds)}", fontsize=9
+    )
+    fig.tight_layout()
+    save_figure(fig, path, dpi=120)
+    plt.close(fig)
+
+
+def add_subcommands(sub) -> None:
+    """Register ``tune`` and ``design-study`` on an argparse subparsers object."""
+    t = sub.add_parser("tune", help="optimise a primitive's segment durations (optax)")
+    t.add_argument("config", nargs="?", help="TOML config (see configs/thesis/)")
+    t.add_argument("--preset", choices=("sliding", "rolling", "tipping"), default=None)
+    t.add_argument("--objective", choices=("peak-torque", "c-range", "time"), required=True)
+    t.add_argument("--out", default="out/tune")
+    t.add_argument("--iterations", type=int, default=150)
+    t.add_argument("--learning-rate", type=float, default=0.05)
+    t.add_argument("--temperature", type=float, default=0.01)
+    t.add_argument("--torque-limit", type=float, default=None, help="time objective [N m]")
+    t.add_argument("--no-figures", action="store_true")
+    t.set_defaults(func=cmd_tune)
+    d = sub.add_parser("design-study", help="transmission-range study over a primitive library")
+    d.add_argument("spec", nargs="?", help="TOML with a [study] table (StudySpec fields)")
+    d.add_argument("--out", default="out/design-study")
+    d.add_argument("--per-kind", type=int, default=None)
+    d.add_argument("--check", type=int, default=128, help="primitives per kind re-planned")
+    d.set_defaults(func=cmd_design_study)

@@ -1,0 +1,249 @@
+r"""Timing tuner: segment durations optimised with optax, many primitives at once.
+
+Parametrisations (positive by construction), from unconstrained :math:`z \in R^S`:
+
+- ``peak-torque`` and ``c-range`` keep the time budget :math:`B = \sum_k T_k^{(0)}` and
+  redistribute it, :math:`T = B\,\operatorname{softmax}(z)` (without a budget, slower is
+  always gentler and the optimum is an infinitely slow motion);
+- ``time`` frees the total, :math:`T = e^{z}`.
+
+Both start from :math:`z = \log T^{(0)}`. Objectives (dimensionless, per primitive):
+
+- ``peak-torque``: :math:`\operatorname{smax}_\tau |T_i(t_k)| / P_0` with
+  :math:`\tau = \text{temperature}\cdot P_0` (:mod:`ihm_jax.design.metrics`);
+- ``c-range``: the smooth width :math:`(\operatorname{smax} c - \operatorname{smin} c)
+  / \max(W_0, 1)`, the range a mechanism must offer;
+- ``time``: :math:`\sum_k T_k / B + 10\,\max(0, \operatorname{smax}|T|/L - 0.95)^2`
+  with the torque limit L (by default 1.25 × the initial peak) imposed on the LPs
+  (``Scene.torque_limit``), so a plan that needs more torque is infeasible, never accepted.
+
+An iterate whose plan is infeasible (a step not OK, or the motion longer than the
+grid) has a NaN loss; ``optax.apply_if_finite`` then skips the Adam update, and the
+iterate is pulled halfway back to the last feasible one with the step size halved
+(a per-primitive backtracking). The result is the best feasible iterate, re-planned
+with the exact (unsmoothed) metrics. Gradients are forward-mode (S tangents): with a
+few durations and one loss this compiles and runs faster than reverse mode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ..planner import PlanOptions, Primitive
+from .metrics import PlanMetrics, Temperatures, design_steps, plan_metrics
+
+__all__ = ["OBJECTIVES", "TuneOptions", "TuneResult", "tune"]
+
+OBJECTIVES = ("peak-torque", "c-range", "time")
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneOptions:
+    """Tuner settings (validated on construction).
+
+    Attributes:
+      objective: "peak-torque", "c-range" or "time".
+      iterations: Adam iterations.
+      learning_rate: Adam step on z (log-durations).
+      temperature: smooth max/min temperature relative to the initial value's scale.
+      torque_limit: "time" only: |T_i| limit [N m]; None: ``torque_limit_factor`` times
+        the initial plan's peak torque.
+      torque_limit_factor: see ``torque_limit``.
+    """
+
+    objective: str = "peak-torque"
+    iterations: int = 150
+    learning_rate: float = 0.05
+    temperature: float = 0.01
+    torque_limit: float | None = None
+    torque_limit_factor: float = 1.25
+
+    def __post_init__(self):
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
+        if not (isinstance(self.iterations, int) and self.iterations >= 1):
+            raise ValueError(f"iterations must be an integer ≥ 1, got {self.iterations!r}")
+        for name in ("learning_rate", "temperature", "torque_limit_factor"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        lim = self.torque_limit
+        if lim is not None and not (math.isfinite(lim) and lim > 0):
+            raise ValueError(f"torque_limit must be finite and > 0, got {lim!r}")
+
+
+class TuneResult(NamedTuple):
+    """Tuning of B primitives (numpy arrays, batch axis first)."""
+
+    durations: np.ndarray  # (B, S) tuned
+    initial_durations: np.ndarray  # (B, S)
+    before: PlanMetrics  # exact metrics of the initial plans, each (B,)
+    after: PlanMetrics  # exact metrics of the tuned plans, each (B,)
+    objective_before: np.ndarray  # (B,) the objective's loss at the start
+    objective_after: np.ndarray  # (B,) at the returned iterate
+    history: np.ndarray  # (iterations, B) loss per iteration (NaN: rejected)
+    rejected: np.ndarray  # (B,) iterations whose plan was infeasible
+    torque_limit: np.ndarray  # (B,) the limit imposed on the LPs (inf: none)
+    n_steps: int  # the padded grid used
+
+
+def _weights(objective: str) -> np.ndarray:
+    return np.eye(3)[OBJECTIVES.index(objective)]
+
+
+def _loss(z, prim: Primitive, opts: PlanOptions, n_steps: int, aux):
+    """Loss of one primitive at z (S,); NaN when its plan is infeasible."""
+    w, budget, peak0, width0, limit, temp = aux
+    free = w[2] > 0
+    T = jnp.where(free, jnp.exp(z), budget * jax.nn.softmax(z))
+    scene = dataclasses.replace(
+        prim.scene, torque_limit=jnp.minimum(prim.scene.torque_limit, limit)
+    )
+    p = dataclasses.replace(prim, durations=T, scene=scene)
+    c_scale = jnp.maximum(width0, 1.0)
+    m = plan_metrics(p, opts, n_steps, Temperatures(torque=temp * peak0, c=temp * c_scale))
+    peak = m.peak_torque / peak0
+    width = m.c_width / c_scale
+    over = jnp.maximum(m.peak_torque / limit - 0.95, 0.0)
+    time = m.total_time / budget + 10.0 * over**2
+    loss = w[0] * peak + w[1] * jnp.where(jnp.isfinite(width), width, 0.0) + w[2] * time
+    return jnp.where(m.feasible, loss, jnp.nan)
+
+
+def _value_and_grad(z, prim, opts, n_steps, aux):
+    """Loss and its gradient by S forward-mode tangents."""
+    basis = jnp.eye(z.shape[0], dtype=z.dtype)
+    vals, tans = jax.vmap(
+        lambda v: jax.jvp(lambda zz: _loss(zz, prim, opts, n_steps, aux), (z,), (v,))
+    )(basis)
+    return vals[0], tans
+
+
+def _optimizer(lr: float):
+    return optax.apply_if_finite(optax.adam(lr), max_consecutive_errors=1 << 30)
+
+
+def _make_step(opts: PlanOptions, n_steps: int, lr: float):
+    opt = _optimizer(lr)
+
+    def one(state, prim, aux):
+        z, opt_state, z_good, scale, best_z, best_loss, rejected = state
+        loss, g = _value_and_grad(z, prim, opts, n_steps, aux)
+        finite = jnp.isfinite(loss) & jnp.all(jnp.isfinite(g))
+        g = jnp.where(finite, g, jnp.nan)
+        updates, opt_state = opt.update(g, opt_state, z)
+        better = finite & (loss < best_loss)
+        best_z = jnp.where(better, z, best_z)
+        best_loss = jnp.where(better, loss, best_loss)
+        z_good = jnp.where(finite, z, z_good)
+        z_next = jnp.where(finite, z + scale * updates, 0.5 * (z + z_good))
+        scale = jnp.where(finite, scale, 0.5 * scale)
+        rejected = rejected + (~finite).astype(jnp.int32)
+        new = (z_next, opt_state, z_good, scale, best_z, best_loss, rejected)
+        return new, jnp.where(finite, loss, jnp.nan)
+
+    return jax.jit(jax.vmap(one))
+
+
+_STEPS: dict = {}
+_METRICS: dict = {}
+
+
+def _exact_metrics(prims: Primitive, opts: PlanOptions, n_steps: int) -> PlanMetrics:
+    key = (opts, n_steps)
+    if key not in _METRICS:
+        _METRICS[key] = jax.jit(jax.vmap(lambda p: plan_metrics(p, opts, n_steps)))
+    return _METRICS[key](prims)
+
+
+def tune(
+    prims: Primitive,
+    opts: PlanOptions,
+    options: TuneOptions = TuneOptions(),
+    progress: Callable[[int, np.ndarray], None] | None = None,
+) -> TuneResult:
+    """Tune the durations of a batch of primitives (a leading axis on every leaf).
+
+    Args:
+      prims: B primitives of one kind with S segments each.
+      opts: their plan options (the solver path used for the gradients).
+      options: objective and optimiser settings.
+      progress: called as ``progress(iteration, losses (B,))`` every 10 iterations.
+    """
+    T0 = np.asarray(prims.durations, dtype=np.float64)
+    if T0.ndim != 2 or not np.all(np.isfinite(T0) & (T0 > 0)):
+        raise ValueError("prims.durations must be (B, S), finite and > 0")
+    budget = T0.sum(axis=1)
+    n_steps = design_steps(float(budget.max()), opts.dt)
+    before = _exact_metrics(prims, opts, n_steps)
+    if not np.all(np.asarray(before.feasible)):
+        bad = np.flatnonzero(~np.asarray(before.feasible))
+        raise ValueError(
+            f"primitive {int(bad[0])} is infeasible before tuning "
+            f"({int(np.asarray(before.n_failed)[bad[0]])} steps not OK); nothing to tune"
+        )
+    peak0 = np.asarray(before.peak_torque)
+    width0 = np.nan_to_num(np.asarray(before.c_width), nan=0.0, posinf=0.0)
+    B = T0.shape[0]
+    if options.objective == "time":
+        lim = options.torque_limit if options.torque_limit is not None else None
+        limit = np.full(B, lim) if lim is not None else options.torque_limit_factor * peak0
+    else:
+        limit = np.full(B, np.inf)
+    w = np.broadcast_to(_weights(options.objective), (B, 3))
+    dtype = jnp.asarray(T0).dtype
+    aux = tuple(
+        jnp.asarray(a, dtype)
+        for a in (w, budget, peak0, width0, limit, np.full(B, options.temperature))
+    )
+    key = (opts, n_steps, options.learning_rate)
+    if key not in _STEPS:
+        _STEPS[key] = _make_step(opts, n_steps, options.learning_rate)
+    step = _STEPS[key]
+    z0 = jnp.log(jnp.asarray(T0))
+    opt_state = jax.vmap(_optimizer(options.learning_rate).init)(z0)
+    state = (
+        z0,
+        opt_state,
+        z0,
+        jnp.ones(B, dtype),
+        z0,
+        jnp.full(B, jnp.inf, dtype),
+        jnp.zeros(B, jnp.int32),
+    )
+    history = []
+    for it in range(options.iterations):
+        state, loss = step(state, prims, aux)
+        history.append(np.asarray(loss))
+        if progress and (it % 10 == 9 or it == options.iterations - 1):
+            progress(it + 1, history[-1])
+    hist = np.stack(history)
+    best_z = state[4]
+    free = options.objective == "time"
+    T = np.asarray(jnp.exp(best_z) if free else budget[:, None] * jax.nn.softmax(best_z, axis=1))
+    scene = dataclasses.replace(
+        prims.scene,
+        torque_limit=jnp.minimum(prims.scene.torque_limit, jnp.asarray(limit)[:, None]),
+    )
+    tuned = dataclasses.replace(prims, durations=jnp.asarray(T), scene=scene)
+    after = _exact_metrics(tuned, opts, n_steps)
+    return TuneResult(
+        durations=T,
+        initial_durations=T0,
+        before=PlanMetrics(*(np.asarray(a) for a in before)),
+        after=PlanMetrics(*(np.asarray(a) for a in after)),
+        objective_before=hist[0],
+        objective_after=np.asarray(state[5]),
+        history=hist,
+        rejected=np.asarray(state[6]),
+        torque_limit=limit,
+        n_steps=n_steps,
+    )

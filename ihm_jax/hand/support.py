@@ -1,0 +1,179 @@
+r"""Support-finger contact forces: the force optimisation problem of §4.2 as an SOCP.
+
+Per instant, M point contacts at p_i (from the object's COM, world axes) with contact
+frames Q_i = [t₁ t₂ n_i] (n_i the inward normal) and friction μ_i hold the object
+against the external wrench w = (f_ext, τ_ext) about its COM (Eqs 4.2–4.17):
+
+.. math::
+
+    \min_{f, t}\; t \quad\text{s.t.}\quad \sum_i A_i f_i + w = 0,\qquad
+    \|(f_{x,i}, f_{y,i})\| \le \mu_i f_{z,i},\qquad \|f_i\| \le t,
+
+with :math:`A_i = [Q_i;\ \hat p_i Q_i]` (Eq 4.5) and f_i in the contact frame, so t is
+the largest contact-force norm F^max (Eq 4.16). In the form of
+:func:`ihm_jax.opt.solve_socp`, x = [f_1 … f_M, t] (3M+1), ``A_eq = [A_1 … A_M 0]``,
+``b_eq = −w`` and the cones are the M friction cones (μf_z, f_x, f_y) then the M
+epigraph cones (t, f). With ``out_of_plane="zero"`` M more equality rows
+n_Bᵢᵀ Q_i f_i = 0 keep each force in its finger's plane (n_Bᵢ the plane normal).
+
+Two point contacts cannot resist a moment about the line through them: A has rank 5
+and a wrench with such a moment is infeasible (certified, not an error).
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from ..opt import SOCPStatus, solve_socp
+from .rigid import contact_matrix
+
+__all__ = [
+    "OUT_OF_PLANE",
+    "SupportForces",
+    "SupportProblem",
+    "SupportStatus",
+    "solve_support",
+    "support_socp",
+    "support_status",
+]
+
+OUT_OF_PLANE = ("load", "zero")
+
+
+class SupportStatus(enum.IntEnum):
+    """Outcome of one instant of a support-force problem."""
+
+    OK = 0
+    INFEASIBLE = 1  # no forces inside the friction cones balance the wrench (certified)
+    UNREACHABLE = 2  # a support contact is off its finger's plane or out of its workspace
+    SOLVER_FAILED = 3  # the SOCP solver did not converge
+    PRIMITIVE_FAILED = 4  # the planar primitive's step itself was not OK
+    INVALID_INPUT = 5  # NaN/inf in the data
+
+
+class SupportProblem(NamedTuple):
+    """One instant's support-force data (any leading batch axes; M contacts).
+
+    All vectors in world axes; moments about the object's COM.
+    """
+
+    p: Array  # (..., M, 3) contact points relative to the COM [m]
+    Q: Array  # (..., M, 3, 3) contact frames [t₁ t₂ n], n inward
+    mu: Array  # (..., M) friction coefficients
+    wrench: Array  # (..., 6) external wrench (f, τ) to be resisted [N, N m]
+    plane_normal: Array  # (..., M, 3) normal of each support finger's plane
+
+
+class SupportForces(NamedTuple):
+    """Solved support forces (leading batch axes as the problem's)."""
+
+    f_local: Array  # (..., M, 3) in the contact frames (f_x, f_y tangential, f_z normal)
+    f_world: Array  # (..., M, 3) Q_i f_i: the force each finger applies to the object
+    max_force: Array  # (...,) F^max = max_i ‖f_i‖ (Eq 4.16)
+    cone_margin: Array  # (..., M) μ f_z − ‖(f_x, f_y)‖ (≥ 0 inside the cone)
+    out_of_plane: Array  # (..., M) f_world · n_B: the part the planar finger cannot actuate
+    wrench_residual: Array  # (...,) max |Σ A_i f_i + w|, from the data
+    socp_status: Array  # (...,) SOCPStatus
+    iterations: Array  # (...,)
+
+
+def support_socp(pr: SupportProblem, out_of_plane: str = "load") -> dict:
+    """The SOCP data of one instance (no batch axes): c, A_eq, b_eq, G, h."""
+    M = pr.mu.shape[-1]
+    n = 3 * M + 1
+    dt = pr.wrench.dtype
+    A = jnp.concatenate(
+        [contact_matrix(pr.p[i], pr.Q[i]) for i in range(M)] + [jnp.zeros((6, 1), dt)], axis=1
+    )  # Eqs 4.5–4.6
+    b = -pr.wrench  # Eq 4.8
+    if out_of_plane == "zero":
+        rows = jnp.zeros((M, n), dt)
+        for i in range(M):
+            rows = rows.at[i, 3 * i : 3 * i + 3].set(pr.Q[i].T @ pr.plane_normal[i])
+        A = jnp.concatenate([A, rows], axis=0)
+        b = jnp.concatenate([b, jnp.zeros(M, dt)])
+    G = jnp.zeros((7 * M, n), dt)
+    for i in range(M):  # Eq 4.15: h − G x = (μ f_z, f_x, f_y)
+        G = G.at[3 * i, 3 * i + 2].set(-pr.mu[i])
+        G = G.at[3 * i + 1, 3 * i].set(-1.0)
+        G = G.at[3 * i + 2, 3 * i + 1].set(-1.0)
+    for i in range(M):  # Eq 4.16: h − G x = (t, f)
+        r = 3 * M + 4 * i
+        G = G.at[r, n - 1].set(-1.0)
+        G = G.at[r + 1 : r + 4, 3 * i : 3 * i + 3].set(-jnp.eye(3, dtype=dt))
+    c = jnp.zeros(n, dt).at[n - 1].set(1.0)
+    return dict(c=c, A_eq=A, b_eq=b, G=G, h=jnp.zeros(7 * M, dt))
+
+
+def _measure(pr: SupportProblem, f: Array) -> tuple:
+    """World forces, cone margins, out-of-plane parts and the wrench residual of one instance."""
+    M = pr.mu.shape[-1]
+    fw = jnp.einsum("mij,mj->mi", pr.Q, f)
+    wr = sum(contact_matrix(pr.p[i], pr.Q[i]) @ f[i] for i in range(M)) + pr.wrench
+    tang = jnp.sqrt(jnp.sum(f[:, :2] ** 2, axis=1))
+    margin = pr.mu * f[:, 2] - tang
+    oop = jnp.sum(fw * pr.plane_normal, axis=1)
+    return fw, margin, oop, jnp.max(jnp.abs(wr))
+
+
+def solve_support(
+    pr: SupportProblem, out_of_plane: str = "load", *, tol: float | None = None, **socp
+) -> SupportForces:
+    """Minimise the largest contact-force norm for every instance, in one ``solve_socp`` call.
+
+    Args:
+      pr: :class:`SupportProblem` with any leading axes (steps, grasps, …), M static.
+      out_of_plane: "load" (the force component normal to a support finger's plane is
+        carried by its joint bearings: unconstrained, reported) or "zero" (constrained
+        to vanish).
+      tol: feasibility and gap tolerance passed to ``solve_socp`` (default 1e-11 in
+        float64, so that the wrench balance holds to ≲ 1e-10 N; the solver's own default
+        in float32).
+      **socp: further ``solve_socp`` options (``max_iter``, …).
+
+    Returns:
+      :class:`SupportForces`. Nothing raises inside jit/vmap: read ``socp_status``.
+    """
+    if out_of_plane not in OUT_OF_PLANE:
+        raise ValueError(f"out_of_plane must be one of {OUT_OF_PLANE}, got {out_of_plane!r}")
+    batch = pr.wrench.shape[:-1]
+    M = pr.mu.shape[-1]
+    flat = jax.tree.map(lambda a, k: a.reshape((-1,) + a.shape[a.ndim - k :]), pr, _CORE)
+    data = jax.vmap(lambda x: support_socp(x, out_of_plane))(SupportProblem(*flat))
+    if tol is None and pr.wrench.dtype == jnp.float64:
+        tol = 1e-11
+    sol = solve_socp(**data, q=(3,) * M + (4,) * M, tol_feas=tol, tol_gap=tol, **socp)
+    f = sol.x[:, : 3 * M].reshape(-1, M, 3)
+    fw, margin, oop, resid = jax.vmap(_measure)(SupportProblem(*flat), f)
+    out = SupportForces(
+        f_local=f,
+        f_world=fw,
+        max_force=jnp.max(jnp.linalg.norm(f, axis=-1), axis=-1),
+        cone_margin=margin,
+        out_of_plane=oop,
+        wrench_residual=resid,
+        socp_status=sol.status,
+        iterations=sol.iterations,
+    )
+    return jax.tree.map(lambda a: a.reshape(batch + a.shape[1:]), out)
+
+
+_CORE = SupportProblem(p=2, Q=3, mu=1, wrench=1, plane_normal=2)
+
+
+def support_status(socp_status: Array) -> Array:
+    """SupportStatus from the SOCP's status (any shape)."""
+    return jnp.select(
+        [
+            socp_status == SOCPStatus.SOLVED,
+            socp_status == SOCPStatus.PRIMAL_INFEASIBLE,
+            socp_status == SOCPStatus.INVALID_INPUT,
+        ],
+        [SupportStatus.OK, SupportStatus.INFEASIBLE, SupportStatus.INVALID_INPUT],
+        SupportStatus.SOLVER_FAILED,
+    ).astype(jnp.int32)
