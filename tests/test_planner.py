@@ -166,6 +166,13 @@ def test_random_primitives_exact_equals_ipm_and_highs(case):
     assert ok.sum() > 100 and (sp == StepStatus.INFEASIBLE).sum() > 10, np.bincount(sp.ravel())
     np.testing.assert_allclose(np.asarray(q.objective)[ok], np.asarray(p.objective)[ok], atol=1e-9)
     assert float(np.max(np.asarray(p.ne_residual)[ok])) <= 1e-9
+    # Joint torques are the Lagrangian's, for these random parameters too.
+    for i in range(4):
+        finger = jax.tree.map(lambda a, i=i: a[i], prims.scene.finger)
+        lag = jax.vmap(lambda q, qd, qdd, f, fi=finger: inverse_dynamics(fi, q, qd, qdd, f))(
+            p.q[i], p.qd[i], p.qdd[i], p.F23[i]
+        )
+        np.testing.assert_allclose(np.asarray(lag)[ok[i]], np.asarray(p.tau[i])[ok[i]], atol=1e-8)
     # Transmission range c_min ≤ T1/T2 ≤ c_max respected (in torque units) where OK.
     tau = np.asarray(p.tau)
     for i in (1, 2):
