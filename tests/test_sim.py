@@ -172,8 +172,9 @@ def test_open_loop_records_consistent_contacts(sliding):
 @pytest.mark.xfail(
     strict=True,
     reason="the re-planning loop is not yet robust on MuJoCo's chattering soft contact: "
-    "it reaches the goal on 25-75 % of random sliding variants depending on its gains "
-    "(experiments/closed_loop_sweep.py, docs/validation.md); the preset fails at the defaults",
+    "it reaches the goal on 7-10 of 12 random sliding variants depending on its gains "
+    "(experiments/closed_loop_sweep.py, docs/validation.md); the preset is lost while "
+    "settling at the goal at the defaults",
 )
 def test_closed_loop_sliding_reaches_goal_within_1mm(sliding):
     prim, opts, p, sm = sliding
