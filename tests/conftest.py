@@ -16,3 +16,20 @@ if hasattr(os, "sched_setaffinity"):
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+import gc  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _fresh_compilation_caches():
+    """Drop the compiled programs of each test module when it ends.
+
+    The whole suite in one process compiles a few hundred large programs; with all of
+    them kept, XLA's CPU compiler crashed (segmentation fault) compiling a later one,
+    reproducibly at the same test, which passes in a fresh process.
+    """
+    yield
+    jax.clear_caches()
+    gc.collect()
