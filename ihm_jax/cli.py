@@ -170,6 +170,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .hand.cli import add_subcommands as add_hand_subcommands
 
     add_hand_subcommands(sub)  # support
+    from .sweep.cli import add_subcommands as add_sweep
+
+    add_sweep(sub)  # batch
     return p
 
 

@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Literal
 
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .dynamics import FingerParams
@@ -30,11 +32,13 @@ class ConfigError(ValueError):
     """A config that cannot be planned; the message names the field."""
 
 
-class _Section(BaseModel):
+class Section(BaseModel):
+    """A config table: unknown keys are errors, values are frozen."""
+
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class FingerSection(_Section):
+class FingerSection(Section):
     link_lengths: tuple[Pos, Pos]
     link_masses: tuple[Pos, Pos]
     link_inertias: tuple[NonNeg, NonNeg] | None = None  # default m L²/12 (slender rod)
@@ -44,7 +48,7 @@ class FingerSection(_Section):
     elbow: Literal["up", "down"] = "up"
 
 
-class ObjectSection(_Section):
+class ObjectSection(Section):
     shape: Literal["box", "disk"]
     mass: Pos
     size: list[Pos] = Field(description="box: [width, height]; disk: [radius]")
@@ -66,7 +70,7 @@ class ObjectSection(_Section):
         return (self.size[0], self.size[1]) if self.shape == "box" else (2 * self.size[0],) * 2
 
 
-class ContactSection(_Section):
+class ContactSection(Section):
     position: tuple[Finite, Finite]
     frame: Literal["com", "bottom_center"] = "com"
     normal: tuple[Finite, Finite] | None = None  # body-axes outward normal; default per shape
@@ -74,12 +78,12 @@ class ContactSection(_Section):
     mu_ground: NonNeg
 
 
-class EnvironmentSection(_Section):
+class EnvironmentSection(Section):
     gravity: NonNeg = 9.80665
     gravity_direction: Finite = 3 * math.pi / 2  # radians from +x; 3π/2 points down
 
 
-class PrimitiveSection(_Section):
+class PrimitiveSection(Section):
     kind: Literal["sliding", "rolling", "tipping"]
     waypoints: list[Finite] = Field(min_length=2)
     durations: list[Pos] = Field(min_length=1)
@@ -97,7 +101,7 @@ class PrimitiveSection(_Section):
         return self
 
 
-class SolverSection(_Section):
+class SolverSection(Section):
     objective: Literal["sum", "max"] = "sum"
     ground_model: Literal["thesis", "edges"] = "thesis"
     derivatives: Literal["analytic", "finite_difference"] = "analytic"
@@ -106,7 +110,7 @@ class SolverSection(_Section):
     actuation: Literal["positive", "negative", "either"] = "either"
 
 
-class LimitsSection(_Section):
+class LimitsSection(Section):
     c_range: tuple[float, float] = (-math.inf, math.inf)
     torque_limit: tuple[Pos, Pos] = (math.inf, math.inf)
     force_limit: Pos = math.inf
@@ -120,7 +124,7 @@ class LimitsSection(_Section):
         return self
 
 
-class Config(_Section):
+class Config(Section):
     finger: FingerSection
     object: ObjectSection
     contact: ContactSection
@@ -169,61 +173,107 @@ class Config(_Section):
             n_steps=n_steps,
         )
 
-    def primitive_arrays(self) -> Primitive:
-        f, o, c, e = self.finger, self.object, self.contact, self.environment
-        (l1, l2), (m1, m2) = f.link_lengths, f.link_masses
-        i1, i2 = f.link_inertias or (None, None)
-        g = (e.gravity * math.cos(e.gravity_direction), e.gravity * math.sin(e.gravity_direction))
-        finger = FingerParams.create(
+    def numeric_fields(self) -> dict[str, float]:
+        """Every continuous field by its address (``"finger.link_lengths[0]"``, ``"object.mass"``).
+
+        Optional fields appear only when the config sets them (``finger.link_inertias``,
+        ``object.inertia``, ``contact.normal``); unset, they follow their defaults.
+        """
+        out: dict[str, float] = {}
+        for section, fields in self.model_dump().items():
+            for name, value in fields.items():
+                key = f"{section}.{name}"
+                if isinstance(value, bool) or isinstance(value, str) or value is None:
+                    continue
+                if isinstance(value, (int, float)):
+                    out[key] = float(value)
+                else:
+                    out |= {f"{key}[{i}]": float(x) for i, x in enumerate(value)}
+        return out
+
+    def primitive_arrays(self, values: Mapping[str, ArrayLike] | None = None) -> Primitive:
+        """The planner's arrays; ``values`` overrides fields of :meth:`numeric_fields` by address.
+
+        Overrides may be traced (jit/vmap): sweeps build each variant's primitive this
+        way, so derived quantities (default inertias, a ``bottom_center`` contact, a
+        disk's normal) follow the varied fields exactly as they follow the config.
+        Overrides are not validated here; :mod:`ihm_jax.sweep` checks them up front.
+        """
+        base = self.numeric_fields()
+        values = dict(values or {})
+        unknown = sorted(set(values) - set(base))
+        if unknown:
+            raise ConfigError(f"not a continuous field of this config: {', '.join(unknown)}")
+
+        def v(key: str):
+            return jnp.asarray(values[key] if key in values else base[key], dtype=float)
+
+        def pair(key: str):
+            return v(f"{key}[0]"), v(f"{key}[1]")
+
+        f, o, c = self.finger, self.object, self.contact
+        (l1, l2), (m1, m2) = pair("finger.link_lengths"), pair("finger.link_masses")
+        if f.link_inertias is None:
+            i1, i2 = m1 * l1**2 / 12.0, m2 * l2**2 / 12.0
+        else:
+            i1, i2 = pair("finger.link_inertias")
+        k1, k2 = pair("finger.com_fractions")
+        g, gd = v("environment.gravity"), v("environment.gravity_direction")
+        finger = FingerParams(
             l1=l1,
             l2=l2,
+            lc1=k1 * l1,
+            lc2=k2 * l2,
             m1=m1,
             m2=m2,
             i1=i1,
             i2=i2,
-            lc1=f.com_fractions[0] * l1,
-            lc2=f.com_fractions[1] * l2,
-            gravity=g,
+            gravity=jnp.stack([g * jnp.cos(gd), g * jnp.sin(gd)]),
         )
-        w, h = o.extent
+        mass = v("object.mass")
+        if o.shape == "box":
+            w, h = pair("object.size")
+        else:
+            w = h = 2.0 * v("object.size[0]")
         if o.inertia is not None:
-            inertia = o.inertia
+            inertia = v("object.inertia")
         elif o.shape == "box":
-            inertia = o.mass * (w**2 + h**2) / 12
+            inertia = mass * (w**2 + h**2) / 12.0
         else:
-            inertia = 0.5 * o.mass * o.size[0] ** 2
-        contact = (c.position[0], c.position[1] - (h / 2 if c.frame == "bottom_center" else 0.0))
+            inertia = mass * w**2 / 8.0  # m r² / 2 with r = w / 2
+        cx, cy = pair("contact.position")
+        contact = jnp.stack([cx, cy - (h / 2 if c.frame == "bottom_center" else 0.0)])
         if c.normal is not None:
-            normal = c.normal
+            normal = jnp.stack(pair("contact.normal"))
         elif o.shape == "disk":
-            r = math.hypot(*contact) or 1.0
-            normal = (contact[0] / r, contact[1] / r)
+            r = jnp.hypot(contact[0], contact[1])
+            normal = contact / jnp.where(r > 0, r, 1.0)  # radial; (0, 0) at the centre
         else:
-            normal = (0.0, 1.0)  # top face
-        nn = math.hypot(*normal)
-        if nn == 0:
+            normal = jnp.array([0.0, 1.0])  # top face
+        nn = jnp.hypot(normal[0], normal[1])
+        if not values and float(nn) == 0:
             raise ConfigError("contact.normal must be non-zero")
-        a = jnp.asarray
-        lim = self.limits
+        normal = normal / nn
+        n_way = len(self.primitive.waypoints)
+        waypoints = jnp.stack([v(f"primitive.waypoints[{i}]") for i in range(n_way)])
+        durations = jnp.stack(
+            [v(f"primitive.durations[{i}]") for i in range(len(self.primitive.durations))]
+        )
         scene = Scene(
             finger=finger,
-            size=a([w, h]),
-            mass=a(o.mass),
-            inertia=a(inertia),
-            start=a(o.position),
-            contact=a(contact),
-            normal=a([normal[0] / nn, normal[1] / nn]),
-            mu_finger=a(c.mu_finger),
-            mu_ground=a(c.mu_ground),
-            c_range=a(lim.c_range),
-            torque_limit=a(lim.torque_limit),
-            force_limit=a(lim.force_limit),
+            size=jnp.stack([w, h]),
+            mass=mass,
+            inertia=inertia,
+            start=jnp.stack(pair("object.position")),
+            contact=contact,
+            normal=normal,
+            mu_finger=v("contact.mu_finger"),
+            mu_ground=v("contact.mu_ground"),
+            c_range=jnp.stack(pair("limits.c_range")),
+            torque_limit=jnp.stack(pair("limits.torque_limit")),
+            force_limit=v("limits.force_limit"),
         )
-        return Primitive(
-            scene=scene,
-            waypoints=a(self.primitive.waypoints),
-            durations=a(self.primitive.durations),
-        )
+        return Primitive(scene=scene, waypoints=waypoints, durations=durations)
 
 
 def _one_line(err: ValidationError) -> str:

@@ -15,31 +15,24 @@ import math
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Literal
 
 import jax.numpy as jnp
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
-from ..config import Config, ConfigError, load_config
+from ..config import Config, ConfigError, Finite, NonNeg, Pos, Section, load_config
 from ..dynamics import FingerParams
 from .model import Grasp, Hand
 from .plan3d import SupportOptions
 from .rigid import rotation_rpy, transform
 
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
 Vec3 = tuple[Finite, Finite, Finite]
 
 HAND_PRESETS = ("sliding",)
 
 
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class FingerSection(_Section):
+class FingerSection(Section):
     name: str = Field(min_length=1)
     link_lengths: tuple[Pos, Pos]
     link_masses: tuple[Pos, Pos]
@@ -49,7 +42,7 @@ class FingerSection(_Section):
     base_rpy: Vec3 = (0.0, 0.0, 0.0)  # rad, R = Rz(γ) Ry(β) Rx(α) (Eq 2.6)
 
 
-class HandSection(_Section):
+class HandSection(Section):
     gravity: Vec3 = (0.0, 0.0, -9.80665)
     fingers: list[FingerSection] = Field(min_length=2)
 
@@ -62,20 +55,20 @@ class HandSection(_Section):
         return self
 
 
-class SupportContact(_Section):
+class SupportContact(Section):
     finger: str
     contact: Vec3 = Field(description="object body frame: x depth, y width, z height")
     normal: Vec3 = Field(description="inward normal, object body frame")
     mu: NonNeg
 
 
-class GraspSection(_Section):
+class GraspSection(Section):
     manipulator: str
     object_depth: Pos
     supports: list[SupportContact] = Field(min_length=1)
 
 
-class PrimitiveRef(_Section):
+class PrimitiveRef(Section):
     preset: Literal["sliding", "rolling", "tipping"] | None = None
     config: str | None = None  # path relative to this file
 
@@ -86,13 +79,13 @@ class PrimitiveRef(_Section):
         return self
 
 
-class SupportSection(_Section):
+class SupportSection(Section):
     wrench: Literal["newton_euler", "static"] = "newton_euler"
     out_of_plane: Literal["load", "zero"] = "load"
     plane_tol: Pos = 1e-6
 
 
-class HandConfig(_Section):
+class HandConfig(Section):
     hand: HandSection
     grasp: GraspSection
     primitive: PrimitiveRef
