@@ -21,6 +21,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
@@ -40,7 +41,8 @@ __all__ = [
     "vector_to_world",
 ]
 
-PLANE = jnp.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])  # E of Eq 4.1, (3, 2)
+# E of Eq 4.1, (3, 2); NumPy, so that importing the module does not start a JAX backend.
+PLANE = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,20 +108,20 @@ jax.tree_util.register_dataclass(
 def finger_params(hand: Hand, i: int) -> FingerParams:
     """The planar parameters of finger i, with its in-plane gravity Eᵀ R_Bᵀ g."""
     p = jax.tree.map(lambda a: a[i], hand.fingers)
-    g2 = PLANE.T @ hand.bases[i, :3, :3].T @ hand.gravity
+    g2 = jnp.asarray(PLANE).T @ hand.bases[i, :3, :3].T @ hand.gravity
     return dataclasses.replace(p, gravity=g2)
 
 
 def point_to_world(base: ArrayLike, uv: ArrayLike) -> Array:
     """Eq 4.1 + base pose: p_B + R_B E (u, v), (3,)."""
     base = jnp.asarray(base)
-    return base[:3, 3] + base[:3, :3] @ (PLANE @ jnp.asarray(uv))
+    return base[:3, 3] + base[:3, :3] @ (jnp.asarray(PLANE) @ jnp.asarray(uv))
 
 
 def vector_to_world(base: ArrayLike, uv: ArrayLike) -> Array:
     """Eq 4.1 + base rotation: R_B E (u, v), (3,) (forces, velocities)."""
     base = jnp.asarray(base)
-    return base[:3, :3] @ (PLANE @ jnp.asarray(uv))
+    return base[:3, :3] @ (jnp.asarray(PLANE) @ jnp.asarray(uv))
 
 
 def point_to_plane(base: ArrayLike, p: ArrayLike) -> tuple[Array, Array]:
@@ -144,7 +146,7 @@ def finger_jacobian(params: FingerParams, base: ArrayLike, q: ArrayLike) -> Arra
     """J = ∂p_tip/∂q in W, (3, 2) = R_B E J_planar. τ = Jᵀ f is Eq 4.18; the component
     of f along the plane normal is in the null space of Jᵀ."""
     base = jnp.asarray(base)
-    return base[:3, :3] @ PLANE @ tip_jacobian(params, q)
+    return base[:3, :3] @ jnp.asarray(PLANE) @ tip_jacobian(params, q)
 
 
 def contact_frame(normal: ArrayLike) -> Array:

@@ -40,6 +40,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", args.precision == "float64")
+    _distributed(args)  # before anything touches a device (the spec builds arrays)
     from .report import write_report
     from .run import RunOptions, run_sweep
     from .spec import load_spec, parse_spec
@@ -55,8 +56,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
         devices=args.devices,
         max_chunks=args.max_chunks,
         progress=not args.quiet,
-    )  # checked before anything starts
-    _distributed(args)
+    )
     out = Path(args.out)
     if jax.process_index() == 0 and not args.quiet:
         print(

@@ -1,7 +1,7 @@
 """Summaries of a sweep store, read chunk by chunk (memory bounded by one chunk).
 
 Statistics are over the feasible variants (status OK) and finite values: count,
-mean, min and max are exact; the 5/50/95 % quantiles come from a 4096-bin histogram
+mean, min and max are exact; the 5/50/95 % quantiles (inverse-CDF) come from a 4096-bin histogram
 uniform in asinh(x) between min and max (c has heavy tails where T2 → 0): the error
 is at most one bin, i.e. a relative error ≤ (asinh max − asinh min)/4096 for |x| ≳ 1
 (about 0.6 % for c in ±10⁵) and that much absolutely near 0. The feasible fraction

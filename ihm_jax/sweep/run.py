@@ -1,11 +1,16 @@
-"""Execute a sweep: fixed-size chunks, sharded over devices, split over processes.
+"""Execute a sweep: fixed-size chunks, spread over devices, split over processes.
 
-A chunk is C consecutive variant indices. Its indices go to the devices of a
-``jax.sharding.Mesh`` over the batch axis (``shard_map``: each device plans C/D
-variants), and each device plans its share in micro-batches of M (``lax.map`` over
-vmapped micro-batches): one compiled shape for the whole sweep, no recompiles.
-Results depend only on M, never on C, D or the number of processes: XLA's code for a
-micro-batch is the same wherever it runs, so any chunking gives the same bits.
+A chunk is C consecutive variant indices, cut into micro-batches of M. Every
+micro-batch is one call of the same jitted, vmapped planner on one device of the mesh
+(micro-batch k of a chunk on device k mod D; calls are asynchronous, so the devices
+work side by side): one compiled shape for the whole sweep, no recompiles.
+
+Results depend only on M, never on C, D or the number of processes, bit for bit.
+That is why the micro-batch, not ``shard_map``, is the unit of work: XLA compiles an
+SPMD-partitioned program (``shard_map`` over a mesh of D ≥ 2 devices) or a
+``lax.map`` loop differently from a plain vmapped call, and the fused arithmetic then
+rounds differently in the last bit (measured: 1e-16 relative in the torques). One
+single-device executable per device gives the same bits on 1, 2 or 4 devices.
 
 Across processes (``jax.distributed.initialize``, see :mod:`ihm_jax.sweep.cli`),
 process p plans chunks j ≡ p (mod P) on its own devices and writes them to the shared
@@ -21,13 +26,12 @@ import math
 import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .expand import VariantSummary, plan_variant, sweep_options
 from .spec import SpecError, SweepSpec
@@ -47,7 +51,8 @@ class RunOptions:
     """Execution choices; none changes the results except ``micro``.
 
     Attributes:
-      chunk: variants per chunk (a multiple of micro × devices); None: a default, or
+      chunk: variants per chunk (a multiple of micro; of micro × devices to use every
+        device evenly); None: a default, or
         the store's when resuming.
       micro: variants per vmapped micro-batch; None: the backend's default, or the
         store's when resuming.
@@ -140,29 +145,28 @@ def _barrier(name: str) -> None:
 
 def _planner(spec: SweepSpec, layout: Layout, devices) -> Callable:
     opts = sweep_options(spec)
-    mesh = Mesh(np.asarray(devices), ("batch",))
+    fn = jax.jit(jax.vmap(lambda i: plan_variant(spec, opts, i)))
+    index_dtype = np.int64 if jax.config.jax_enable_x64 else np.int32
+    per_chunk = layout.chunk // layout.micro
+    warm = np.zeros(layout.micro, index_dtype)
+    with ThreadPoolExecutor(len(devices)) as pool:  # compile for every device at once
+        list(pool.map(lambda d: jax.block_until_ready(fn(jax.device_put(warm, d))), devices))
 
-    def shard(idx):
-        return jax.lax.map(lambda i: plan_variant(spec, opts, i), idx, batch_size=layout.micro)
-
-    spec_b = PartitionSpec("batch")
-    fn = jax.jit(jax.shard_map(shard, mesh=mesh, in_specs=spec_b, out_specs=spec_b))
-    sharding = NamedSharding(mesh, spec_b)
-    index_dtype = jnp.int64 if jax.config.jax_enable_x64 else jnp.int32
-
-    def run(j: int) -> VariantSummary:
+    def run(j: int) -> list[VariantSummary]:
         lo = j * layout.chunk
-        idx = np.minimum(np.arange(lo, lo + layout.chunk), layout.n - 1)
-        return fn(jax.device_put(idx.astype(index_dtype), sharding))
+        idx = np.minimum(np.arange(lo, lo + layout.chunk), layout.n - 1).astype(index_dtype)
+        idx = idx.reshape(per_chunk, layout.micro)
+        return [fn(jax.device_put(idx[k], devices[k % len(devices)])) for k in range(per_chunk)]
 
     return run
 
 
-def _write(g, layout: Layout, j: int, res: VariantSummary) -> None:
+def _write(g, layout: Layout, j: int, res: list[VariantSummary]) -> None:
     lo = j * layout.chunk
     rows = min(layout.chunk, layout.n - lo)
     for name in layout.arrays():
-        g[name][lo : lo + rows] = np.asarray(getattr(res, name))[:rows]
+        block = np.concatenate([np.asarray(getattr(r, name)) for r in res])
+        g[name][lo : lo + rows] = block[:rows]
     g["done"][j] = 1  # last: the chunk counts only once every array holds it
 
 
@@ -187,10 +191,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, options: RunOptions = RunOptions
     if chunk is None:
         target = CPU_CHUNK_TARGET if jax.default_backend() == "cpu" else per_step
         chunk = per_step * max(1, round(target / per_step))
-    if chunk % per_step:
-        raise SpecError(
-            f"chunk = {chunk} must be a multiple of micro × devices = {micro} × {len(devices)}"
-        )
+    if chunk % micro:
+        raise SpecError(f"chunk = {chunk} must be a multiple of micro = {micro}")
     dtype = "float64" if jax.config.jax_enable_x64 else "float32"
     layout = Layout(spec, sweep_options(spec).n_steps, chunk, micro, dtype)
     pid, nproc = jax.process_index(), jax.process_count()
