@@ -214,7 +214,7 @@ def _check_field(base: Config, field: str, rule: FieldRule) -> None:
     data = base.model_dump(exclude_defaults=True)  # the infinite defaults stay implicit
     for value in rule.probes():
         d = {k: dict(v) for k, v in data.items()}
-        _assign(d, full, field, value)
+        assign_field(d, full, field, value)
         if field == "object.position[0]" and kind in ("sliding", "rolling"):
             shift = value - base.object.position[0]
             d.setdefault("primitive", {})["waypoints"] = [
@@ -226,7 +226,7 @@ def _check_field(base: Config, field: str, rule: FieldRule) -> None:
             raise SpecError(f"vary.{field} = {value!r}: {err}") from None
 
 
-def _assign(d: dict, full: dict, field: str, value: float) -> None:
+def assign_field(d: dict, full: dict, field: str, value: float) -> None:
     section, rest = field.split(".", 1)
     table = d.setdefault(section, {})
     if rest.endswith("]"):
