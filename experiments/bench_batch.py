@@ -20,7 +20,6 @@ RSS) and, on an accelerator, peak device memory; writes JSON and Markdown.
 from __future__ import annotations
 
 import argparse
-import os
 import resource
 import shutil
 import sys
@@ -127,9 +126,10 @@ def main() -> int:
     step_lps = int(valid_steps.sum())
     k = min(args.peer, n)
     micro = g.attrs["micro"]
-    log(f"peer: {k:,} variants as Config objects, plan_batch in chunks of {micro}")
-    _peer(spec, np.asarray(g["params"][:micro]), micro)  # compile plan_batch (untimed)
-    (st, pk, rms), t_peer, t_build = _peer(spec, np.asarray(g["params"][:k]), micro)
+    pc = min(micro, k)  # the peer's chunk: the sweep's micro-batch, or all its variants
+    log(f"peer: {k:,} variants as Config objects, plan_batch in chunks of {pc}")
+    _peer(spec, np.asarray(g["params"][:pc]), pc)  # compile plan_batch (untimed)
+    (st, pk, rms), t_peer, t_build = _peer(spec, np.asarray(g["params"][:k]), pc)
     st_ref = np.asarray(g["status"][:k])
     ok = st_ref == StepStatus.OK
     peak_err = float(np.max(np.abs(pk[ok] - np.asarray(g["peak_torque"][:k])[ok]), initial=0))
@@ -155,6 +155,7 @@ def main() -> int:
         "store_mib": store_bytes / 2**20,
         "feasible_fraction": summary["feasible_fraction"],
         "peer_variants": k,
+        "peer_chunk": pc,
         "peer_s": t_peer,
         "peer_build_s": t_build,
         "peer_variants_per_s": k / t_peer,
