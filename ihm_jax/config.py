@@ -276,10 +276,11 @@ class Config(Section):
         return Primitive(scene=scene, waypoints=waypoints, durations=durations)
 
 
-def _one_line(err: ValidationError) -> str:
+def validation_message(err: ValidationError) -> str:
+    """A pydantic error as one line: ``field.path: message (got value)``, ``; ``-joined."""
     parts = []
     for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"])
+        loc = ".".join(str(p) for p in e["loc"] if not str(p).startswith("function-"))
         val = e.get("input")
         if e["type"] == "missing" or isinstance(val, dict):
             parts.append(f"{loc}: {e['msg']}")
@@ -293,7 +294,7 @@ def parse_config(data: dict) -> Config:
     try:
         return Config.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_one_line(err)) from None
+        raise ConfigError(validation_message(err)) from None
 
 
 def load_config(path: str | Path) -> Config:

@@ -3,13 +3,23 @@
 The test process is pinned to one CPU before JAX starts. jaxlib 0.10's CPU kernels for
 batched LAPACK calls (getrf, gesdd, trsm) can deadlock when XLA runs them on several
 threads (a known problem, see docs/benchmarks.md); on one thread they never did.
+Under pytest-xdist (``-n N``) worker k takes the k-th allowed CPU, so the workers
+share the machine instead of one core.
 """
 
 import os
 
 if hasattr(os, "sched_setaffinity"):
     try:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+        # The CPUs allowed before pinning, kept for xdist workers (children inherit the
+        # controller's pinned affinity).
+        cpus = [int(c) for c in os.environ.get("IHM_JAX_TEST_CPUS", "").split(",") if c]
+        if not cpus:
+            cpus = sorted(os.sched_getaffinity(0))
+            os.environ["IHM_JAX_TEST_CPUS"] = ",".join(map(str, cpus))
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")  # gw0, gw1, …
+        k = int(worker[2:]) if worker[2:].isdigit() else 0
+        os.sched_setaffinity(0, {cpus[k % len(cpus)]})
     except OSError:
         pass
 

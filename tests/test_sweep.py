@@ -30,7 +30,7 @@ from ihm_jax.design.metrics import metrics_of_plan
 from ihm_jax.planner import StepStatus, plan
 from ihm_jax.presets import preset_config
 from ihm_jax.sweep import RunOptions, SpecError, field_values, parse_spec, run_sweep
-from ihm_jax.sweep.expand import sweep_options
+from ihm_jax.sweep.expand import config_values, sweep_options
 from ihm_jax.sweep.report import summarize, write_report
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -220,15 +220,55 @@ def test_overrides_match_the_config_path(spec):
 def test_moving_the_start_moves_the_path(tmp_path):
     _base(tmp_path)
     s = parse_spec(
-        '[sweep]\nbase = "base.toml"\n[vary]\n"object.position[0]" = { values = [0.04, 0.06] }\n',
+        '[sweep]\nbase = "base.toml"\n[vary]\n'
+        '"object.position[0]" = { values = [0.04, 0.06] }\n'
+        '"primitive.waypoints[1]" = { values = [0.085] }\n',
         root=tmp_path,
     )
     v = field_values(s, jnp.asarray(1))
-    w = np.asarray(preset_config("sliding").primitive.waypoints)
-    got = np.asarray([float(v[f"primitive.waypoints[{j}]"]) for j in range(w.size)])
-    np.testing.assert_allclose(got, w + 0.01, atol=1e-15)
-    prim = s.base.primitive_arrays(v)
-    assert float(prim.scene.start[0]) == 0.06 and float(prim.waypoints[0]) == pytest.approx(0.06)
+    assert float(v["primitive.waypoints[1]"]) == 0.085  # params hold the rule's value
+    c = config_values(s, v)
+    w = np.asarray(preset_config("sliding").primitive.waypoints)  # start 0.05
+    got = np.asarray([float(c[f"primitive.waypoints[{j}]"]) for j in range(w.size)])
+    want = np.r_[0.06, 0.085 + 0.01, w[2:] + 0.01]  # the path moves rigidly with the start
+    np.testing.assert_allclose(got, want, atol=1e-15)
+    assert got[0] == 0.06
+    prim = s.base.primitive_arrays(c)
+    assert float(prim.scene.start[0]) == 0.06 and float(prim.waypoints[0]) == 0.06
+
+
+@pytest.mark.parametrize("frame", ["com", "bottom_center"])
+def test_derived_quantities_follow_overrides(frame):
+    """Default inertias, a bottom-centre contact and a disk's normal, from their formulas."""
+    box = preset_config("tipping").model_dump(exclude_defaults=True)
+    box["object"].pop("inertia")
+    box["finger"].pop("link_inertias")
+    box["contact"]["frame"] = frame
+    cfg = parse_config(box)
+    p = cfg.primitive_arrays(
+        {
+            "object.mass": jnp.asarray(0.2),
+            "object.size[1]": jnp.asarray(0.04),
+            "finger.link_masses[1]": jnp.asarray(0.4),
+            "finger.link_lengths[1]": jnp.asarray(0.06),
+        }
+    )
+    w, h = 0.05, 0.04
+    assert float(p.scene.inertia) == pytest.approx(0.2 * (w**2 + h**2) / 12, rel=1e-14)
+    assert float(p.scene.finger.i2) == pytest.approx(0.4 * 0.06**2 / 12, rel=1e-14)
+    cx, cy = cfg.contact.position
+    want = (cx, cy - h / 2) if frame == "bottom_center" else (cx, cy)
+    np.testing.assert_allclose(p.scene.contact, want, atol=1e-15)
+    disk = preset_config("rolling").model_dump(exclude_defaults=True)
+    disk["object"].pop("inertia")
+    cfg = parse_config(disk)
+    p = cfg.primitive_arrays(
+        {"object.size[0]": jnp.asarray(0.03), "contact.position[0]": jnp.asarray(0.01)}
+    )
+    assert float(p.scene.inertia) == pytest.approx(0.5 * cfg.object.mass * 0.03**2, rel=1e-14)
+    n = np.array([0.01, cfg.contact.position[1]])
+    np.testing.assert_allclose(p.scene.normal, n / np.linalg.norm(n), atol=1e-15)
+    np.testing.assert_allclose(p.scene.size, [0.06, 0.06], atol=1e-15)
 
 
 # --- runs ---------------------------------------------------------------------------
@@ -297,6 +337,12 @@ def test_resume_rewrites_only_missing_chunks(spec, reference, folder):
     r = run_sweep(spec, out, RunOptions(progress=False))
     assert (r.planned, r.skipped) == (1, 2)
     assert _same(_read(r.path), reference)
+
+
+def test_default_chunk_fits_a_small_sweep(spec, folder):
+    r = run_sweep(spec, folder / "small", RunOptions(micro=32, progress=False))
+    g = zarr.open_group(r.path, mode="r")
+    assert g.attrs["chunk"] == 96 and r.planned == 1  # not padded up to 4096
 
 
 def test_a_store_is_only_resumed_by_its_own_sweep(spec, reference, folder):

@@ -21,7 +21,16 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import Field, ValidationError, model_validator
 
-from ..config import Config, ConfigError, Finite, NonNeg, Pos, Section, load_config
+from ..config import (
+    Config,
+    ConfigError,
+    Finite,
+    NonNeg,
+    Pos,
+    Section,
+    load_config,
+    validation_message,
+)
 from ..dynamics import FingerParams
 from .model import Grasp, Hand
 from .plan3d import SupportOptions
@@ -207,23 +216,11 @@ class HandConfig(Section):
             )
 
 
-def _one_line(err: ValidationError) -> str:
-    parts = []
-    for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"])
-        val = e.get("input")
-        if e["type"] == "missing" or isinstance(val, dict):
-            parts.append(f"{loc}: {e['msg']}")
-        else:
-            parts.append(f"{loc}: {e['msg']} (got {val!r})" if loc else e["msg"])
-    return "; ".join(parts)
-
-
 def parse_hand_config(data: dict) -> HandConfig:
     try:
         return HandConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_one_line(err)) from None
+        raise ConfigError(validation_message(err)) from None
 
 
 def _primitive(cfg: HandConfig, here: Path | None) -> Config:

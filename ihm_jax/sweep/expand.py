@@ -23,7 +23,7 @@ from ..design.metrics import design_steps, metrics_of_plan
 from ..planner import PlanOptions, StepStatus, plan
 from .spec import SweepSpec
 
-__all__ = ["VariantSummary", "field_values", "plan_variant", "sweep_options"]
+__all__ = ["VariantSummary", "config_values", "field_values", "plan_variant", "sweep_options"]
 
 
 class VariantSummary(NamedTuple):
@@ -58,7 +58,7 @@ def sweep_options(spec: SweepSpec) -> PlanOptions:
 
 
 def field_values(spec: SweepSpec, i: Array) -> dict[str, Array]:
-    """Values of every varied field (and the fields tied to them) for variant ``i`` (int)."""
+    """The varied fields' values for variant ``i`` (int), in spec order."""
     out: dict[str, Array] = {}
     g = i // spec.samples
     for f, size in reversed(list(zip(spec.grid_fields, spec.grid_shape))):
@@ -76,22 +76,32 @@ def field_values(spec: SweepSpec, i: Array) -> dict[str, Array]:
         else:
             lo, hi = r.log_uniform  # type: ignore[misc]
             out[f] = lo * jnp.exp(jnp.log(hi / lo) * u)
-    values = {f: out[f] for f in spec.fields}  # spec order
+    return {f: out[f] for f in spec.fields}
+
+
+def config_values(spec: SweepSpec, values: dict[str, Array]) -> dict[str, Array]:
+    """The config fields the varied values set, with the tied ones.
+
+    A sliding/rolling start carries its path: when ``object.position[0]`` varies, the
+    first waypoint equals it and the others move by the same shift (a varied waypoint
+    is relative to the base start).
+    """
+    out = dict(values)
     base = spec.base
     for f in spec.fields:
         tied = spec.tied(f)
-        if tied:  # a sliding/rolling start carries its path: waypoints move rigidly
+        if tied:
             shift = values[f] - base.object.position[0]
             for j, w in enumerate(base.primitive.waypoints):
                 t = tied[j]
-                values[t] = values.get(t, jnp.asarray(w, dtype=float)) + shift
-    return values
+                out[t] = values[f] if j == 0 else values.get(t, jnp.asarray(w, dtype=float)) + shift
+    return out
 
 
 def plan_variant(spec: SweepSpec, opts: PlanOptions, i: Array) -> VariantSummary:
     """Build, plan and summarise variant ``i`` (one element; vmap for a chunk)."""
     values = field_values(spec, i)
-    prim = spec.base.primitive_arrays(values)
+    prim = spec.base.primitive_arrays(config_values(spec, values))
     p = plan(prim, opts)
     m = metrics_of_plan(p, jnp.sum(prim.durations), opts.dt)
     ok = p.valid & (p.status == StepStatus.OK)

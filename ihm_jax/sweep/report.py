@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -40,16 +41,21 @@ _BINS = 4096
 _FIELD_BINS = 20
 
 
+_SLAB = 1 << 16  # rows read at a time (whole store chunks): a few MiB per column
+
+
 def _slabs(g):
     n, chunk = g.attrs["n_variants"], g.attrs["chunk"]
-    for lo in range(0, n, chunk):
-        hi = min(lo + chunk, n)
-        cols = {k: np.asarray(g[k][lo:hi]) for k in ("status", "c_min", "c_max", "params")}
-        for k in METRICS:
-            if k not in cols and k != "c_width":
-                cols[k] = np.asarray(g[k][lo:hi])
-        cols["c_width"] = cols["c_max"] - cols["c_min"]
-        yield cols
+    step = chunk * max(1, _SLAB // chunk)
+    names = ["status", "params", *(k for k in METRICS if k != "c_width")]
+    arrays = {k: g[k] for k in names}  # metadata read once
+    with ThreadPoolExecutor(8) as pool:
+        for lo in range(0, n, step):
+            hi = min(lo + step, n)
+            rows = slice(lo, hi)
+            cols = dict(zip(names, pool.map(lambda k, r=rows: np.asarray(arrays[k][r]), names)))
+            cols["c_width"] = cols["c_max"] - cols["c_min"]
+            yield cols
 
 
 def _field_edges(r: FieldRule) -> tuple[np.ndarray, bool]:
@@ -79,7 +85,7 @@ def summarize(path: str | Path) -> dict:
         counts += np.bincount(s["status"], minlength=256)
         ok = s["status"] == StepStatus.OK
         for k in METRICS:
-            v = s[k][ok & np.isfinite(s[k])]
+            v = s[k][ok & np.isfinite(s[k])].astype(np.float64)
             if v.size:
                 c = acc[k]
                 c[0] += v.size
@@ -89,7 +95,11 @@ def summarize(path: str | Path) -> dict:
         for fi, f in enumerate(rules):
             e, is_grid = edges[f]
             x = s["params"][:, fi]
-            b = np.searchsorted(e, x, side="left") if is_grid else np.digitize(x, e)
+            x = x.astype(np.float64)
+            if is_grid:  # the nearest grid point (float32 stores round the values)
+                b = np.searchsorted(0.5 * (e[:-1] + e[1:]), x)
+            else:  # bins 1 … len(e) − 1; the range ends (and rounding past them) clip in
+                b = np.clip(np.digitize(x, e), 1, len(e) - 1)
             tot, feas = per_field[f]
             np.add.at(tot, b, 1)
             np.add.at(feas, b, ok.astype(np.int64))
@@ -102,7 +112,7 @@ def summarize(path: str | Path) -> dict:
                 continue
             v = s[k][ok & np.isfinite(s[k])]
             rng = (math.asinh(c[2]), math.asinh(c[3]))
-            hists[k] += np.histogram(np.arcsinh(v), bins=_BINS, range=rng)[0]
+            hists[k] += np.histogram(np.arcsinh(v.astype(np.float64)), bins=_BINS, range=rng)[0]
     stats = {}
     for k in METRICS:
         cnt, tot, lo, hi = acc[k]

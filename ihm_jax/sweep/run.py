@@ -34,7 +34,7 @@ import jax
 import numpy as np
 
 from .expand import VariantSummary, plan_variant, sweep_options
-from .spec import SpecError, SweepSpec
+from .spec import MAX_VARIANTS_X32, SpecError, SweepSpec
 from .store import Layout, create_store, open_store
 
 __all__ = ["RunOptions", "RunResult", "default_micro", "run_sweep", "store_path"]
@@ -156,18 +156,37 @@ def _planner(spec: SweepSpec, layout: Layout, devices) -> Callable:
         lo = j * layout.chunk
         idx = np.minimum(np.arange(lo, lo + layout.chunk), layout.n - 1).astype(index_dtype)
         idx = idx.reshape(per_chunk, layout.micro)
-        return [fn(jax.device_put(idx[k], devices[k % len(devices)])) for k in range(per_chunk)]
+        live = min(per_chunk, math.ceil((layout.n - lo) / layout.micro))  # skip pure padding
+        return [fn(jax.device_put(idx[k], devices[k % len(devices)])) for k in range(live)]
 
     return run
 
 
-def _write(g, layout: Layout, j: int, res: list[VariantSummary]) -> None:
+def _write(arrays: dict, pool: ThreadPoolExecutor, layout: Layout, j: int, res) -> None:
+    """Chunk j of every array (written concurrently), then its done flag."""
     lo = j * layout.chunk
     rows = min(layout.chunk, layout.n - lo)
-    for name in layout.arrays():
+
+    def put(name: str) -> None:
         block = np.concatenate([np.asarray(getattr(r, name)) for r in res])
-        g[name][lo : lo + rows] = block[:rows]
-    g["done"][j] = 1  # last: the chunk counts only once every array holds it
+        arrays[name][lo : lo + rows] = block[:rows]
+
+    list(pool.map(put, [k for k in arrays if k != "done"]))
+    arrays["done"][j] = 1  # last: the chunk counts only once every array holds it
+
+
+def _sizes(spec: SweepSpec, options: RunOptions, stored, n_devices: int) -> tuple[int, int]:
+    """(micro, chunk): given, else the store's, else defaults fitted to the sweep."""
+    micro = options.micro or (stored["micro"] if stored else default_micro(spec.n_variants))
+    chunk = options.chunk or (stored["chunk"] if stored else None)
+    if chunk is None:
+        per_step = micro * n_devices
+        target = CPU_CHUNK_TARGET if jax.default_backend() == "cpu" else per_step
+        chunk = per_step * max(1, round(target / per_step))
+        chunk = min(chunk, per_step * math.ceil(spec.n_variants / per_step))  # small sweeps
+    if chunk % micro:
+        raise SpecError(f"chunk = {chunk} must be a multiple of micro = {micro}")
+    return micro, chunk
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, options: RunOptions = RunOptions()) -> RunResult:
@@ -182,26 +201,27 @@ def run_sweep(spec: SweepSpec, out: str | Path, options: RunOptions = RunOptions
         if options.devices > len(devices):
             raise SpecError(f"--devices {options.devices}: only {len(devices)} local device(s)")
         devices = devices[: options.devices]
+    x64 = bool(jax.config.jax_enable_x64)
+    if not x64 and spec.n_variants > MAX_VARIANTS_X32:
+        raise SpecError(
+            f"{spec.n_variants:,} variants: float32 mode indexes at most {MAX_VARIANTS_X32:,}"
+        )
+    pid, nproc = jax.process_index(), jax.process_count()
     stored = None
     if (path / "zarr.json").is_file():
         stored = open_store(path, mode="r").attrs
-    micro = options.micro or (stored["micro"] if stored else default_micro(spec.n_variants))
-    per_step = micro * len(devices)
-    chunk = options.chunk or (stored["chunk"] if stored else None)
-    if chunk is None:
-        target = CPU_CHUNK_TARGET if jax.default_backend() == "cpu" else per_step
-        chunk = per_step * max(1, round(target / per_step))
-    if chunk % micro:
-        raise SpecError(f"chunk = {chunk} must be a multiple of micro = {micro}")
-    dtype = "float64" if jax.config.jax_enable_x64 else "float32"
+    micro, chunk = _sizes(spec, options, stored, len(devices))
+    dtype = "float64" if x64 else "float32"
     layout = Layout(spec, sweep_options(spec).n_steps, chunk, micro, dtype)
-    pid, nproc = jax.process_index(), jax.process_count()
     if pid == 0 and stored is None:
         t = None
         if spec.outputs == "full":
             t = np.arange(layout.n_steps) * spec.base.primitive.dt
         create_store(path, layout, t)
     _barrier("ihm-jax-sweep-store")
+    if pid != 0 and stored is None:  # process 0 chose the sizes: every process uses them
+        a = open_store(path, mode="r").attrs
+        layout = Layout(spec, layout.n_steps, a["chunk"], a["micro"], dtype)
     g = open_store(path, layout)
     done = np.asarray(g["done"][:])
     mine = [j for j in range(layout.n_chunks) if j % nproc == pid]
@@ -209,23 +229,26 @@ def run_sweep(spec: SweepSpec, out: str | Path, options: RunOptions = RunOptions
     skipped = len(mine) - len(todo)
     if options.max_chunks is not None:
         todo = todo[: options.max_chunks]
+    chunk = layout.chunk
     label = f"[process {pid}/{nproc}] " if nproc > 1 else ""
     rows = sum(min(chunk, layout.n - j * chunk) for j in todo)
     progress = _Progress(len(todo), chunk, label, options.progress, rows)
     if options.progress and skipped:
         print(f"{label}resuming: {skipped} chunk(s) already written", file=sys.stderr)
-    run = _planner(spec, layout, devices)
+    run = _planner(spec, layout, devices) if todo else None
+    arrays = {name: g[name] for name in [*layout.arrays(), "done"]}  # metadata read once
     t0 = time.perf_counter()
     pending = None
-    for j in todo:
-        res = run(j)  # dispatched asynchronously: plans while the previous chunk is written
+    with ThreadPoolExecutor(8) as pool:
+        for j in todo:
+            res = run(j)  # dispatched asynchronously: plans while the previous one is written
+            if pending is not None:
+                _write(arrays, pool, layout, *pending)
+                progress.step()
+            pending = (j, res)
         if pending is not None:
-            _write(g, layout, *pending)
+            _write(arrays, pool, layout, *pending)
             progress.step()
-        pending = (j, res)
-    if pending is not None:
-        _write(g, layout, *pending)
-        progress.step()
     seconds = time.perf_counter() - t0
     _barrier("ihm-jax-sweep-done")
     complete = bool(np.all(np.asarray(g["done"][:])))

@@ -39,13 +39,24 @@ from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from ..config import Config, ConfigError, Finite, Section, load_config, parse_config
+from ..config import (
+    Config,
+    ConfigError,
+    Finite,
+    Section,
+    load_config,
+    parse_config,
+    validation_message,
+)
 from ..presets import PRESETS, preset_config
 
 __all__ = ["MAX_VARIANTS", "FieldRule", "SpecError", "SweepSpec", "load_spec", "parse_spec"]
 
-# Variant indices are folded into the random key as one uint32.
+# Variant indices are folded into the random key as one uint32, and are int32 in
+# float32 mode (x64 off).
 MAX_VARIANTS = 2**32 - 1
+MAX_VARIANTS_X32 = 2**31 - 1
+MAX_GRID = 10**6  # points per grid axis
 
 # Continuous fields that cannot vary within one sweep, and why.
 _STATIC = {
@@ -77,6 +88,14 @@ class FieldRule(Section):
             r = getattr(self, name)
             if r is not None and not r[0] < r[1]:
                 raise ValueError(f"{name} needs lo < hi, got {list(r)}")
+        if self.linspace is not None:
+            lo, hi, n = self.linspace
+            if n == 1 and lo != hi:
+                raise ValueError(f"linspace with 1 point needs lo = hi, got {list(self.linspace)}")
+            if n > MAX_GRID:
+                raise ValueError(f"linspace has {n:,} points; at most {MAX_GRID:,} per axis")
+        if self.values is not None and len(set(self.values)) != len(self.values):
+            raise ValueError(f"values lists a value twice: {self.values}")
         return self
 
     @property
@@ -91,8 +110,15 @@ class FieldRule(Section):
         return [lo] if n == 1 else [lo + (hi - lo) * k / (n - 1) for k in range(n)]
 
     def probes(self) -> list[float]:
-        """The values checked up front: every grid point, or both ends of a range."""
-        return self.grid() if self.is_grid else list(self.uniform or self.log_uniform)  # type: ignore[arg-type]
+        """The values checked up front: every listed value, or both ends of an interval.
+
+        The config's rules on one field are intervals, so the ends of ``linspace``,
+        ``uniform`` and ``log_uniform`` stand for every value between them.
+        """
+        if self.values is not None:
+            return list(self.values)
+        lo, hi = (self.linspace or self.uniform or self.log_uniform)[:2]  # type: ignore[index]
+        return [lo, hi]
 
     def bounds(self) -> tuple[float, float]:
         p = self.probes()
@@ -118,12 +144,16 @@ class _SpecFile(Section):
             return v
         out: dict = {}
 
+        rule_keys = {"values", "linspace", "uniform", "log_uniform"}
+
         def walk(prefix, d):
             for k, x in d.items():
                 key = f"{prefix}.{k}" if prefix else k
-                rule_keys = {"values", "linspace", "uniform", "log_uniform"}
-                if isinstance(x, dict) and not (set(x) & rule_keys) and x:
+                nested = isinstance(x, dict) and x and all(isinstance(v, dict) for v in x.values())
+                if nested and not (set(x) & rule_keys):
                     walk(key, x)
+                elif key in out:
+                    raise ValueError(f"{key} is given twice (as a dotted and a quoted key)")
                 else:
                     out[key] = x
 
@@ -238,16 +268,6 @@ def assign_field(d: dict, full: dict, field: str, value: float) -> None:
         table[rest] = value
 
 
-def _spec_errors(err: ValidationError) -> str:
-    parts = []
-    for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"] if not str(p).startswith("function-"))
-        val = e.get("input")
-        got = "" if e["type"] == "missing" or isinstance(val, dict) else f" (got {val!r})"
-        parts.append(f"{loc}: {e['msg']}{got}")
-    return "; ".join(parts)
-
-
 def parse_spec(text: str, root: str | Path = ".") -> SweepSpec:
     """Validate a spec's TOML text; a ``base`` path is relative to ``root``.
 
@@ -263,7 +283,7 @@ def parse_spec(text: str, root: str | Path = ".") -> SweepSpec:
     try:
         data = _SpecFile.model_validate(raw)
     except ValidationError as err:
-        raise SpecError(_spec_errors(err)) from None
+        raise SpecError(validation_message(err)) from None
     name = data.sweep.base
     if name in PRESETS:
         base = preset_config(name)

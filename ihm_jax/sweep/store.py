@@ -53,14 +53,25 @@ class Layout:
         self.n_chunks = -(-self.n // chunk)
 
     def fingerprint(self) -> str:
-        """Hash of what fixes the results bit for bit (chunk size excluded: it does not)."""
+        """Hash of what fixes the results bit for bit (chunk size excluded: it does not).
+
+        The parsed spec (not its text: comments may change), the base config, the grid,
+        micro-batch and precision, and where the numbers are computed: backend, device
+        kind, and the versions of ihm-jax, jax and jaxlib.
+        """
+        import jax
+
+        spec = self.spec
         key = {
-            "spec": self.spec.text,
-            "base": self.spec.base.model_dump(mode="json"),
+            "rules": {f: r.model_dump(mode="json") for f, r in zip(spec.fields, spec.rules)},
+            "sweep": [spec.samples, spec.seed, spec.outputs],
+            "base": spec.base.model_dump(mode="json"),
             "n_steps": self.n_steps,
             "micro": self.micro,
             "dtype": self.dtype,
-            "version": __version__,
+            "backend": jax.default_backend(),
+            "device_kind": jax.local_devices()[0].device_kind,
+            "versions": [__version__, jax.__version__, _jaxlib_version()],
         }
         return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
 
@@ -112,6 +123,12 @@ class Layout:
         }
 
 
+def _jaxlib_version() -> str:
+    import jaxlib
+
+    return getattr(jaxlib, "__version__", "?")
+
+
 def create_store(path: Path, layout: Layout, t: np.ndarray | None = None):
     """Create the store atomically (built beside ``path``, then renamed into place)."""
     import zarr
@@ -151,7 +168,8 @@ def open_store(path: Path, layout: Layout | None = None, mode: str = "r+"):
         if a["fingerprint"] != layout.fingerprint():
             raise SpecError(
                 f"{path} holds the results of a different sweep (spec, base config, grid, "
-                "micro-batch, precision or version differ); choose another --out or delete it"
+                "micro-batch, precision, backend, device kind or versions differ); choose "
+                "another --out or delete it"
             )
         if a["chunk"] != layout.chunk:
             raise SpecError(
