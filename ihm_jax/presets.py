@@ -31,7 +31,7 @@ def preset(name: str) -> tuple[Primitive, PlanOptions]:
 
 
 def randomized(
-    name: str, batch: int, *, seed: int = 0, spread: float = 0.2
+    name: str, batch: int, *, seed: int = 0, spread: float = 0.2, vary_size: bool = False
 ) -> tuple[Primitive, PlanOptions]:
     """``batch`` random variants of a preset (:func:`ihm_jax.variants.randomize`).
 
@@ -41,4 +41,4 @@ def randomized(
     from .variants import randomize
 
     prim, opts = preset(name)
-    return randomize(prim, batch, seed=seed, spread=spread), opts
+    return randomize(prim, batch, seed=seed, spread=spread, vary_size=vary_size), opts

@@ -20,6 +20,7 @@ def randomize(
     seed: int = 0,
     spread: float = 0.2,
     vary_scene: bool = True,
+    vary_size: bool = False,
     keep_total_duration: bool = False,
 ) -> Primitive:
     """``batch`` copies of ``prim`` (a leading axis on every leaf), randomly varied.
@@ -27,7 +28,10 @@ def randomize(
     Independent factors from U(1 − spread, 1 + spread) scale each waypoint's travel
     from the first waypoint (the start pose is kept, so the contact stays where it
     was) and each segment duration. With ``vary_scene`` they also scale the link and
-    object masses (inertias with their masses) and both friction coefficients.
+    object masses (inertias with their masses) and both friction coefficients. With
+    ``vary_size`` a factor k scales the object about its ground point: its size, the
+    contact point (body frame), the COM height and, with k², its inertia; the object
+    still rests on the ground and the contact stays on the same face, corner or rim.
     ``keep_total_duration`` renormalises the durations so every variant shares one
     time grid (batched simulation).
 
@@ -61,5 +65,15 @@ def randomize(
             inertia=scene.inertia * k3,
             mu_finger=scene.mu_finger * factor(),
             mu_ground=scene.mu_ground * factor(),
+        )
+    if vary_size:
+        k = factor()
+        start = scene.start.at[:, 1].multiply(k)
+        scene = dataclasses.replace(
+            scene,
+            size=scene.size * k[:, None],
+            contact=scene.contact * k[:, None],
+            start=start,
+            inertia=scene.inertia * k**2,
         )
     return dataclasses.replace(stack, scene=scene, waypoints=waypoints, durations=durations)

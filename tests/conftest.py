@@ -43,3 +43,8 @@ def _fresh_compilation_caches():
     yield
     jax.clear_caches()
     gc.collect()
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: one worker per CPU allowed at start (the controller is pinned by now)."""
+    return max(1, min(4, len(cpus))) if "cpus" in globals() else 1

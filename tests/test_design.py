@@ -248,3 +248,29 @@ def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, capsys):
     assert main(["design-study", str(spec), "--out", str(out)]) == 2
     assert "study.target must be in (0, 1]" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("kind", ["sliding", "rolling", "tipping"])
+def test_size_variants_keep_the_object_on_the_ground_and_the_contact_on_it(kind):
+    from ihm_jax.presets import randomized
+
+    base, _ = preset(kind)
+    prims, _ = randomized(kind, 64, seed=3, spread=0.3, vary_size=True)
+    s = prims.scene
+    w, h = np.asarray(s.size).T
+    k = w / float(base.scene.size[0])
+    assert k.min() < 0.8 and k.max() > 1.2  # sizes do vary
+    np.testing.assert_allclose(h / w, float(base.scene.size[1] / base.scene.size[0]))
+    np.testing.assert_allclose(np.asarray(s.start)[:, 1], h / 2, rtol=1e-14)  # on the ground
+    c = np.asarray(s.contact)
+    if kind == "rolling":
+        np.testing.assert_allclose(np.hypot(c[:, 0], c[:, 1]), w / 2, rtol=1e-14)  # on the rim
+    else:
+        np.testing.assert_allclose(c[:, 1], h / 2, rtol=1e-14)  # on the top face
+    if kind == "tipping":
+        np.testing.assert_allclose(c[:, 0], -w / 2, rtol=1e-14)  # at the corner
+    np.testing.assert_allclose(
+        np.asarray(s.inertia) / np.asarray(s.mass),
+        float(base.scene.inertia / base.scene.mass) * k**2,
+        rtol=1e-12,
+    )

@@ -52,6 +52,7 @@ class StudySpec:
       kinds: primitive kinds in the library.
       per_kind: primitives per kind.
       seed, spread: of :func:`ihm_jax.presets.randomized` (factors U(1 ± spread)).
+      vary_size: also scale each object's size (and contact, COM height, inertia).
       target: the fraction of the library the recommended range must realise.
       grid: grid points per axis of the feasibility map.
       c_lo, c_hi: axis limits of the map (None: from the library's 1 % / 99 % quantiles).
@@ -62,6 +63,7 @@ class StudySpec:
     per_kind: int = 3334
     seed: int = 0
     spread: float = 0.3
+    vary_size: bool = True
     target: float = 0.9
     grid: int = 61
     c_lo: float | None = None
@@ -105,7 +107,9 @@ class CRanges(NamedTuple):
 def library(spec: StudySpec, kind: str) -> tuple[Primitive, PlanOptions]:
     """The ``spec.per_kind`` random variants of one kind (distinct seed per kind)."""
     seed = spec.seed * 1000 + PRESETS.index(kind)
-    return randomized(kind, spec.per_kind, seed=seed, spread=spec.spread)
+    return randomized(
+        kind, spec.per_kind, seed=seed, spread=spec.spread, vary_size=spec.vary_size
+    )
 
 
 def _ranges_chunk(p) -> tuple[np.ndarray, ...]:
