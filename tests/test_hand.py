@@ -204,6 +204,34 @@ def test_infeasible_grasps_are_reported(sliding):
     assert (np.asarray(sp.status) == SupportStatus.INFEASIBLE).all()
 
 
+def test_unreachable_invalid_and_failed_primitive_steps_are_flagged(sliding):
+    """Each failure path of the support plan gets its own per-step status, never OK."""
+    s = sliding
+    scene, hand, grasp, opts = s["prim"].scene, s["hand"], s["grasp"], s["opts"]
+    j, i = 0, grasp.supports[0]
+    # A support finger too short to reach its contact: every step UNREACHABLE.
+    f = hand.fingers
+    short = dataclasses.replace(f, l1=f.l1.at[i].set(0.01), l2=f.l2.at[i].set(0.01))
+    sp = support_plan(s["plan"], scene, dataclasses.replace(hand, fingers=short), grasp, opts)
+    assert (np.asarray(sp.status) == SupportStatus.UNREACHABLE).all()
+    # A contact moved off its finger's plane (beyond plane_tol): UNREACHABLE.
+    n = np.asarray(plane_normal(hand.bases[i]))  # the finger plane's normal (hand axes)
+    off = grasp.contacts.at[j].add(jnp.asarray(1e-3 * n))  # 1 mm ≫ plane_tol
+    sp = support_plan(s["plan"], scene, hand, dataclasses.replace(grasp, contacts=off), opts)
+    st = np.asarray(sp.status)
+    assert (st != SupportStatus.OK).all() and (st == SupportStatus.UNREACHABLE).any()
+    # NaN friction: INVALID_INPUT on every step, no NaN forces reported as OK.
+    bad = dataclasses.replace(grasp, mu=grasp.mu.at[1].set(jnp.nan))
+    sp = support_plan(s["plan"], scene, hand, bad, opts)
+    assert (np.asarray(sp.status) == SupportStatus.INVALID_INPUT).all()
+    # A planar step that failed is PRIMITIVE_FAILED, whatever the SOCP says.
+    failed = s["plan"]._replace(status=s["plan"].status.at[10:20].set(1))
+    sp = support_plan(failed, scene, hand, grasp, opts)
+    st = np.asarray(sp.status)
+    assert (st[10:20] == SupportStatus.PRIMITIVE_FAILED).all()
+    np.testing.assert_array_equal(st[:10], np.asarray(s["sp"].status)[:10])
+
+
 def _tip_np(base, l1, l2, q):
     e = np.array([[0, 0], [1, 0], [0, 1.0]])
     uv = np.array(

@@ -468,7 +468,7 @@ def test_a_killed_run_resumes(tmp_path):
     _base(tmp_path)
     spec_path = tmp_path / "long.toml"
     spec_path.write_text(
-        '[sweep]\nbase = "base.toml"\nsamples = 8192\nseed = 1\n[vary]\n'
+        '[sweep]\nbase = "base.toml"\nsamples = 16384\nseed = 1\n[vary]\n'
         '"object.mass" = { uniform = [0.03, 0.08] }\n'
     )
     out = tmp_path / "killed"

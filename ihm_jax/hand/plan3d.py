@@ -95,7 +95,7 @@ def _support_kinematics(hand: Hand, grasp: Grasp, placed: PlacedPrimitive, tol: 
     out = []
     for j, i in enumerate(grasp.supports):
         base, params, elbow = hand.bases[i], finger_params(hand, i), hand.elbows[i]
-        to_plane = PLANE.T @ base[:3, :3].T
+        to_plane = jnp.asarray(PLANE).T @ base[:3, :3].T
         uv, off = jax.vmap(lambda p, b=base: point_to_plane(b, p))(placed.support_points[:, j])
         q, ok = jax.vmap(lambda u, pr=params, e=elbow: inverse_kinematics(pr, u, e))(uv)
         qd, qdd, _ = jax.vmap(lambda qq, vv, aa, pr=params: joint_rates(pr, qq, vv, aa))(
@@ -128,7 +128,7 @@ def _finish(plan, hand: Hand, grasp: Grasp, placed, kin, sol) -> SupportPlan:
         fw = sol.f_world[:, j]
         J = jax.vmap(lambda qq, b=base, pr=params: finger_jacobian(pr, b, qq))(q[:, j])
         tau = jnp.einsum("nij,ni->nj", J, fw)  # Eq 4.18
-        f_plane = fw @ (PLANE.T @ base[:3, :3].T).T  # in-plane part, planar axes
+        f_plane = fw @ (jnp.asarray(PLANE).T @ base[:3, :3].T).T  # in-plane part, planar axes
         tau_d = jax.vmap(lambda a, b, c, f, pr=params: inverse_dynamics(pr, a, b, c, -f))(
             q[:, j], qd[:, j], qdd[:, j], f_plane
         )
