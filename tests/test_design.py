@@ -274,3 +274,51 @@ def test_size_variants_keep_the_object_on_the_ground_and_the_contact_on_it(kind)
         float(base.scene.inertia / base.scene.mass) * k**2,
         rtol=1e-12,
     )
+
+
+def test_link_design_gradient_matches_central_differences():
+    from ihm_jax.design.links import coverage
+    from ihm_jax.presets import randomized
+
+    prims, opts = randomized("tipping", 6, seed=2, spread=0.3)
+    n = design_steps(float(prims.durations.sum(1).max()), opts.dt)
+
+    def soft(z):
+        return coverage(prims, opts, n, z, (-1.0, 1.0), 0.3)[0]
+
+    z = jnp.array([-0.1, 0.12])
+    g = jax.jit(jax.jacfwd(soft))(z)
+    f = jax.jit(soft)
+    h = 1e-6
+    fd = np.array([(f(z + h * e) - f(z - h * e)) / (2 * h) for e in np.eye(2)])
+    assert np.abs(g).max() > 1e-3  # the coverage does depend on the links here
+    np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-7)
+
+
+def test_link_design_widens_what_a_mechanism_realises():
+    """Tipping with c ∈ [−1, 1]; the result is re-checked with plan_batch and numpy."""
+    from ihm_jax.design.links import LinkDesign, design_links, scale_links
+    from ihm_jax.planner import plan_batch
+    from ihm_jax.presets import randomized
+
+    prims, opts = randomized("tipping", 32, seed=0, spread=0.3)
+    r = design_links(prims, opts, LinkDesign(c_range=(-1.0, 1.0), iterations=20))
+    assert r.history.shape == (20, 4) and r.coverage_after >= r.history[:, 1].max() - 1e-12
+
+    def realised(scale):
+        o = dataclasses.replace(
+            opts, n_steps=design_steps(float(prims.durations.sum(1).max()), opts.dt)
+        )
+        p = plan_batch(scale_links(prims, jnp.log(jnp.asarray(scale))), o)
+        st, valid = np.asarray(p.status), np.asarray(p.valid)
+        ok = (st == StepStatus.OK) | ~valid
+        defined = np.asarray(p.c_defined) & (st == StepStatus.OK) & valid
+        c = np.asarray(p.c)
+        lo = np.where(defined, c, np.inf).min(1)
+        hi = np.where(defined, c, -np.inf).max(1)
+        return float(np.mean(ok.all(1) & (lo >= -1.0) & (hi <= 1.0)))
+
+    assert realised(np.ones(2)) == pytest.approx(r.coverage_before)
+    assert realised(r.scale) == pytest.approx(r.coverage_after)
+    assert r.coverage_after >= r.coverage_before + 0.3
+    np.testing.assert_allclose(r.lengths, np.array([0.08, 0.05]) * r.scale)
