@@ -1,5 +1,7 @@
-"""Designing with gradients: plan metrics, a timing tuner and transmission-range studies."""
+"""Designing with gradients: plan metrics, a timing tuner, transmission-range studies and
+link-length design."""
 
+from .links import LinkDesign, LinkDesignResult, design_links
 from .metrics import (
     PlanMetrics,
     Temperatures,
@@ -11,8 +13,11 @@ from .metrics import (
 )
 
 __all__ = [
+    "LinkDesign",
+    "LinkDesignResult",
     "PlanMetrics",
     "Temperatures",
+    "design_links",
     "design_steps",
     "metrics_of_plan",
     "plan_metrics",
