@@ -107,9 +107,7 @@ class CRanges(NamedTuple):
 def library(spec: StudySpec, kind: str) -> tuple[Primitive, PlanOptions]:
     """The ``spec.per_kind`` random variants of one kind (distinct seed per kind)."""
     seed = spec.seed * 1000 + PRESETS.index(kind)
-    return randomized(
-        kind, spec.per_kind, seed=seed, spread=spec.spread, vary_size=spec.vary_size
-    )
+    return randomized(kind, spec.per_kind, seed=seed, spread=spec.spread, vary_size=spec.vary_size)
 
 
 def _ranges_chunk(p) -> tuple[np.ndarray, ...]:
