@@ -322,3 +322,20 @@ def test_link_design_widens_what_a_mechanism_realises():
     assert realised(r.scale) == pytest.approx(r.coverage_after)
     assert r.coverage_after >= r.coverage_before + 0.3
     np.testing.assert_allclose(r.lengths, np.array([0.08, 0.05]) * r.scale)
+
+
+def test_cli_tune_simulates_both_plans(tmp_path):
+    """``--simulate``: both plans rolled out in MuJoCo, open and closed loop, in the summary."""
+    import json
+
+    from ihm_jax.cli import main
+
+    out = tmp_path / "tune"
+    args = ["tune", "--preset", "sliding", "--objective", "peak-torque", "--iterations", "3"]
+    assert main([*args, "--simulate", "--no-figures", "--out", str(out)]) == 0
+    sim = json.loads((out / "summary.json").read_text())["simulation"]
+    for label in ("before", "after"):
+        for mode in ("open_loop", "closed_loop"):
+            m = sim[label][mode]
+            assert m["finite"] and np.isfinite(m["final_position_error_m"])
+            assert 0 <= m["contact_loss_fraction"] <= 1

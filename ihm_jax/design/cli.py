@@ -137,6 +137,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
     def metrics(m):
         return {k: float(np.asarray(getattr(m, k))[0]) for k in m._fields}
 
+    simulation = (
+        _simulate(prim, tuned_cfg.primitive_arrays(), opts, p0, p1) if args.simulate else None
+    )
     summary = {
         "source": str(args.config) if args.config else f"preset:{args.preset}",
         "objective": args.objective,
@@ -151,6 +154,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
         "rejected_iterations": int(r.rejected[0]),
         "seconds_including_compile": round(seconds, 2),
     }
+    if simulation is not None:
+        summary["simulation"] = simulation
     out = Path(args.out)
     (out / "tuned.toml").parent.mkdir(parents=True, exist_ok=True)
     from ..io import _atomic
@@ -172,6 +177,35 @@ def cmd_tune(args: argparse.Namespace) -> int:
         + ("" if args.no_figures else ", before_after.png")
     )
     return 0
+
+
+def _simulate(prim0, prim1, opts, p0, p1) -> dict:
+    """Both plans in MuJoCo's C engine, open loop and re-planning closed loop (defaults)."""
+    from ..sim.control import ClosedLoopOptions
+    from ..sim.model import build_model
+    from ..sim.rollout import closed_loop, open_loop, tracking_metrics
+
+    keys = (
+        "final_position_error_m",
+        "max_position_error_m",
+        "final_angle_error_rad",
+        "max_slip_m_s",
+        "contact_loss_fraction",
+        "finite",
+    )
+    out = {}
+    for label, prim, p in (("before", prim0, p0), ("after", prim1, p1)):
+        sm = build_model(prim.scene, opts.kind, opts.elbow)
+        runs = {
+            "open_loop": open_loop(sm, p),
+            "closed_loop": closed_loop(sm, prim, opts, ClosedLoopOptions(period=opts.dt), p),
+        }
+        out[label] = {}
+        for mode, r in runs.items():
+            m = tracking_metrics(r, p, sm, scene=prim.scene)
+            out[label][mode] = {k: m[k] for k in keys}
+            _log(f"simulated {label}, {mode}: final error {m['final_position_error_m']:.3g} m")
+    return out
 
 
 def _study_spec(path: str | None):
@@ -315,6 +349,11 @@ def add_subcommands(sub) -> None:
     t.add_argument("--temperature", type=float, default=0.01)
     t.add_argument("--torque-limit", type=float, default=None, help="time objective [N m]")
     t.add_argument("--no-figures", action="store_true")
+    t.add_argument(
+        "--simulate",
+        action="store_true",
+        help="roll out both plans in MuJoCo (open and closed loop) and report the errors",
+    )
     t.set_defaults(func=cmd_tune)
     d = sub.add_parser("design-study", help="transmission-range study over a primitive library")
     d.add_argument("spec", nargs="?", help="TOML with a [study] table (StudySpec fields)")
