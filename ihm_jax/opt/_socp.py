@@ -63,7 +63,7 @@ from jax import Array, lax
 
 from . import _ipm, _linalg
 from ._status import RUNNING, SOCPStatus
-from ._validate import LPInputError
+from ._validate import LPInputError, concrete, first_bad
 
 
 class SOCPInputError(LPInputError):
@@ -850,20 +850,9 @@ def validate_socp(*, c, A_eq=None, b_eq=None, G=None, h=None, l=None, q=()) -> N
     Every entry of c, A_eq, b_eq, G, h must be finite; ``l ≥ 0``, every ``qᵢ ≥ 1`` and
     ``l + Σ qᵢ`` must equal the number of rows of G.
     """
-    for name, a in {"c": c, "A_eq": A_eq, "b_eq": b_eq, "G": G, "h": h}.items():
-        if a is None:
-            continue
-        try:
-            v = np.asarray(a, dtype=float)
-        except Exception as e:  # traced values have no concrete data
-            raise SOCPInputError(
-                f"{name} cannot be validated (is it a traced value? pass validate=False "
-                "inside jit/vmap and read SOCPSolution.status instead)"
-            ) from e
-        bad = ~np.isfinite(v)
-        if bad.any():
-            idx = tuple(int(i) for i in np.argwhere(bad)[0])
-            raise SOCPInputError(f"{name}{list(idx)} = {v[idx]!r} is not allowed (must be finite)")
+    arrays = {"c": c, "A_eq": A_eq, "b_eq": b_eq, "G": G, "h": h}
+    for name, v in concrete(arrays, SOCPInputError, "SOCPSolution").items():
+        first_bad(name, v, ~np.isfinite(v), SOCPInputError, " (must be finite)")
     m = 0 if G is None else np.shape(G)[-2]
     _cone_sizes(l, q, m)
 

@@ -9,10 +9,29 @@ class LPInputError(ValueError):
     """Invalid LP data, naming the offending array and index."""
 
 
-def _first_bad(name: str, a, bad: np.ndarray) -> None:
+def concrete(arrays: dict, error: type[ValueError], result: str) -> dict[str, np.ndarray]:
+    """The given (non-None) arrays as float NumPy arrays; a traced one raises ``error``."""
+    out = {}
+    for name, a in arrays.items():
+        if a is None:
+            continue
+        try:
+            out[name] = np.asarray(a, dtype=float)
+        except Exception as e:  # traced values have no concrete data
+            raise error(
+                f"{name} cannot be validated (is it a traced value? pass validate=False "
+                f"inside jit/vmap and read {result}.status instead)"
+            ) from e
+    return out
+
+
+def first_bad(
+    name: str, v: np.ndarray, bad: np.ndarray, error: type[ValueError] = LPInputError, why=""
+) -> None:
+    """Raise ``error`` naming the first entry of ``v`` where ``bad`` holds."""
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise LPInputError(f"{name}{list(idx)} = {np.asarray(a)[idx]!r} is not allowed")
+        raise error(f"{name}{list(idx)} = {v[idx]!r} is not allowed{why}")
 
 
 def validate_lp(*, c, A_eq=None, b_eq=None, G=None, h=None, lb=None, ub=None) -> None:
@@ -23,24 +42,15 @@ def validate_lp(*, c, A_eq=None, b_eq=None, G=None, h=None, lb=None, ub=None) ->
     ``ub = -inf``; ``lb > ub``.
     """
     arrays = {"c": c, "A_eq": A_eq, "b_eq": b_eq, "G": G, "h": h, "lb": lb, "ub": ub}
-    for name, a in arrays.items():
-        if a is None:
-            continue
-        try:
-            v = np.asarray(a, dtype=float)
-        except Exception as e:  # traced values have no concrete data
-            raise LPInputError(
-                f"{name} cannot be validated (is it a traced value? pass validate=False "
-                "inside jit/vmap and read LPSolution.status instead)"
-            ) from e
+    for name, v in concrete(arrays, LPInputError, "LPSolution").items():
         if name in ("c", "A_eq", "b_eq", "G"):
-            _first_bad(name, v, ~np.isfinite(v))
+            first_bad(name, v, ~np.isfinite(v))
         elif name == "h":
-            _first_bad(name, v, np.isnan(v) | (v == -np.inf))
+            first_bad(name, v, np.isnan(v) | (v == -np.inf))
         elif name == "lb":
-            _first_bad(name, v, np.isnan(v) | (v == np.inf))
+            first_bad(name, v, np.isnan(v) | (v == np.inf))
         else:
-            _first_bad(name, v, np.isnan(v) | (v == -np.inf))
+            first_bad(name, v, np.isnan(v) | (v == -np.inf))
     if lb is not None and ub is not None:
         lo, hi = np.broadcast_arrays(np.asarray(lb, float), np.asarray(ub, float))
         bad = lo > hi
