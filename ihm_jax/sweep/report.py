@@ -207,12 +207,8 @@ def _figures(summary: dict, out: Path) -> list[Path]:
             ax.set_yscale("log")
             ax.set_xlabel(k.replace("_", " "))
             ax.set_ylabel("feasible variants")
-        fig.suptitle(f"required transmission coefficient c = T1/T2 ({summary['kind']})")
-        fig.tight_layout()
-        p = out / "c_range.png"
-        save_figure(fig, p, dpi=120)
-        plt.close(fig)
-        paths.append(p)
+        title = f"required transmission coefficient c = T1/T2 ({summary['kind']})"
+        paths.append(_save(fig, title, out / "c_range.png"))
     fields = summary["fields"]
     cols = min(3, len(fields))
     rows = math.ceil(len(fields) / cols)
@@ -227,13 +223,19 @@ def _figures(summary: dict, out: Path) -> list[Path]:
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(fields) :]:
         ax.set_visible(False)
-    fig.suptitle(f"feasibility against the swept fields ({summary['n_variants']:,} variants)")
-    fig.tight_layout()
-    p = out / "feasibility.png"
-    save_figure(fig, p, dpi=120)
-    plt.close(fig)
-    paths.append(p)
+    title = f"feasibility against the swept fields ({summary['n_variants']:,} variants)"
+    paths.append(_save(fig, title, out / "feasibility.png"))
     return paths
+
+
+def _save(fig, title: str, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.suptitle(title)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def write_report(store: str | Path, out: str | Path) -> dict:
