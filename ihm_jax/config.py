@@ -297,15 +297,20 @@ def parse_config(data: dict) -> Config:
         raise ConfigError(validation_message(err)) from None
 
 
+def read_toml(path: Path) -> dict:
+    """A TOML file as a dict; a missing file or bad TOML raises :class:`ConfigError`."""
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+
+
 def load_config(path: str | Path) -> Config:
     """Read and validate a TOML config file."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"config file not found: {p}") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{p}: not valid TOML: {err}") from None
+    data = read_toml(p)
     try:
         return parse_config(data)
     except ConfigError as err:

@@ -29,6 +29,7 @@ from ..config import (
     Pos,
     Section,
     load_config,
+    read_toml,
     validation_message,
 )
 from ..dynamics import FingerParams
@@ -238,12 +239,7 @@ def _primitive(cfg: HandConfig, here: Path | None) -> Config:
 def load_hand_config(path: str | Path) -> tuple[HandConfig, Config]:
     """Read and validate a hand config and the primitive it names: (hand cfg, primitive cfg)."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"config file not found: {p}") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{p}: not valid TOML: {err}") from None
+    data = read_toml(p)
     try:
         cfg = parse_hand_config(data)
         prim = _primitive(cfg, p.parent)

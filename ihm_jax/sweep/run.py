@@ -33,6 +33,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from ..planner import PlanOptions
 from .expand import VariantSummary, plan_variant, sweep_options
 from .spec import MAX_VARIANTS_X32, SpecError, SweepSpec
 from .store import Layout, create_store, open_store
@@ -143,8 +144,7 @@ def _barrier(name: str) -> None:
         multihost_utils.sync_global_devices(name)
 
 
-def _planner(spec: SweepSpec, layout: Layout, devices) -> Callable:
-    opts = sweep_options(spec)
+def _planner(spec: SweepSpec, opts: PlanOptions, layout: Layout, devices) -> Callable:
     fn = jax.jit(jax.vmap(lambda i: plan_variant(spec, opts, i)))
     index_dtype = np.int64 if jax.config.jax_enable_x64 else np.int32
     per_chunk = layout.chunk // layout.micro
@@ -212,7 +212,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, options: RunOptions = RunOptions
         stored = open_store(path, mode="r").attrs
     micro, chunk = _sizes(spec, options, stored, len(devices))
     dtype = "float64" if x64 else "float32"
-    layout = Layout(spec, sweep_options(spec).n_steps, chunk, micro, dtype)
+    opts = sweep_options(spec)
+    layout = Layout(spec, opts.n_steps, chunk, micro, dtype)
     if pid == 0 and stored is None:
         t = None
         if spec.outputs == "full":
@@ -235,7 +236,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, options: RunOptions = RunOptions
     progress = _Progress(len(todo), chunk, label, options.progress, rows)
     if options.progress and skipped:
         print(f"{label}resuming: {skipped} chunk(s) already written", file=sys.stderr)
-    run = _planner(spec, layout, devices) if todo else None
+    run = _planner(spec, opts, layout, devices) if todo else None
     arrays = {name: g[name] for name in [*layout.arrays(), "done"]}  # metadata read once
     t0 = time.perf_counter()
     pending = None
