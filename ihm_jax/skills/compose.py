@@ -1,0 +1,712 @@
+r"""Task → a feasible sequence of 1-DoF primitives with finger roles, by batched search.
+
+The composer turns a :class:`~ihm_jax.skills.task.Task` into primitives, each with a
+manipulating finger, supporting fingers, a contact point, a duration and the switches
+between them, and keeps the best candidate. Data flow, one way:
+
+1. **Roles.** A finger can manipulate a leg if its plane holds the leg's motion, the
+   hand's gravity and the object's COM, the object's body axes are the plane's
+   (body x along the plane normal), and the object rests on the plane's ground line
+   (COM height h/2). The other fingers support the box on its bottom face, at the
+   points where their planes cross it, spread along the motion by ``support_spreads``
+   × w/2. Fingers that cannot manipulate are reported with the reason.
+2. **Candidates.** Each leg is cut at ``grid`` equally spaced split points
+   :math:`u_0 < u_1 < \dots < u_N` (along the motion); every segment
+   :math:`(u_i, u_j)`, i < j, is a candidate primitive for every contact offset
+   (a point on the top face, ``contact_offsets`` × w/2 from its centre) and mean speed
+   (``speeds``; duration :math:`T = \mathrm{clip}(|u_j - u_i| / v, T_{min}, T_{max})`).
+   A translation of a box is a **sliding** primitive: one rest-to-rest 3-4-5 segment.
+3. **Batched evaluation.** All candidates of all legs are planned in one
+   :func:`~ihm_jax.planner.plan_batch` call (every step's LP, the hand's transmission
+   range and torque limits as constraints). The support fingers' forces are SOCPs
+   (:func:`~ihm_jax.hand.plan3d.support_plan`, every step), solved lazily in fixed-size
+   vmapped batches: only for candidates on a best path (next point). A candidate is
+   feasible when every step's LP and SOCP is solved.
+4. **Composition.** Primitives are rest to rest, so they decouple: the best
+   composition of a leg is a shortest path over the split points, a segment costing
+   its best feasible candidate's
+
+   .. math:: J = w_t\,T + w_\tau \max_k \|\tau_k\|_\infty + w_f \max_k F^{max}_k
+
+   plus :math:`w_t\,T_{regrasp}` per switch, with at most ``max_primitives``
+   primitives. The search is exact over the grid. At a switch the object is at rest:
+   the manipulating finger lifts off and re-establishes contact at the next
+   primitive's contact point while the supports alone hold the object (a static
+   SOCP, checked). The role assignment (manipulator, support spread) is chosen per
+   task, the cheapest feasible one.
+
+   The shortest path is first found on lower-bound costs (candidates whose supports are
+   not yet verified count as support-feasible with zero support force); the SOCPs of
+   its candidates are solved, failures struck out and verified costs made exact, and
+   the search repeats until the best path is verified throughout. This is exact, and
+   solves the SOCPs of a few candidates instead of all of them.
+
+An impossible task (beyond the finger's reach, outside every finger's plane, too heavy
+for the transmission range…) returns ``feasible = False`` and a reason naming the
+furthest point reached and the failure that stops it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..config import Config, parse_config
+from ..hand.config import HandConfig
+from ..hand.model import Grasp, Hand, plane_normal
+from ..hand.plan3d import SupportOptions, _support_plan
+from ..hand.support import SupportProblem, SupportStatus, solve_support
+from ..planner import Plan, StepStatus, plan_batch
+from .config import SearchSection, SkillConfig
+from .task import Task
+
+__all__ = [
+    "ComposedPrimitive",
+    "Composition",
+    "Role",
+    "Switch",
+    "compose",
+    "compose_skill",
+]
+
+_STATUS_MEANING = {
+    "UNREACHABLE": "the contact point leaves the finger's workspace",
+    "SINGULAR": "the finger is straight or folded",
+    "INFEASIBLE": "no torques within the friction cones, transmission range and limits",
+    "SOLVER_FAILED": "the solver did not converge",
+    "SUPPORT_UNREACHABLE": "a support contact leaves its finger's workspace",
+    "SUPPORT_INFEASIBLE": "the support fingers cannot balance the object's wrench",
+    "SUPPORT_SOLVER_FAILED": "the support SOCP did not converge",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Role:
+    """Who does what: the manipulating finger and the support fingers' contacts."""
+
+    manipulator: str
+    supports: tuple[str, ...]
+    support_contacts: np.ndarray  # (M, 3) object body frame
+    spread: float  # × w/2
+    base: np.ndarray  # (4, 4) the manipulating finger's base pose (its plane's frame)
+
+
+@dataclasses.dataclass(frozen=True)
+class ComposedPrimitive:
+    """One primitive of a composed task (arrays: its valid steps only)."""
+
+    kind: str
+    leg: int
+    t_start: float  # task time at which it starts [s]
+    duration: float
+    start: np.ndarray  # (4, 4) object pose in the hand frame
+    goal: np.ndarray  # (4, 4)
+    contact: np.ndarray  # (2,) planar contact point in the object's COM frame
+    speed: float  # mean speed [m/s] of the candidate
+    config: Config  # the planar primitive (for re-planning and simulation)
+    plan: dict  # Plan fields, numpy, valid steps
+    support: dict  # SupportPlan fields, numpy, valid steps
+    peak_torque: float  # max |T_i| [N m]
+    c_range: tuple[float, float]  # min, max of c over the steps where it is defined
+    max_support_force: float  # max F^max [N]
+    cost: float
+
+
+@dataclasses.dataclass(frozen=True)
+class Switch:
+    """A rest phase between two primitives (contact re-establishment)."""
+
+    t: float  # task time at which it starts [s]
+    duration: float
+    pose: np.ndarray  # (4, 4) object pose, at rest
+    what: str
+    hold_status: str  # SupportStatus of the supports holding the object alone
+    hold_max_force: float  # their largest contact force [N]
+
+
+@dataclasses.dataclass(frozen=True)
+class Composition:
+    """A composed task: feasible, or not with the reason."""
+
+    task: Task
+    feasible: bool
+    reason: str
+    role: Role | None
+    primitives: list[ComposedPrimitive]
+    switches: list[Switch]
+    total_time: float
+    cost: float
+    stats: dict  # candidates evaluated, feasible counts, seconds, rejected roles
+
+
+class _Leg(NamedTuple):
+    u: np.ndarray  # (N + 1,) split points along the planar x axis
+    v: float  # planar COM height
+    poses: tuple[np.ndarray, np.ndarray]
+
+
+def _plane_frame(hand: Hand, i: int) -> np.ndarray:
+    return np.asarray(hand.bases[i], float)
+
+
+def _to_plane(base: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(out-of-plane offset, u, v) of a hand point in finger i's base frame."""
+    return base[:3, :3].T @ (np.asarray(p) - base[:3, 3])
+
+
+def _manipulator_legs(task: Task, hand: Hand, i: int, h: float, grid: int, tol=1e-6):
+    """The legs of ``task`` in finger i's plane, or the reason it cannot manipulate."""
+    base = _plane_frame(hand, i)
+    R_B = base[:3, :3]
+    g = np.asarray(hand.gravity, float)
+    n = R_B[:, 0]
+    if abs(n @ g) > 1e-9 * max(1.0, np.linalg.norm(g)):
+        return None, "its plane does not contain the hand's gravity"
+    legs = []
+    for k in range(task.n_legs):
+        g0, g1 = task.poses[k], task.poses[k + 1]
+        for gk in (g0, g1):
+            if np.abs(gk[:3, :3] - R_B).max() > 1e-6:
+                return None, "the object's body axes are not its plane's (body x ≠ its normal)"
+        a, b = _to_plane(base, g0[:3, 3]), _to_plane(base, g1[:3, 3])
+        if abs(a[0]) > tol or abs(b[0]) > tol:
+            return None, f"the object's COM is {max(abs(a[0]), abs(b[0])):.3g} m off its plane"
+        if abs(a[2] - h / 2) > tol or abs(b[2] - h / 2) > tol:
+            return None, (
+                f"the object does not rest on its ground line (COM height {a[2]:.4g} m "
+                f"in its plane, want h/2 = {h / 2:.4g} m)"
+            )
+        if abs(b[1] - a[1]) < 1e-9:
+            return None, f"leg {k} does not move the object"
+        legs.append(_Leg(np.linspace(a[1], b[1], grid + 1), float(a[2]), (g0, g1)))
+    return legs, ""
+
+
+def _support_contacts(hand: Hand, m: int, supports, legs, w, h, depth, spread):
+    """Body-frame bottom-face contacts (M, 3) of the supports, or the reason there are none.
+
+    Support j sits at body y = spread · w/2 · s_j, s_j spaced in [−1, 1] in the order of
+    the fingers' bases along the motion; body x is where its plane crosses the face.
+    """
+    g0 = legs[0].poses[0]
+    R, c = g0[:3, :3], g0[:3, 3]
+    axis = R[:, 1]  # body y: the motion direction for the manipulator's plane
+    order = np.argsort([axis @ np.asarray(hand.bases[i][:3, 3]) for i in supports])
+    s = np.linspace(-1.0, 1.0, len(supports)) if len(supports) > 1 else np.zeros(1)
+    contacts = np.zeros((len(supports), 3))
+    for rank, j in enumerate(order):
+        i = supports[j]
+        base = _plane_frame(hand, i)
+        n = base[:3, 0]
+        y, z = spread * w / 2 * s[rank], -h / 2
+        a = n @ (R[:, 0])
+        rhs = -n @ (c + R @ np.array([0.0, y, z]) - base[:3, 3])
+        if abs(a) < 1e-9:
+            if abs(rhs) > 1e-9:
+                return None, f"{hand.names[i]}'s plane misses the bottom face"
+            x = 0.0
+        else:
+            x = rhs / a
+        if abs(x) > depth / 2 + 1e-12:
+            return None, f"{hand.names[i]}'s plane crosses the bottom line outside the face"
+        for leg in legs:  # the contact must stay in the plane along every leg
+            for gk in leg.poses:
+                p = gk[:3, 3] + gk[:3, :3] @ np.array([x, y, z])
+                if abs(n @ (p - base[:3, 3])) > 1e-6:
+                    return None, f"the motion leaves {hand.names[i]}'s plane"
+        contacts[j] = (x, y, z)
+    return contacts, ""
+
+
+def _planar_config(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, u0: float, v0: float):
+    """The planar primitive template of manipulator m (a validated Config)."""
+    f = hc.hand.fingers[m]
+    o, ct, s = cfg.object, cfg.contact, cfg.search
+    w, h = o.size
+    g2 = np.asarray(hand.bases[m][:3, :3]).T @ np.asarray(hand.gravity)
+    g2 = g2[1:]
+    data = {
+        "finger": {
+            "link_lengths": list(f.link_lengths),
+            "link_masses": list(f.link_masses),
+            "elbow": f.elbow,
+        },
+        "object": {"shape": "box", "mass": o.mass, "size": [w, h], "position": [u0, v0]},
+        "contact": {
+            "position": [0.0, h / 2],
+            "frame": "com",
+            "mu_finger": ct.mu_finger,
+            "mu_ground": ct.mu_ground,
+        },
+        "environment": {
+            "gravity": float(np.linalg.norm(g2)),
+            "gravity_direction": float(np.arctan2(g2[1], g2[0]) % (2 * np.pi)),
+        },
+        "primitive": {
+            "kind": "sliding",
+            "waypoints": [u0, u0 + 0.01],
+            "durations": [1.0],
+            "dt": s.dt,
+        },
+        "limits": {"c_range": list(cfg.hand.c_range)},
+    }
+    if cfg.hand.torque_limit is not None:
+        data["limits"]["torque_limit"] = list(cfg.hand.torque_limit)
+    if f.link_inertias is not None:
+        data["finger"]["link_inertias"] = list(f.link_inertias)
+    if o.inertia is not None:
+        data["object"]["inertia"] = o.inertia
+    return parse_config(data)
+
+
+def _durations(du: np.ndarray, s: SearchSection) -> np.ndarray:
+    return np.clip(
+        np.abs(du)[:, None] / np.asarray(s.speeds)[None, :], s.min_duration, s.max_duration
+    )
+
+
+def _bucket(n: int, step: int) -> int:
+    return max(step, math.ceil(n / step) * step)
+
+
+def _first_failure(status: np.ndarray, valid: np.ndarray) -> int:
+    bad = np.flatnonzero(valid & (status != 0))
+    return int(bad[0]) if bad.size else -1
+
+
+def compose(task: Task, cfg: SkillConfig, hc: HandConfig, progress=None) -> Composition:
+    """Compose ``task`` on the hand of ``hc`` with the object and grid of ``cfg``.
+
+    Args:
+      task: the desired poses.
+      cfg: the skill config (object, friction, transmission range, search grid).
+      hc: the hand config (fingers and bases; support μ from its grasp).
+      progress: optional callable taking one message string.
+
+    Returns:
+      :class:`Composition` (``feasible = False`` with a reason if no candidate works).
+    """
+    say = progress or (lambda msg: None)
+    t_start = time.perf_counter()
+    hand = hc.hand_arrays()
+    s = cfg.search
+    o = cfg.object
+    w, h = o.size
+    mu_by_finger = {sp.finger: sp.mu for sp in hc.grasp.supports}
+    rejected: dict[str, str] = {}
+    best: Composition | None = None
+    n_cand = n_planar_ok = n_support = 0
+    fail_notes: list[str] = []
+    order = sorted(range(hand.n_fingers), key=lambda i: hand.names[i] != hc.grasp.manipulator)
+    for m in order:
+        legs, why = _manipulator_legs(task, hand, m, h, s.grid)
+        if legs is None:
+            rejected[hand.names[m]] = why
+            continue
+        supports = tuple(i for i in range(hand.n_fingers) if i != m)
+        if len(supports) < 2:
+            rejected[hand.names[m]] = "fewer than two fingers are left to support the object"
+            continue
+        roles = []
+        for spread in s.support_spreads:
+            contacts, why = _support_contacts(hand, m, supports, legs, w, h, o.depth, spread)
+            if contacts is None:
+                fail_notes.append(f"spread {spread}: {why}")
+                continue
+            roles.append((spread, contacts))
+        if not roles:
+            rejected[hand.names[m]] = "; ".join(fail_notes) or "no support contacts"
+            continue
+        say(f"{hand.names[m]} manipulates; {len(roles)} support spread(s)")
+        res = _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_finger, say)
+        n_cand += res["n_candidates"]
+        n_planar_ok += res["n_planar_feasible"]
+        n_support += res["n_support_checked"]
+        comp = res["composition"]
+        if comp.feasible and (best is None or comp.cost < best.cost):
+            best = comp
+        elif not comp.feasible:
+            fail_notes.append(f"{hand.names[m]}: {comp.reason}")
+    stats = {
+        "candidates_planned": n_cand,
+        "planar_feasible": n_planar_ok,
+        "support_checked": n_support,
+        "rejected_manipulators": rejected,
+        "seconds": round(time.perf_counter() - t_start, 3),
+    }
+    if best is not None:
+        return dataclasses.replace(best, stats=stats)
+    reasons = fail_notes + [f"{k} cannot manipulate: {v}" for k, v in rejected.items()]
+    return Composition(task, False, "; ".join(reasons), None, [], [], math.nan, math.inf, stats)
+
+
+def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_finger, say):
+    s, o = cfg.search, cfg.object
+    w = o.size[0]
+    N = s.grid
+    pairs = [(i, j) for i in range(N) for j in range(i + 1, N + 1)]
+    offs = np.asarray(s.contact_offsets) * w / 2
+    # candidate table: leg, segment (i, j), speed index, offset index
+    rows = []
+    for k, leg in enumerate(legs):
+        du = np.array([leg.u[j] - leg.u[i] for i, j in pairs])
+        T = _durations(du, s)
+        for p, (i, j) in enumerate(pairs):
+            for a in range(len(s.speeds)):
+                for b in range(offs.size):
+                    rows.append((k, p, i, j, a, b, leg.u[i], leg.u[j], T[p, a], offs[b]))
+    tab = np.array(rows, dtype=float)
+    n = tab.shape[0]
+    template = _planar_config(cfg, hc, hand, m, float(legs[0].u[0]), legs[0].v)
+    opts = template.options()
+    # One static shape per search grid (not per task): the longest allowed duration.
+    n_steps = _bucket(math.floor(s.max_duration / s.dt + 1e-9) + 1, 32)
+    opts = dataclasses.replace(opts, n_steps=n_steps)
+    values = {
+        "object.position[0]": tab[:, 6],
+        "object.position[1]": np.full(n, legs[0].v),
+        "primitive.waypoints[0]": tab[:, 6],
+        "primitive.waypoints[1]": tab[:, 7],
+        "primitive.durations[0]": tab[:, 8],
+        "contact.position[0]": tab[:, 9],
+    }
+    values = {k: jnp.asarray(v) for k, v in values.items()}
+    prims = jax.jit(jax.vmap(template.primitive_arrays))(values)
+    say(
+        f"planning {n} candidate primitives ({len(pairs)} segments × {len(s.speeds)} speeds × "
+        f"{offs.size} contacts × {len(legs)} leg(s), {n_steps} steps each)"
+    )
+    plans = plan_batch(prims, opts)
+    st = np.asarray(plans.status)
+    valid = np.asarray(plans.valid)
+    planar_ok = np.all((st == StepStatus.OK) | ~valid, axis=1)
+    tau = np.where(valid[..., None], np.abs(np.asarray(plans.tau)), 0.0)
+    peak = tau.max(axis=(1, 2))
+    cost0 = s.w_time * tab[:, 8] + s.w_torque * peak
+    n_roles = len(roles)
+    mu = np.array([mu_by_finger.get(hand.names[i], 0.9) for i in supports])
+    if cfg.contact.mu_support is not None:
+        mu = np.full(len(supports), cfg.contact.mu_support)
+    grasps = Grasp(
+        contacts=jnp.asarray(np.stack([c for _, c in roles])),
+        normals=jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), (n_roles, len(supports), 3)),
+        mu=jnp.broadcast_to(jnp.asarray(mu), (n_roles, len(supports))),
+        depth=jnp.full((n_roles,), o.depth),
+        manipulator=m,
+        supports=supports,
+    )
+    # Lazy, exact support check: the shortest path on lower-bound costs (planar cost;
+    # unverified candidates count as support-feasible with zero support force) is
+    # verified by the SOCPs; failures are struck out, verified costs made exact, and
+    # the search repeats until the best path consists of verified candidates only.
+    verify = _SupportVerifier(plans, prims.scene, hand, grasps, valid, say)
+    holds = _static_holds(hand, grasps, o.mass, supports)
+    results = []
+    for r in range(len(roles)):
+        while True:
+            ok_r, force_r = verify.known(r, n)
+            feasible = planar_ok & ok_r
+            cost = cost0 + s.w_force * force_r
+            comp_legs, why = [], ""
+            for k in range(len(legs)):
+                path = _shortest_path(tab, k, pairs, feasible, cost, N, s)
+                if path is None:
+                    why = f"leg {k}: " + _explain(
+                        tab, k, pairs, legs, planar_ok, st, valid, verify, r, s, feasible
+                    )
+                    break
+                comp_legs.append(path)
+            todo = [c for lp in comp_legs for c in lp if not verify.checked(r, c)]
+            if why or not todo:
+                break
+            verify.check(r, todo)
+        if why:
+            results.append((math.inf, r, None, why))
+            continue
+        total = sum(cost[c] for lp in comp_legs for c in lp)
+        n_sw = sum(len(lp) for lp in comp_legs) - 1
+        if n_sw > 0 and holds[r][0] != SupportStatus.OK:
+            results.append(
+                (
+                    math.inf,
+                    r,
+                    None,
+                    "the supports cannot hold the object alone at a "
+                    f"switch ({SupportStatus(holds[r][0]).name})",
+                )
+            )
+            continue
+        total += s.w_time * s.regrasp_time * n_sw
+        results.append((total, r, comp_legs, ""))
+    results.sort(key=lambda z: z[0])
+    total, r, comp_legs, why = results[0]
+    out = {
+        "n_candidates": n,
+        "n_planar_feasible": int(planar_ok.sum()),
+        "n_support_checked": verify.n_checked,
+    }
+    if comp_legs is None:
+        out["composition"] = Composition(task, False, why, None, [], [], math.nan, math.inf, {})
+        return out
+    spread, contacts = roles[r]
+    role = Role(
+        hand.names[m],
+        tuple(hand.names[i] for i in supports),
+        contacts,
+        spread,
+        np.asarray(hand.bases[m], float),
+    )
+    prim_list, switches, t = [], [], 0.0
+    base = np.asarray(hand.bases[m])
+    for k, lp in enumerate(comp_legs):
+        for c in lp:
+            if prim_list:
+                switches.append(
+                    Switch(
+                        t=t,
+                        duration=s.regrasp_time,
+                        pose=prim_list[-1].goal,
+                        what=f"{role.manipulator} lifts off and re-establishes contact at "
+                        f"{tab[c, 9]:+.4f} m from the top face's centre; the supports hold "
+                        "the object",
+                        hold_status=SupportStatus(holds[r][0]).name,
+                        hold_max_force=float(holds[r][1]),
+                    )
+                )
+                t += s.regrasp_time
+            prim_list.append(
+                _primitive(
+                    template,
+                    tab,
+                    c,
+                    plans,
+                    verify.result(r, c),
+                    valid[c],
+                    base,
+                    legs[k],
+                    k,
+                    t,
+                    cost[c],
+                )
+            )
+            t += float(tab[c, 8])
+    out["composition"] = Composition(task, True, "", role, prim_list, switches, t, float(total), {})
+    return out
+
+
+class _SupportVerifier:
+    """Support-force SOCPs of candidates, on demand, in fixed-size batches; remembers."""
+
+    BATCH = 8
+
+    def __init__(self, plans, scenes, hand, grasps, valid, say):
+        self.plans, self.scenes, self.hand, self.grasps = plans, scenes, hand, grasps
+        self.valid, self.say = valid, say
+        self.done: dict = {}  # (role, candidate) → (ok, max force, status name, arrays)
+        self.n_checked = 0
+        self.fn = _support_batch(SupportOptions())
+
+    def checked(self, r, c) -> bool:
+        return (r, int(c)) in self.done
+
+    def known(self, r, n):
+        ok, force = np.ones(n, bool), np.zeros(n)
+        for (rr, c), (o, f, _, _) in self.done.items():
+            if rr == r:
+                ok[c], force[c] = o, f
+        return ok, force
+
+    def status(self, r, c) -> str | None:
+        d = self.done.get((r, int(c)))
+        return None if d is None else d[2]
+
+    def result(self, r, c) -> dict:
+        return self.done[(r, int(c))][3]
+
+    def check(self, r, cands) -> None:
+        g = jax.tree.map(lambda a: a[r], self.grasps)
+        for lo in range(0, len(cands), self.BATCH):
+            part = list(cands[lo : lo + self.BATCH])
+            idx = np.array(part + [part[0]] * (self.BATCH - len(part)))
+            sub = jax.tree.map(lambda a, i=idx: jnp.asarray(a)[i], self.plans)
+            sc = jax.tree.map(lambda a, i=idx: a[i], self.scenes)
+            sp = self.fn(sub, sc, self.hand, g)
+            arrays = {f: np.asarray(getattr(sp, f)) for f in sp._fields if f != "placed"}
+            arrays["com"] = np.asarray(sp.placed.com)
+            arrays["support_points"] = np.asarray(sp.placed.support_points)
+            for q, c in enumerate(part):
+                v = self.valid[c]
+                st = arrays["status"][q]
+                bad = np.flatnonzero(v & (st != SupportStatus.OK))
+                ok = bad.size == 0
+                name = "" if ok else "SUPPORT_" + SupportStatus(int(st[bad[0]])).name
+                mf = float(np.max(arrays["max_force"][q][v]))
+                self.done[(r, int(c))] = (ok, mf, name, {k: a[q][v] for k, a in arrays.items()})
+            self.n_checked += len(part)
+        self.say(f"verified the supports of {self.n_checked} candidate(s)")
+
+
+def _support_batch(sopts):
+    return _SUPPORT_FNS.setdefault(
+        sopts,
+        jax.jit(
+            jax.vmap(
+                lambda p, sc, hand, g: _support_plan(p, sc, hand, g, sopts),
+                in_axes=(0, 0, None, None),
+            )
+        ),
+    )
+
+
+_SUPPORT_FNS: dict = {}
+
+
+def _static_holds(hand, grasps, mass, supports):
+    """Per role: (SupportStatus, max force) of the supports alone holding the object at rest."""
+    n_roles = grasps.contacts.shape[0]
+    g = jnp.asarray(hand.gravity)
+    from ..hand.model import contact_frame
+
+    Q = jax.vmap(jax.vmap(contact_frame))(grasps.normals)
+    pr = SupportProblem(
+        p=grasps.contacts,
+        Q=Q,
+        mu=grasps.mu,
+        wrench=jnp.broadcast_to(jnp.concatenate([mass * g, jnp.zeros(3)]), (n_roles, 6)),
+        plane_normal=jnp.broadcast_to(
+            jnp.stack([plane_normal(hand.bases[i]) for i in supports]), (n_roles, len(supports), 3)
+        ),
+    )
+    sol = solve_support(pr)
+    from ..hand.support import support_status
+
+    st = np.asarray(support_status(sol.socp_status))
+    return [(int(st[r]), float(sol.max_force[r])) for r in range(n_roles)]
+
+
+def _shortest_path(tab, k, pairs, feasible, cost, N, s):
+    """Cheapest chain of feasible segments 0 → N of leg k with ≤ max_primitives pieces."""
+    seg_best = {}
+    for p, (i, j) in enumerate(pairs):
+        idx = np.flatnonzero((tab[:, 0] == k) & (tab[:, 1] == p) & feasible)
+        if idx.size:
+            c = idx[np.argmin(cost[idx])]
+            seg_best[(i, j)] = (cost[c], int(c))
+    P = s.max_primitives
+    inf = math.inf
+    D = np.full((P + 1, N + 1), inf)
+    back = {}
+    D[0, 0] = 0.0
+    for q in range(1, P + 1):
+        for j in range(1, N + 1):
+            for i in range(j):
+                if (i, j) in seg_best and D[q - 1, i] < inf:
+                    val = (
+                        D[q - 1, i]
+                        + seg_best[(i, j)][0]
+                        + (s.w_time * s.regrasp_time if q > 1 else 0)
+                    )
+                    if val < D[q, j]:
+                        D[q, j] = val
+                        back[(q, j)] = i
+    q = int(np.argmin(D[:, N]))
+    if not np.isfinite(D[q, N]):
+        return None
+    path, j = [], N
+    while q > 0:
+        i = back[(q, j)]
+        path.append(seg_best[(i, j)][1])
+        j, q = i, q - 1
+    return path[::-1]
+
+
+def _explain(tab, k, pairs, legs, planar_ok, st, valid, verify, r, s, feasible):
+    """Why leg k cannot be composed: the furthest split point reached and what stops it."""
+    reach = {0}
+    for _ in range(s.max_primitives):
+        for p, (i, j) in enumerate(pairs):
+            if i in reach and np.any((tab[:, 0] == k) & (tab[:, 1] == p) & feasible):
+                reach.add(j)
+    far = max(reach)
+    u = legs[k].u
+    starts = [p for p, (i, _) in enumerate(pairs) if i == far]
+    counts: dict[str, int] = {}
+    first_u = []
+    for c in np.flatnonzero((tab[:, 0] == k) & np.isin(tab[:, 1], starts)):
+        if not planar_ok[c]:
+            f = _first_failure(st[c], valid[c])
+            name = StepStatus(int(st[c, f])).name
+            frac = f / max(1, int(valid[c].sum()) - 1)  # where the object is at that step
+            first_u.append(tab[c, 6] + (tab[c, 7] - tab[c, 6]) * frac)
+        else:
+            name = verify.status(r, c)
+            if not name:
+                continue
+        counts[name] = counts.get(name, 0) + 1
+    if not counts:
+        return "no candidate primitive is feasible"
+    top = max(counts, key=counts.get)
+    msg = (
+        f"impossible: the object can be moved {abs(u[far] - u[0]):.4g} m of the "
+        f"{abs(u[-1] - u[0]):.4g} m asked; from there every candidate fails, most often "
+        f"{top} ({_STATUS_MEANING.get(top, '')}; {counts[top]} of {sum(counts.values())})"
+    )
+    if first_u and top in ("UNREACHABLE", "SINGULAR"):
+        msg += f", first at planar x = {np.median(first_u):.4g} m"
+    return msg
+
+
+def _primitive(template, tab, c, plans, S, valid, base, leg, k, t0, cost):
+    from .task import pose
+
+    v = np.asarray(valid)
+    P = {f: np.asarray(getattr(plans, f))[c][v] for f in Plan._fields}
+    u0, u1, T, off = (float(x) for x in tab[c, 6:10])
+    R = leg.poses[0][:3, :3]
+    start = pose(base[:3, 3] + base[:3, :3] @ np.array([0.0, u0, leg.v]), R)
+    goal = pose(base[:3, 3] + base[:3, :3] @ np.array([0.0, u1, leg.v]), R)
+    cfg = template.model_copy(
+        update={
+            "object": template.object.model_copy(update={"position": (u0, leg.v)}),
+            "contact": template.contact.model_copy(
+                update={"position": (off, template.contact.position[1])}
+            ),
+            "primitive": template.primitive.model_copy(
+                update={"waypoints": [u0, u1], "durations": [T]}
+            ),
+        }
+    )
+    cdef = P["c_defined"]
+    cr = (
+        (float(np.min(P["c"][cdef])), float(np.max(P["c"][cdef])))
+        if cdef.any()
+        else (math.nan,) * 2
+    )
+    return ComposedPrimitive(
+        kind=template.primitive.kind,
+        leg=k,
+        t_start=t0,
+        duration=T,
+        start=start,
+        goal=goal,
+        contact=np.array([off, template.contact.position[1]]),
+        speed=abs(u1 - u0) / T,
+        config=cfg,
+        plan=P,
+        support=S,
+        peak_torque=float(np.abs(P["tau"]).max()),
+        c_range=cr,
+        max_support_force=float(S["max_force"].max()),
+        cost=float(cost),
+    )
+
+
+def compose_skill(cfg: SkillConfig, hc: HandConfig, progress=None) -> Composition:
+    """:func:`compose` of the config's own skill task."""
+    return compose(cfg.task(), cfg, hc, progress)
