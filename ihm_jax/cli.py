@@ -173,6 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .sweep.cli import add_subcommands as add_sweep
 
     add_sweep(sub)  # batch
+    from .skills.cli import add_subcommands as add_skills
+
+    add_skills(sub)  # skill, score
     return p
 
 

@@ -95,10 +95,26 @@ class SupportSection(Section):
     plane_tol: Pos = 1e-6
 
 
+class TransmissionSection(Section):
+    """The manipulating finger's transmission: the ratio c = T1/T2 it can produce and
+    its torque limits (used by skills and hand scores)."""
+
+    c_range: tuple[float, float] = (-math.inf, math.inf)
+    torque_limit: tuple[Pos, Pos] | None = None  # |T1|, |T2| [N m]; None: unlimited
+
+    @model_validator(mode="after")
+    def _order(self):
+        lo, hi = self.c_range
+        if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
+            raise ValueError(f"c_range must be [c_min, c_max], c_min ≤ c_max, got {[lo, hi]}")
+        return self
+
+
 class HandConfig(Section):
     hand: HandSection
     grasp: GraspSection
     primitive: PrimitiveRef
+    transmission: TransmissionSection = TransmissionSection()
     support: SupportSection = SupportSection()
 
     @model_validator(mode="after")

@@ -54,19 +54,21 @@ class ContactSection(Section):
 
 class HandRef(Section):
     config: str | None = None  # hand TOML, relative to this file; None: the built-in hand
-    c_range: tuple[float, float] = (-math.inf, math.inf)  # transmission range T1/T2
-    torque_limit: tuple[Pos, Pos] | None = None  # |T1|, |T2| [N m]; None: unlimited
+    # The transmission; unset, the hand config's [transmission] (default: unlimited).
+    c_range: tuple[float, float] | None = None  # T1/T2
+    torque_limit: tuple[Pos, Pos] | None = None  # |T1|, |T2| [N m]
 
     @model_validator(mode="after")
     def _order(self):
-        lo, hi = self.c_range
-        if not lo <= hi or math.isnan(lo) or math.isnan(hi):
-            raise ValueError(f"c_range must be [c_min, c_max], c_min ≤ c_max, got {[lo, hi]}")
+        if self.c_range is not None:
+            lo, hi = self.c_range
+            if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
+                raise ValueError(f"c_range must be [c_min, c_max], c_min ≤ c_max, got {[lo, hi]}")
         return self
 
 
 class SearchSection(Section):
-    """The composer's candidate grid and score (see :mod:`ihm_jax.skills.compose`)."""
+    """The composer's candidate grid and score (see :mod:`ihm_jax.skills.composer`)."""
 
     grid: Annotated[int, Field(ge=1, le=24)] = 12  # split points per leg
     speeds: list[Pos] = Field(default=[0.015, 0.03, 0.06], min_length=1)  # mean, m/s
@@ -110,6 +112,13 @@ class SkillConfig(Section):
     hand: HandRef = HandRef()
     search: SearchSection = SearchSection()
     simulation: SimulationSection = SimulationSection()
+
+    def limits(self, hc: HandConfig) -> tuple[tuple[float, float], tuple[float, float] | None]:
+        """(c_range, torque_limit): this config's, else the hand's ``[transmission]``."""
+        t = hc.transmission
+        c = self.hand.c_range if self.hand.c_range is not None else t.c_range
+        tl = self.hand.torque_limit if self.hand.torque_limit is not None else t.torque_limit
+        return c, tl
 
     def task(self) -> Task:
         s = self.skill

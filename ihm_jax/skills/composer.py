@@ -254,10 +254,11 @@ def _planar_config(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, u0: flo
             "durations": [1.0],
             "dt": s.dt,
         },
-        "limits": {"c_range": list(cfg.hand.c_range)},
     }
-    if cfg.hand.torque_limit is not None:
-        data["limits"]["torque_limit"] = list(cfg.hand.torque_limit)
+    c_range, torque_limit = cfg.limits(hc)
+    data["limits"] = {"c_range": list(c_range)}
+    if torque_limit is not None:
+        data["limits"]["torque_limit"] = list(torque_limit)
     if f.link_inertias is not None:
         data["finger"]["link_inertias"] = list(f.link_inertias)
     if o.inertia is not None:
@@ -405,13 +406,17 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
     # unverified candidates count as support-feasible with zero support force) is
     # verified by the SOCPs; failures are struck out, verified costs made exact, and
     # the search repeats until the best path consists of verified candidates only.
+    # Candidates whose support contacts leave a support finger's workspace are struck
+    # out first by kinematics alone (no SOCP needed).
     verify = _SupportVerifier(plans, prims.scene, hand, grasps, valid, say)
     holds = _static_holds(hand, grasps, o.mass, supports)
     results = []
     for r in range(len(roles)):
+        reach = _support_reach(hand, m, supports, legs, roles[r][1], tab)
+        verify.unreachable[r] = ~reach
         while True:
             ok_r, force_r = verify.known(r, n)
-            feasible = planar_ok & ok_r
+            feasible = planar_ok & ok_r & reach
             cost = cost0 + s.w_force * force_r
             comp_legs, why = [], ""
             for k in range(len(legs)):
@@ -425,6 +430,16 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
             todo = [c for lp in comp_legs for c in lp if not verify.checked(r, c)]
             if why or not todo:
                 break
+            # fill the batch with the next cheapest unverified candidates of those segments
+            for c in list(todo):
+                same = np.flatnonzero(
+                    (tab[:, 0] == tab[c, 0]) & (tab[:, 1] == tab[c, 1]) & feasible
+                )
+                for c2 in same[np.argsort(cost[same], kind="stable")]:
+                    if len(todo) >= verify.BATCH:
+                        break
+                    if c2 not in todo and not verify.checked(r, c2):
+                        todo.append(int(c2))
             verify.check(r, todo)
         if why:
             results.append((math.inf, r, None, why))
@@ -503,13 +518,14 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
 class _SupportVerifier:
     """Support-force SOCPs of candidates, on demand, in fixed-size batches; remembers."""
 
-    BATCH = 8
+    BATCH = 16
 
     def __init__(self, plans, scenes, hand, grasps, valid, say):
         self.plans, self.scenes, self.hand, self.grasps = plans, scenes, hand, grasps
         self.valid, self.say = valid, say
         self.done: dict = {}  # (role, candidate) → (ok, max force, status name, arrays)
         self.n_checked = 0
+        self.unreachable: dict = {}  # role → (n,) bool, by kinematics
         self.fn = _support_batch(SupportOptions())
 
     def checked(self, r, c) -> bool:
@@ -523,6 +539,8 @@ class _SupportVerifier:
         return ok, force
 
     def status(self, r, c) -> str | None:
+        if r in self.unreachable and self.unreachable[r][c]:
+            return "SUPPORT_UNREACHABLE"
         d = self.done.get((r, int(c)))
         return None if d is None else d[2]
 
@@ -565,6 +583,34 @@ def _support_batch(sopts):
 
 
 _SUPPORT_FNS: dict = {}
+
+
+def _support_reach(hand, m, supports, legs, contacts, tab, per_segment: int = 8) -> np.ndarray:
+    """(n,) bool: every support contact stays in its finger's workspace along the
+    candidate's path (sampled ``per_segment`` times per grid interval)."""
+    from ..dynamics.finger import inverse_kinematics
+    from ..hand.model import finger_params, point_to_plane
+
+    base = np.asarray(hand.bases[m])
+    ok = np.ones(tab.shape[0], bool)
+    for k, leg in enumerate(legs):
+        u = np.linspace(leg.u[0], leg.u[-1], per_segment * (leg.u.size - 1) + 1)
+        com = base[:3, 3] + (base[:3, :3] @ np.stack([0 * u, u, np.full_like(u, leg.v)])).T
+        R = leg.poses[0][:3, :3]
+        good = np.ones(u.size, bool)
+        for j, i in enumerate(supports):
+            pts = jnp.asarray(com + R @ contacts[j])
+            uv, _ = jax.vmap(lambda p, b=hand.bases[i]: point_to_plane(b, p))(pts)
+            prm, e = finger_params(hand, i), hand.elbows[i]
+            _, reach = jax.vmap(lambda x, prm=prm, e=e: inverse_kinematics(prm, x, e))(uv)
+            good &= np.asarray(reach)
+        rows = np.flatnonzero(tab[:, 0] == k)
+        lo = np.minimum(tab[rows, 6], tab[rows, 7])
+        hi = np.maximum(tab[rows, 6], tab[rows, 7])
+        tol = 1e-12 + 1e-9 * np.abs(u).max()
+        inside = (u[None, :] >= lo[:, None] - tol) & (u[None, :] <= hi[:, None] + tol)
+        ok[rows] = ~np.any(inside & ~good[None, :], axis=1)
+    return ok
 
 
 def _static_holds(hand, grasps, mass, supports):
@@ -654,8 +700,9 @@ def _explain(tab, k, pairs, legs, planar_ok, st, valid, verify, r, s, feasible):
     top = max(counts, key=counts.get)
     msg = (
         f"impossible: the object can be moved {abs(u[far] - u[0]):.4g} m of the "
-        f"{abs(u[-1] - u[0]):.4g} m asked; from there every candidate fails, most often "
-        f"{top} ({_STATUS_MEANING.get(top, '')}; {counts[top]} of {sum(counts.values())})"
+        f"{abs(u[-1] - u[0]):.4g} m asked, and from there every candidate fails, most "
+        f"often {top} ({_STATUS_MEANING.get(top, '')}: {counts[top]} of "
+        f"{sum(counts.values())})"
     )
     if first_u and top in ("UNREACHABLE", "SINGULAR"):
         msg += f", first at planar x = {np.median(first_u):.4g} m"

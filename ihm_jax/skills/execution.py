@@ -1,6 +1,6 @@
 r"""A composed task run in MuJoCo, primitive after primitive, with re-planning feedback.
 
-Each primitive of a :class:`~ihm_jax.skills.compose.Composition` is simulated in the
+Each primitive of a :class:`~ihm_jax.skills.composer.Composition` is simulated in the
 C engine on the manipulating finger's plane (:mod:`ihm_jax.sim`): the finger, the box
 and the surface it rests on, with the re-planning loop of thesis Fig 3.1
 (:func:`~ihm_jax.sim.rollout.closed_loop`) or the planned torques open loop. The task
@@ -27,7 +27,7 @@ from ..planner import StepStatus, plan
 from ..sim.control import ClosedLoopOptions
 from ..sim.model import SimOptions, build_model
 from ..sim.rollout import Rollout, closed_loop, open_loop, tracking_metrics
-from .compose import Composition
+from .composer import Composition
 from .config import SkillConfig
 
 __all__ = ["PrimitiveOutcome", "TaskOutcome", "execute"]
