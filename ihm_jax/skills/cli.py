@@ -219,10 +219,11 @@ def cmd_score(args: argparse.Namespace) -> int:
     from ..config import ConfigError, read_toml
     from ..hand.config import parse_hand_config
     from ..io import write_bytes, write_json
-    from .config import load_hand, parse_skill_config
+    from .config import load_hand, load_skill_config, parse_skill_config
     from .figures import score_figure
     from .score import score_hand
 
+    base = load_skill_config(args.config)[0] if args.config else None
     hands = []
     for h in args.hands or [None]:
         if h is None:
@@ -239,7 +240,7 @@ def cmd_score(args: argparse.Namespace) -> int:
             raise ValueError(f"--names needs {len(hands)} name(s), got {len(args.names)}")
         hands = [(n, hc) for n, (_, hc) in zip(args.names, hands)]
     say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
-    scores = [score_hand(hc, name, progress=say) for name, hc in hands]
+    scores = [score_hand(hc, name, base, progress=say) for name, hc in hands]
     out = Path(args.out)
     write_json(out / "score.json", _jsonable([s.table() for s in scores]))
     buf = io.StringIO()
@@ -270,6 +271,7 @@ def add_subcommands(sub) -> None:
     sc = sub.add_parser("score", help="a hand's score on the standard skill set")
     sc.add_argument("hands", nargs="*", help="hand TOML config(s); default: the built-in hand")
     sc.add_argument("--names", nargs="+", help="labels of the hands in the tables")
+    sc.add_argument("--config", help="skill TOML whose friction and [search] grid the score uses")
     sc.add_argument("--out", default="out/score")
     sc.add_argument("--quiet", action="store_true")
     sc.set_defaults(func=cmd_score)

@@ -14,8 +14,10 @@ between them, and keeps the best candidate. Data flow, one way:
    :math:`u_0 < u_1 < \dots < u_N` (along the motion); every segment
    :math:`(u_i, u_j)`, i < j, is a candidate primitive for every contact offset
    (a point on the top face, ``contact_offsets`` × w/2 from its centre) and mean speed
-   (``speeds``; duration :math:`T = \mathrm{clip}(|u_j - u_i| / v, T_{min}, T_{max})`).
-   A translation of a box is a **sliding** primitive: one rest-to-rest 3-4-5 segment.
+   (``speeds``; duration :math:`T = \max(|u_j - u_i| / v, T_{min})` rounded up to whole
+   control steps; a segment that would take longer than :math:`T_{max}` at speed v is
+   not a candidate, so a long, slow leg is split). A translation of a box is a
+   **sliding** primitive: one rest-to-rest 3-4-5 segment.
 3. **Batched evaluation.** All candidates of all legs are planned in one
    :func:`~ihm_jax.planner.plan_batch` call (every step's LP, the hand's transmission
    range and torque limits as constraints). The support fingers' forces are SOCPs
@@ -79,6 +81,7 @@ _STATUS_MEANING = {
     "UNREACHABLE": "the contact point leaves the finger's workspace",
     "SINGULAR": "the finger is straight or folded",
     "INFEASIBLE": "no torques within the friction cones, transmission range and limits",
+    "TOO_LONG": "slower than search.max_duration allows at that speed",
     "SOLVER_FAILED": "the solver did not converge",
     "SUPPORT_UNREACHABLE": "a support contact leaves its finger's workspace",
     "SUPPORT_INFEASIBLE": "the support fingers cannot balance the object's wrench",
@@ -267,9 +270,12 @@ def _planar_config(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, u0: flo
 
 
 def _durations(du: np.ndarray, s: SearchSection) -> np.ndarray:
-    return np.clip(
-        np.abs(du)[:, None] / np.asarray(s.speeds)[None, :], s.min_duration, s.max_duration
-    )
+    """Durations (segments, speeds): |Δu| / v clipped to [T_min, T_max], then rounded up
+    to whole control steps so that the last planned step is the goal, at rest. (A
+    segment longer than T_max at speed v is not a candidate: see ``too_long``.)"""
+    T = np.abs(du)[:, None] / np.asarray(s.speeds)[None, :]
+    T = np.clip(T, s.min_duration, s.max_duration)
+    return np.ceil(T / s.dt - 1e-9) * s.dt
 
 
 def _bucket(n: int, step: int) -> int:
@@ -361,8 +367,10 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
         for p, (i, j) in enumerate(pairs):
             for a in range(len(s.speeds)):
                 for b in range(offs.size):
-                    rows.append((k, p, i, j, a, b, leg.u[i], leg.u[j], T[p, a], offs[b]))
+                    long = abs(du[p]) / s.speeds[a] > s.max_duration * (1 + 1e-9)
+                    rows.append((k, p, i, j, a, b, leg.u[i], leg.u[j], T[p, a], offs[b], long))
     tab = np.array(rows, dtype=float)
+    too_long = tab[:, 10] > 0  # planned (one shape) but never chosen
     n = tab.shape[0]
     template = _planar_config(cfg, hc, hand, m, float(legs[0].u[0]), legs[0].v)
     opts = template.options()
@@ -386,7 +394,8 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
     plans = plan_batch(prims, opts)
     st = np.asarray(plans.status)
     valid = np.asarray(plans.valid)
-    planar_ok = np.all((st == StepStatus.OK) | ~valid, axis=1)
+    steps_ok = np.all((st == StepStatus.OK) | ~valid, axis=1)
+    planar_ok = steps_ok & ~too_long
     tau = np.where(valid[..., None], np.abs(np.asarray(plans.tau)), 0.0)
     peak = tau.max(axis=(1, 2))
     cost0 = s.w_time * tab[:, 8] + s.w_torque * peak
@@ -423,7 +432,7 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
                 path = _shortest_path(tab, k, pairs, feasible, cost, N, s)
                 if path is None:
                     why = f"leg {k}: " + _explain(
-                        tab, k, pairs, legs, planar_ok, st, valid, verify, r, s, feasible
+                        tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible
                     )
                     break
                 comp_legs.append(path)
@@ -672,7 +681,7 @@ def _shortest_path(tab, k, pairs, feasible, cost, N, s):
     return path[::-1]
 
 
-def _explain(tab, k, pairs, legs, planar_ok, st, valid, verify, r, s, feasible):
+def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible):
     """Why leg k cannot be composed: the furthest split point reached and what stops it."""
     reach = {0}
     for _ in range(s.max_primitives):
@@ -685,11 +694,13 @@ def _explain(tab, k, pairs, legs, planar_ok, st, valid, verify, r, s, feasible):
     counts: dict[str, int] = {}
     first_u = []
     for c in np.flatnonzero((tab[:, 0] == k) & np.isin(tab[:, 1], starts)):
-        if not planar_ok[c]:
+        if not steps_ok[c]:
             f = _first_failure(st[c], valid[c])
             name = StepStatus(int(st[c, f])).name
             frac = f / max(1, int(valid[c].sum()) - 1)  # where the object is at that step
             first_u.append(tab[c, 6] + (tab[c, 7] - tab[c, 6]) * frac)
+        elif tab[c, 10] > 0:
+            name = "TOO_LONG"
         else:
             name = verify.status(r, c)
             if not name:

@@ -78,7 +78,7 @@ class SearchSection(Section):
     )  # × w/2
     max_primitives: Annotated[int, Field(ge=1, le=24)] = 4
     min_duration: Pos = 0.3
-    max_duration: Pos = 3.0
+    max_duration: Pos = 3.0  # the longest primitive: longer segments are split
     regrasp_time: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.25
     w_time: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 1.0  # per s
     w_torque: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 1.0  # per N m

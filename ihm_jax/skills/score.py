@@ -58,12 +58,14 @@ def score_hand(hc: HandConfig, name: str, base: SkillConfig | None = None, progr
     Args:
       hc: the hand (its ``[transmission]`` sets c_range and torque limits).
       name: a label for the tables.
-      base: skill config whose friction, search grid and simulation settings are used
-        (default: the built-in defaults); its skill, object and distance are replaced.
+      base: skill config whose friction and search grid are used (default: the
+        built-in defaults); its skill, object, distance and [hand] are replaced.
       progress: optional callable taking one message string.
     """
     say = progress or (lambda msg: None)
     base = base or parse_skill_config({"skill": {"kind": "shift"}})
+    # the hand's own [transmission], not the base config's override
+    base = base.model_copy(update={"hand": type(base.hand)()})
     rows = []
     t0 = time.perf_counter()
     for skill in SKILLS:
