@@ -366,3 +366,21 @@ def test_score_compares_hands_side_by_side(tmp_path):
 def test_pose_helper():
     g = pose([1, 2, 3])
     assert np.allclose(g[:3, 3], [1, 2, 3]) and np.allclose(g[:3, :3], np.eye(3))
+
+
+@pytest.mark.parametrize("kind", ["shift", "palm-to-finger", "finger-to-palm"])
+def test_example_configs_are_the_built_in_presets(kind):
+    from pathlib import Path
+
+    from ihm_jax.skills.config import load_skill_config
+
+    root = Path(__file__).resolve().parents[1] / "configs" / "skills"
+    a, _ = load_skill_config(root / f"{kind.replace('-', '_')}.toml")
+    b, _ = skill_preset(kind)
+    assert np.array_equal(a.task().poses, b.task().poses)
+    assert (a.object, a.contact, a.search, a.simulation) == (
+        b.object,
+        b.contact,
+        b.search,
+        b.simulation,
+    )

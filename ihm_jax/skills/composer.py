@@ -64,17 +64,20 @@ from ..hand.config import HandConfig
 from ..hand.model import Grasp, Hand, plane_normal
 from ..hand.plan3d import SupportOptions, _support_plan
 from ..hand.support import SupportProblem, SupportStatus, solve_support
-from ..planner import Plan, StepStatus, plan_batch
+from ..planner import Plan, PlanOptions, StepStatus, plan_batch
 from .config import SearchSection, SkillConfig
 from .task import Task
 
 __all__ = [
+    "Candidates",
     "ComposedPrimitive",
     "Composition",
     "Role",
     "Switch",
+    "candidates",
     "compose",
     "compose_skill",
+    "task_legs",
 ]
 
 _STATUS_MEANING = {
@@ -353,13 +356,27 @@ def compose(task: Task, cfg: SkillConfig, hc: HandConfig, progress=None) -> Comp
     return Composition(task, False, "; ".join(reasons), None, [], [], math.nan, math.inf, stats)
 
 
-def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_finger, say):
+class Candidates(NamedTuple):
+    """The candidate primitives of a manipulator over a task's legs.
+
+    ``table`` columns: leg, segment index, i, j, speed index, offset index, u_i, u_j,
+    duration, contact offset, too long (1.0: slower than max_duration allows).
+    """
+
+    table: np.ndarray  # (n, 11)
+    pairs: list  # segment index → (i, j)
+    template: Config  # the planar primitive the candidates vary
+    prims: object  # Primitive with a leading (n,) axis
+    opts: PlanOptions  # static, with n_steps fixed by the search grid
+
+
+def candidates(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, legs) -> Candidates:
+    """Every (segment, speed, contact offset) of every leg as a batched Primitive."""
     s, o = cfg.search, cfg.object
     w = o.size[0]
     N = s.grid
     pairs = [(i, j) for i in range(N) for j in range(i + 1, N + 1)]
     offs = np.asarray(s.contact_offsets) * w / 2
-    # candidate table: leg, segment (i, j), speed index, offset index
     rows = []
     for k, leg in enumerate(legs):
         du = np.array([leg.u[j] - leg.u[i] for i, j in pairs])
@@ -370,13 +387,11 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
                     long = abs(du[p]) / s.speeds[a] > s.max_duration * (1 + 1e-9)
                     rows.append((k, p, i, j, a, b, leg.u[i], leg.u[j], T[p, a], offs[b], long))
     tab = np.array(rows, dtype=float)
-    too_long = tab[:, 10] > 0  # planned (one shape) but never chosen
     n = tab.shape[0]
     template = _planar_config(cfg, hc, hand, m, float(legs[0].u[0]), legs[0].v)
-    opts = template.options()
     # One static shape per search grid (not per task): the longest allowed duration.
     n_steps = _bucket(math.floor(s.max_duration / s.dt + 1e-9) + 1, 32)
-    opts = dataclasses.replace(opts, n_steps=n_steps)
+    opts = dataclasses.replace(template.options(), n_steps=n_steps)
     values = {
         "object.position[0]": tab[:, 6],
         "object.position[1]": np.full(n, legs[0].v),
@@ -387,9 +402,20 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
     }
     values = {k: jnp.asarray(v) for k, v in values.items()}
     prims = jax.jit(jax.vmap(template.primitive_arrays))(values)
+    return Candidates(tab, pairs, template, prims, opts)
+
+
+def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_finger, say):
+    s, o = cfg.search, cfg.object
+    N = s.grid
+    cand = candidates(cfg, hc, hand, m, legs)
+    tab, pairs, template, prims, opts = cand
+    too_long = tab[:, 10] > 0  # planned (one shape) but never chosen
+    n, n_steps = tab.shape[0], opts.n_steps
+    offs = cfg.search.contact_offsets
     say(
         f"planning {n} candidate primitives ({len(pairs)} segments × {len(s.speeds)} speeds × "
-        f"{offs.size} contacts × {len(legs)} leg(s), {n_steps} steps each)"
+        f"{len(offs)} contacts × {len(legs)} leg(s), {n_steps} steps each)"
     )
     plans = plan_batch(prims, opts)
     st = np.asarray(plans.status)
@@ -768,3 +794,14 @@ def _primitive(template, tab, c, plans, S, valid, base, leg, k, t0, cost):
 def compose_skill(cfg: SkillConfig, hc: HandConfig, progress=None) -> Composition:
     """:func:`compose` of the config's own skill task."""
     return compose(cfg.task(), cfg, hc, progress)
+
+
+def task_legs(task: Task, hc: HandConfig, cfg: SkillConfig, finger: str):
+    """The task's legs in ``finger``'s plane (for :func:`candidates`); ValueError with
+    the reason if that finger cannot manipulate it."""
+    hand = hc.hand_arrays()
+    m = hand.names.index(finger)
+    legs, why = _manipulator_legs(task, hand, m, cfg.object.size[1], cfg.search.grid)
+    if legs is None:
+        raise ValueError(f"{finger} cannot manipulate this task: {why}")
+    return hand, m, legs
