@@ -384,3 +384,29 @@ def test_example_configs_are_the_built_in_presets(kind):
         b.search,
         b.simulation,
     )
+
+
+def test_finger_collisions_against_a_sampled_reference():
+    """Liang–Barsky clipping agrees with dense sampling of the links (random poses)."""
+    from ihm_jax.skills.composer import finger_collisions
+
+    rng = np.random.default_rng(3)
+    n = 400
+    q = rng.uniform([-0.5, -3.0], [3.5, 0.5], (n, 2))
+    pose = np.column_stack(
+        [rng.uniform(-0.05, 0.12, n), rng.uniform(-0.02, 0.08, n), rng.uniform(-1, 1, n)]
+    )
+    lengths, size, ground = (0.08, 0.05), (0.05, 0.03), -1.0  # ground far below
+    got = finger_collisions(q, pose, lengths, size, ground, clearance=0.0)
+    s = np.linspace(0, 1, 4001)[:, None, None]
+    j2 = lengths[0] * np.stack([np.cos(q[:, 0]), np.sin(q[:, 0])], -1)
+    a = q[:, 0] + q[:, 1]
+    tip = j2 + lengths[1] * np.stack([np.cos(a), np.sin(a)], -1)
+    pts = np.concatenate([s * j2, j2 + s * (tip - j2)])  # (2S, n, 2)
+    d = pts - pose[:, :2]
+    c, sn = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    bx, by = c * d[..., 0] + sn * d[..., 1], -sn * d[..., 0] + c * d[..., 1]
+    ref = np.any((np.abs(bx) < size[0] / 2) & (np.abs(by) < size[1] / 2), axis=0)
+    assert got.sum() > 50 and (~got).sum() > 50
+    assert np.mean(got == ref) > 0.99  # differences only for grazing links
+    assert np.all(got[ref])  # a sampled hit is always found

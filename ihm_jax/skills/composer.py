@@ -23,7 +23,9 @@ between them, and keeps the best candidate. Data flow, one way:
    range and torque limits as constraints). The support fingers' forces are SOCPs
    (:func:`~ihm_jax.hand.plan3d.support_plan`, every step), solved lazily in fixed-size
    vmapped batches: only for candidates on a best path (next point). A candidate is
-   feasible when every step's LP and SOCP is solved.
+   feasible when every step's LP and SOCP is solved and the finger's links stay clear
+   of the box and the support plane (:func:`finger_collisions`; the LP has no link
+   geometry).
 4. **Composition.** Primitives are rest to rest, so they decouple: the best
    composition of a leg is a shortest path over the split points, a segment costing
    its best feasible candidate's
@@ -77,6 +79,7 @@ __all__ = [
     "candidates",
     "compose",
     "compose_skill",
+    "finger_collisions",
     "task_legs",
 ]
 
@@ -85,6 +88,7 @@ _STATUS_MEANING = {
     "SINGULAR": "the finger is straight or folded",
     "INFEASIBLE": "no torques within the friction cones, transmission range and limits",
     "TOO_LONG": "slower than search.max_duration allows at that speed",
+    "COLLISION": "a finger link passes through the object or below the support plane",
     "SOLVER_FAILED": "the solver did not converge",
     "SUPPORT_UNREACHABLE": "a support contact leaves its finger's workspace",
     "SUPPORT_INFEASIBLE": "the support fingers cannot balance the object's wrench",
@@ -272,6 +276,46 @@ def _planar_config(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, u0: flo
     return parse_config(data)
 
 
+def finger_collisions(q, pose, lengths, size, ground, clearance: float = 5e-4) -> np.ndarray:
+    """(…, n) bool: the finger's links cut the box, or a joint is below the ground line.
+
+    Planar links 0 → joint 2 → tip (q (…, n, 2), q1 absolute, q2 relative) against the
+    box at ``pose`` (…, n, 3) shrunk by ``clearance`` on every side (the tip touches its
+    face at the contact point); segment–rectangle test by Liang–Barsky clipping. The
+    planner's LP knows nothing of link geometry, so this is the composer's check.
+    """
+    l1, l2 = lengths
+    a1, a12 = q[..., 0], q[..., 0] + q[..., 1]
+    j2 = np.stack([l1 * np.cos(a1), l1 * np.sin(a1)], -1)
+    tip = j2 + np.stack([l2 * np.cos(a12), l2 * np.sin(a12)], -1)
+    half = np.array(size) / 2 - clearance
+    c, s_ = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+
+    def to_box(p):
+        d = p - pose[..., :2]
+        return np.stack([c * d[..., 0] + s_ * d[..., 1], -s_ * d[..., 0] + c * d[..., 1]], -1)
+
+    def cuts(p0, p1):
+        p0, p1 = to_box(p0), to_box(p1)
+        d = p1 - p0
+        t0, t1 = np.zeros(d.shape[:-1]), np.ones(d.shape[:-1])
+        inside = np.ones(d.shape[:-1], bool)
+        for ax in (0, 1):
+            for sign in (-1.0, 1.0):
+                pk = sign * d[..., ax]
+                qk = half[ax] - sign * p0[..., ax]
+                par = pk == 0
+                inside &= ~(par & (qk < 0))
+                t = np.where(par, 0.0, qk / np.where(par, 1.0, pk))
+                t0 = np.where(~par & (pk < 0), np.maximum(t0, t), t0)
+                t1 = np.where(~par & (pk > 0), np.minimum(t1, t), t1)
+        return inside & (t0 <= t1)
+
+    base = np.zeros_like(j2)
+    below = (j2[..., 1] < ground - clearance) | (tip[..., 1] < ground - clearance)
+    return cuts(base, j2) | cuts(j2, tip) | below
+
+
 def _durations(du: np.ndarray, s: SearchSection) -> np.ndarray:
     """Durations (segments, speeds): |Δu| / v clipped to [T_min, T_max], then rounded up
     to whole control steps so that the last planned step is the goal, at rest. (A
@@ -420,7 +464,15 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
     plans = plan_batch(prims, opts)
     st = np.asarray(plans.status)
     valid = np.asarray(plans.valid)
-    steps_ok = np.all((st == StepStatus.OK) | ~valid, axis=1)
+    hits = finger_collisions(
+        np.asarray(plans.q),
+        np.asarray(plans.object_pose),
+        template.finger.link_lengths,
+        o.size,
+        template.object.position[1] - o.size[1] / 2,
+    )
+    collides = np.any(hits & valid, axis=1)
+    steps_ok = np.all((st == StepStatus.OK) | ~valid, axis=1) & ~collides
     planar_ok = steps_ok & ~too_long
     tau = np.where(valid[..., None], np.abs(np.asarray(plans.tau)), 0.0)
     peak = tau.max(axis=(1, 2))
@@ -458,7 +510,7 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
                 path = _shortest_path(tab, k, pairs, feasible, cost, N, s)
                 if path is None:
                     why = f"leg {k}: " + _explain(
-                        tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible
+                        tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible, hits
                     )
                     break
                 comp_legs.append(path)
@@ -707,7 +759,7 @@ def _shortest_path(tab, k, pairs, feasible, cost, N, s):
     return path[::-1]
 
 
-def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible):
+def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible, hits):
     """Why leg k cannot be composed: the furthest split point reached and what stops it."""
     reach = {0}
     for _ in range(s.max_primitives):
@@ -722,7 +774,11 @@ def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible):
     for c in np.flatnonzero((tab[:, 0] == k) & np.isin(tab[:, 1], starts)):
         if not steps_ok[c]:
             f = _first_failure(st[c], valid[c])
-            name = StepStatus(int(st[c, f])).name
+            if f < 0:  # every LP solved: the finger passes through the box or the palm
+                f = int(np.flatnonzero(hits[c] & valid[c])[0])
+                name = "COLLISION"
+            else:
+                name = StepStatus(int(st[c, f])).name
             frac = f / max(1, int(valid[c].sum()) - 1)  # where the object is at that step
             first_u.append(tab[c, 6] + (tab[c, 7] - tab[c, 6]) * frac)
         elif tab[c, 10] > 0:
@@ -741,7 +797,7 @@ def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible):
         f"often {top} ({_STATUS_MEANING.get(top, '')}: {counts[top]} of "
         f"{sum(counts.values())})"
     )
-    if first_u and top in ("UNREACHABLE", "SINGULAR"):
+    if first_u and top in ("UNREACHABLE", "SINGULAR", "COLLISION"):
         msg += f", first at planar x = {np.median(first_u):.4g} m"
     return msg
 
