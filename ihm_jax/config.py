@@ -32,6 +32,13 @@ class ConfigError(ValueError):
     """A config that cannot be planned; the message names the field."""
 
 
+def check_c_range(c_range) -> None:
+    """ValueError unless c_range = [c_min, c_max] with c_min ≤ c_max (±inf allowed)."""
+    lo, hi = c_range
+    if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
+        raise ValueError(f"c_range must be [c_min, c_max] with c_min ≤ c_max, got {[lo, hi]}")
+
+
 class Section(BaseModel):
     """A config table: unknown keys are errors, values are frozen."""
 
@@ -117,10 +124,7 @@ class LimitsSection(Section):
 
     @model_validator(mode="after")
     def _order(self):
-        if not self.c_range[0] <= self.c_range[1]:
-            raise ValueError(
-                f"c_range must be [c_min, c_max] with c_min ≤ c_max, got {list(self.c_range)}"
-            )
+        check_c_range(self.c_range)
         return self
 
 
@@ -289,12 +293,17 @@ def validation_message(err: ValidationError) -> str:
     return "; ".join(parts)
 
 
-def parse_config(data: dict) -> Config:
-    """Validate a config dict (as read from TOML)."""
+def parse_model(model: type[Section], data: dict):
+    """Validate ``data`` as ``model``; errors become one :class:`ConfigError` line."""
     try:
-        return Config.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as err:
         raise ConfigError(validation_message(err)) from None
+
+
+def parse_config(data: dict) -> Config:
+    """Validate a config dict (as read from TOML)."""
+    return parse_model(Config, data)
 
 
 def read_toml(path: Path) -> dict:

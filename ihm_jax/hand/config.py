@@ -19,7 +19,7 @@ from typing import Literal
 
 import jax.numpy as jnp
 import numpy as np
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, model_validator
 
 from ..config import (
     Config,
@@ -28,9 +28,10 @@ from ..config import (
     NonNeg,
     Pos,
     Section,
+    check_c_range,
     load_config,
+    parse_model,
     read_toml,
-    validation_message,
 )
 from ..dynamics import FingerParams
 from .model import Grasp, Hand
@@ -104,9 +105,7 @@ class TransmissionSection(Section):
 
     @model_validator(mode="after")
     def _order(self):
-        lo, hi = self.c_range
-        if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
-            raise ValueError(f"c_range must be [c_min, c_max], c_min ≤ c_max, got {[lo, hi]}")
+        check_c_range(self.c_range)
         return self
 
 
@@ -234,10 +233,7 @@ class HandConfig(Section):
 
 
 def parse_hand_config(data: dict) -> HandConfig:
-    try:
-        return HandConfig.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(validation_message(err)) from None
+    return parse_model(HandConfig, data)
 
 
 def _primitive(cfg: HandConfig, here: Path | None) -> Config:

@@ -9,15 +9,14 @@ except ``[skill]``; unknown keys and bad values raise
 
 from __future__ import annotations
 
-import math
 import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, model_validator
 
-from ..config import ConfigError, Finite, Pos, Section, read_toml, validation_message
+from ..config import ConfigError, Finite, Pos, Section, check_c_range, parse_model, read_toml
 from ..hand.config import HandConfig, parse_hand_config
 from .task import SKILLS, Task, skill_task
 
@@ -61,9 +60,7 @@ class HandRef(Section):
     @model_validator(mode="after")
     def _order(self):
         if self.c_range is not None:
-            lo, hi = self.c_range
-            if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
-                raise ValueError(f"c_range must be [c_min, c_max], c_min ≤ c_max, got {[lo, hi]}")
+            check_c_range(self.c_range)
         return self
 
 
@@ -126,10 +123,7 @@ class SkillConfig(Section):
 
 
 def parse_skill_config(data: dict) -> SkillConfig:
-    try:
-        return SkillConfig.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(validation_message(err)) from None
+    return parse_model(SkillConfig, data)
 
 
 def load_hand(ref: HandRef, here: Path | None) -> HandConfig:

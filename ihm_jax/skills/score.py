@@ -8,8 +8,10 @@ whose every step's LP (torques within the transmission range and limits, frictio
 every contact) and support SOCP is solved. The score is the fraction that succeed;
 two hands scored on the same set compare on the same footing.
 
-Boxes of one density (that of the default 0.05 × 0.03 × 0.05 m, 50 g box); each
-starts at its skill's start position, resting on the support plane.
+Boxes of one density (that of the default 0.05 × 0.03 × 0.05 m, 50 g box), resting on
+the support plane. Each starts with its palm-side edge where the default box's is at
+its skill's start (COM y = y₀ + (w − 0.05)/2), so a larger box does not start inside
+the fingers' bases.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 from ..hand.config import HandConfig
 from .composer import compose
 from .config import SkillConfig, parse_skill_config
-from .task import SKILLS, skill_task
+from .task import SKILL_DEFAULTS, SKILLS, skill_task
 
 __all__ = ["OBJECT_SIZES", "HandScore", "score_hand"]
 
@@ -79,7 +81,9 @@ def score_hand(hc: HandConfig, name: str, base: SkillConfig | None = None, progr
                     ),
                 }
             )
-            comp = compose(skill_task(skill, cfg.skill.distance, height=h), cfg, hc)
+            y0 = SKILL_DEFAULTS[skill][1] + (w - 0.05) / 2
+            task = skill_task(skill, cfg.skill.distance, start=(0.0, y0, h / 2), height=h)
+            comp = compose(task, cfg, hc)
             row = {
                 "skill": skill,
                 "object": size_name,

@@ -28,8 +28,8 @@ SKILLS = ("shift", "palm-to-finger", "finger-to-palm")
 # (signed distance along the hand's +y [m], start COM y [m]) of each skill's built-in task.
 SKILL_DEFAULTS = {
     "shift": (0.008, 0.05),
-    "palm-to-finger": (0.04, 0.03),
-    "finger-to-palm": (-0.04, 0.07),
+    "palm-to-finger": (0.06, 0.03),
+    "finger-to-palm": (-0.06, 0.09),
 }
 
 
