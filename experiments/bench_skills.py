@@ -74,7 +74,7 @@ def main(argv=None) -> int:
             f"{t_loop:.3f}",
             f"{n / t_loop:,.0f}",
             f"{t_loop / t_batch:.1f}",
-            f"max |Δτ| {d_tau:.1e} N m, statuses equal: {same}",
+            f"max abs Δτ {d_tau:.1e} N m, statuses equal: {same}",
         ],
     ]
     compose_rows = []
