@@ -132,6 +132,7 @@ def cmd_skill(args: argparse.Namespace) -> int:
         print(json.dumps({"feasible": False, "reason": comp.reason}, indent=2))
         return 1
     write_npz(out / "plan.npz", **_plan_arrays(comp))
+    assert comp.role is not None  # feasible
     figures = []
     if not args.no_figures:
         from .figures import composition_figure

@@ -66,7 +66,7 @@ from ..hand.config import HandConfig
 from ..hand.model import Grasp, Hand, plane_normal
 from ..hand.plan3d import SupportOptions, _support_plan
 from ..hand.support import SupportProblem, SupportStatus, solve_support
-from ..planner import Plan, PlanOptions, StepStatus, plan_batch
+from ..planner import Plan, PlanOptions, Primitive, StepStatus, plan_batch
 from .config import SearchSection, SkillConfig
 from .task import Task
 
@@ -176,7 +176,7 @@ def _manipulator_legs(task: Task, hand: Hand, i: int, h: float, grid: int, tol=1
     R_B = base[:3, :3]
     g = np.asarray(hand.gravity, float)
     n = R_B[:, 0]
-    if abs(n @ g) > 1e-9 * max(1.0, np.linalg.norm(g)):
+    if abs(n @ g) > 1e-9 * max(1.0, float(np.linalg.norm(g))):
         return None, "its plane does not contain the hand's gravity"
     legs = []
     for k in range(task.n_legs):
@@ -241,7 +241,7 @@ def _planar_config(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, u0: flo
     w, h = o.size
     g2 = np.asarray(hand.bases[m][:3, :3]).T @ np.asarray(hand.gravity)
     g2 = g2[1:]
-    data = {
+    data: dict[str, dict] = {
         "finger": {
             "link_lengths": list(f.link_lengths),
             "link_masses": list(f.link_masses),
@@ -410,7 +410,7 @@ class Candidates(NamedTuple):
     table: np.ndarray  # (n, 11)
     pairs: list  # segment index → (i, j)
     template: Config  # the planar primitive the candidates vary
-    prims: object  # Primitive with a leading (n,) axis
+    prims: Primitive  # with a leading (n,) axis on every leaf
     opts: PlanOptions  # static, with n_steps fixed by the search grid
 
 
@@ -444,8 +444,8 @@ def candidates(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, legs) -> Ca
         "primitive.durations[0]": tab[:, 8],
         "contact.position[0]": tab[:, 9],
     }
-    values = {k: jnp.asarray(v) for k, v in values.items()}
-    prims = jax.jit(jax.vmap(template.primitive_arrays))(values)
+    arrays = {k: jnp.asarray(v) for k, v in values.items()}
+    prims = jax.jit(jax.vmap(template.primitive_arrays))(arrays)
     return Candidates(tab, pairs, template, prims, opts)
 
 
@@ -497,7 +497,7 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
     # out first by kinematics alone (no SOCP needed).
     verify = _SupportVerifier(plans, prims.scene, hand, grasps, valid, say)
     holds = _static_holds(hand, grasps, o.mass, supports)
-    results = []
+    results: list[tuple[float, int, list | None, str]] = []
     for r in range(len(roles)):
         reach = _support_reach(hand, m, supports, legs, roles[r][1], tab)
         verify.unreachable[r] = ~reach
@@ -547,13 +547,13 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
         total += s.w_time * s.regrasp_time * n_sw
         results.append((total, r, comp_legs, ""))
     results.sort(key=lambda z: z[0])
-    total, r, comp_legs, why = results[0]
+    total, r, best_legs, why = results[0]
     out = {
         "n_candidates": n,
         "n_planar_feasible": int(planar_ok.sum()),
         "n_support_checked": verify.n_checked,
     }
-    if comp_legs is None:
+    if best_legs is None:
         out["composition"] = Composition(task, False, why, None, [], [], math.nan, math.inf, {})
         return out
     spread, contacts = roles[r]
@@ -564,9 +564,11 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
         spread,
         np.asarray(hand.bases[m], float),
     )
-    prim_list, switches, t = [], [], 0.0
+    prim_list: list[ComposedPrimitive] = []
+    switches: list[Switch] = []
+    t = 0.0
     base = np.asarray(hand.bases[m])
-    for k, lp in enumerate(comp_legs):
+    for k, lp in enumerate(best_legs):
         for c in lp:
             if prim_list:
                 switches.append(
@@ -790,7 +792,7 @@ def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible, h
         counts[name] = counts.get(name, 0) + 1
     if not counts:
         return "no candidate primitive is feasible"
-    top = max(counts, key=counts.get)
+    top = max(counts, key=lambda name: counts[name])
     msg = (
         f"impossible: the object can be moved {abs(u[far] - u[0]):.4g} m of the "
         f"{abs(u[-1] - u[0]):.4g} m asked, and from there every candidate fails, most "

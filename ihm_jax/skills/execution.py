@@ -167,13 +167,14 @@ def execute(
         if not np.isfinite(carried):
             break
     completed = len(outcomes) == len(comp.primitives) and all(o.planned for o in outcomes)
-    goal = comp.primitives[-1].goal
+    goal_pose = comp.primitives[-1].goal
     end = outcomes[-1].final_pose
+    assert comp.role is not None  # a feasible composition has its roles
     base = comp.role.base  # the planar end pose back in the hand frame (Eq 4.1)
     final = np.eye(4)
     final[:3, :3] = base[:3, :3] @ _rot_x(end[2] if np.isfinite(end[2]) else 0.0)
     final[:3, 3] = base[:3, 3] + base[:3, :3] @ np.array([0.0, end[0], end[1]])
-    pos_err = float(np.linalg.norm(final[:3, 3] - goal[:3, 3])) if completed else math.inf
+    pos_err = float(np.linalg.norm(final[:3, 3] - goal_pose[:3, 3])) if completed else math.inf
     ang_err = float(abs(end[2])) if completed else math.inf
     return TaskOutcome(
         primitives=outcomes,
