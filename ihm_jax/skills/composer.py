@@ -497,26 +497,44 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
     # out first by kinematics alone (no SOCP needed).
     verify = _SupportVerifier(plans, prims.scene, hand, grasps, valid, say)
     holds = _static_holds(hand, grasps, o.mass, supports)
+    # Best first over the roles: verify the path of the role whose lower bound is
+    # lowest; stop when that path is verified throughout (then no role can beat it).
+    # A role whose supports cannot hold the object alone composes one primitive only.
+    reach = {
+        r: _support_reach(hand, m, supports, legs, roles[r][1], tab) for r in range(len(roles))
+    }
+    for r in reach:
+        verify.unreachable[r] = ~reach[r]
+    limit = {r: s.max_primitives if holds[r][0] == SupportStatus.OK else 1 for r in reach}
     results: list[tuple[float, int, list | None, str]] = []
-    for r in range(len(roles)):
-        reach = _support_reach(hand, m, supports, legs, roles[r][1], tab)
-        verify.unreachable[r] = ~reach
-        while True:
+    while True:
+        results = []
+        todo_of: dict[int, list[int]] = {}
+        for r in reach:
             ok_r, force_r = verify.known(r, n)
-            feasible = planar_ok & ok_r & reach
+            feasible = planar_ok & ok_r & reach[r]
             cost = cost0 + s.w_force * force_r
             comp_legs, why = [], ""
             for k in range(len(legs)):
-                path = _shortest_path(tab, k, pairs, feasible, cost, N, s)
+                path = _shortest_path(tab, k, pairs, feasible, cost, N, s, limit[r])
                 if path is None:
                     why = f"leg {k}: " + _explain(
                         tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible, hits
                     )
+                    if limit[r] == 1:
+                        why += (
+                            "; the supports cannot hold the object alone at a switch "
+                            f"({SupportStatus(holds[r][0]).name}), so one primitive only"
+                        )
                     break
                 comp_legs.append(path)
+            if why:
+                results.append((math.inf, r, None, why))
+                continue
+            n_sw = sum(len(lp) for lp in comp_legs) - 1
+            total = sum(cost[c] for lp in comp_legs for c in lp)
+            results.append((total + s.w_time * s.regrasp_time * n_sw, r, comp_legs, ""))
             todo = [c for lp in comp_legs for c in lp if not verify.checked(r, c)]
-            if why or not todo:
-                break
             # fill the batch with the next cheapest unverified candidates of those segments
             for c in list(todo):
                 same = np.flatnonzero(
@@ -527,26 +545,12 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
                         break
                     if c2 not in todo and not verify.checked(r, c2):
                         todo.append(int(c2))
-            verify.check(r, todo)
-        if why:
-            results.append((math.inf, r, None, why))
-            continue
-        total = sum(cost[c] for lp in comp_legs for c in lp)
-        n_sw = sum(len(lp) for lp in comp_legs) - 1
-        if n_sw > 0 and holds[r][0] != SupportStatus.OK:
-            results.append(
-                (
-                    math.inf,
-                    r,
-                    None,
-                    "the supports cannot hold the object alone at a "
-                    f"switch ({SupportStatus(holds[r][0]).name})",
-                )
-            )
-            continue
-        total += s.w_time * s.regrasp_time * n_sw
-        results.append((total, r, comp_legs, ""))
-    results.sort(key=lambda z: z[0])
+            todo_of[r] = todo
+        results.sort(key=lambda z: z[0])
+        lead = results[0]
+        if lead[2] is None or not todo_of[lead[1]]:
+            break  # nothing feasible, or the cheapest lower bound is verified: optimal
+        verify.check(lead[1], todo_of[lead[1]])
     total, r, best_legs, why = results[0]
     out = {
         "n_candidates": n,
@@ -725,15 +729,16 @@ def _static_holds(hand, grasps, mass, supports):
     return [(int(st[r]), float(sol.max_force[r])) for r in range(n_roles)]
 
 
-def _shortest_path(tab, k, pairs, feasible, cost, N, s):
-    """Cheapest chain of feasible segments 0 → N of leg k with ≤ max_primitives pieces."""
+def _shortest_path(tab, k, pairs, feasible, cost, N, s, max_primitives=None):
+    """Cheapest chain of feasible segments 0 → N of leg k with ≤ max_primitives pieces
+    (default ``s.max_primitives``)."""
     seg_best = {}
     for p, (i, j) in enumerate(pairs):
         idx = np.flatnonzero((tab[:, 0] == k) & (tab[:, 1] == p) & feasible)
         if idx.size:
             c = idx[np.argmin(cost[idx])]
             seg_best[(i, j)] = (cost[c], int(c))
-    P = s.max_primitives
+    P = s.max_primitives if max_primitives is None else max_primitives
     inf = math.inf
     D = np.full((P + 1, N + 1), inf)
     back = {}
