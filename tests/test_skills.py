@@ -398,6 +398,12 @@ def test_finger_collisions_against_a_sampled_reference():
     )
     lengths, size, ground = (0.08, 0.05), (0.05, 0.03), -1.0  # ground far below
     got = finger_collisions(q, pose, lengths, size, ground, clearance=0.0)
+    # the support plane: a joint below y = 0 is a collision whatever the box
+    far = np.tile([10.0, 10.0, 0.0], (n, 1))
+    low = finger_collisions(q, far, lengths, size, 0.0, clearance=0.0)
+    j2y = lengths[0] * np.sin(q[:, 0])
+    tipy = j2y + lengths[1] * np.sin(q[:, 0] + q[:, 1])
+    assert np.array_equal(low, (j2y < 0) | (tipy < 0)) and low.any() and (~low).any()
     s = np.linspace(0, 1, 4001)[:, None, None]
     j2 = lengths[0] * np.stack([np.cos(q[:, 0]), np.sin(q[:, 0])], -1)
     a = q[:, 0] + q[:, 1]
@@ -410,3 +416,30 @@ def test_finger_collisions_against_a_sampled_reference():
     assert got.sum() > 50 and (~got).sum() > 50
     assert np.mean(got == ref) > 0.99  # differences only for grazing links
     assert np.all(got[ref])  # a sampled hit is always found
+
+
+def test_primitive_costs_add_up_to_the_composition_cost(setup):
+    """With a support-force weight and the spreads in reverse order, every primitive's
+    cost is its own role's, and they (plus the switches) sum to the total."""
+    _, hc = setup
+    cfg = _cfg(w_force=1.0, support_spreads=[0.8, 0.4])
+    task = translation_task((0, 0.05, 0.015), [[0, 0.012, 0], [0, -0.02, 0]])
+    comp = compose(task, cfg, hc)
+    assert comp.feasible, comp.reason
+    s = cfg.search
+    for p in comp.primitives:
+        want = s.w_time * p.duration + s.w_torque * p.peak_torque + p.max_support_force
+        assert p.cost == pytest.approx(want, rel=1e-9)
+    total = sum(p.cost for p in comp.primitives) + s.w_time * s.regrasp_time * len(comp.switches)
+    assert comp.cost == pytest.approx(total, rel=1e-12)
+
+
+def test_score_uses_each_skills_own_distance(setup):
+    from ihm_jax.skills.score import score_hand
+    from ihm_jax.skills.task import SKILL_DEFAULTS
+
+    _, hc = setup
+    base = parse_skill_config({"skill": {"kind": "shift", "distance": 0.002}, "search": SEARCH})
+    sc = score_hand(hc, "default", base)
+    for r in sc.rows:
+        assert r["distance_m"] == pytest.approx(SKILL_DEFAULTS[r["skill"]][0])

@@ -102,6 +102,19 @@ def _plan_arrays(comp) -> dict:
     return out
 
 
+_SKILL_OUTPUTS = (
+    "composition.json",
+    "plan.npz",
+    "composition.png",
+    "simulation.json",
+    "trajectory.npz",
+    "simulation.png",
+    "frames.png",
+    "animation.gif",
+    "summary.json",
+)
+
+
 def cmd_skill(args: argparse.Namespace) -> int:
     import jax
 
@@ -122,6 +135,8 @@ def cmd_skill(args: argparse.Namespace) -> int:
     else:
         cfg, hc = skill_preset(args.kind)
     out = Path(args.out)
+    for name in _SKILL_OUTPUTS:  # a re-run never leaves an older run's files beside its own
+        (out / name).unlink(missing_ok=True)
     say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     comp = compose_skill(cfg, hc, progress=say)
     cd = composition_dict(comp)

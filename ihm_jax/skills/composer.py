@@ -261,7 +261,7 @@ def _planar_config(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, u0: flo
         "primitive": {
             "kind": "sliding",
             "waypoints": [u0, u0 + 0.01],
-            "durations": [1.0],
+            "durations": [s.max_duration],
             "dt": s.dt,
         },
     }
@@ -367,15 +367,15 @@ def compose(task: Task, cfg: SkillConfig, hc: HandConfig, progress=None) -> Comp
         if len(supports) < 2:
             rejected[hand.names[m]] = "fewer than two fingers are left to support the object"
             continue
-        roles = []
+        roles, notes = [], []
         for spread in s.support_spreads:
             contacts, why = _support_contacts(hand, m, supports, legs, w, h, o.depth, spread)
             if contacts is None:
-                fail_notes.append(f"spread {spread}: {why}")
+                notes.append(f"spread {spread}: {why}")
                 continue
             roles.append((spread, contacts))
         if not roles:
-            rejected[hand.names[m]] = "; ".join(fail_notes) or "no support contacts"
+            rejected[hand.names[m]] = "; ".join(notes) or "no support contacts"
             continue
         say(f"{hand.names[m]} manipulates; {len(roles)} support spread(s)")
         res = _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_finger, say)
@@ -434,7 +434,8 @@ def candidates(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, legs) -> Ca
     n = tab.shape[0]
     template = _planar_config(cfg, hc, hand, m, float(legs[0].u[0]), legs[0].v)
     # One static shape per search grid (not per task): the longest allowed duration.
-    n_steps = _bucket(math.floor(s.max_duration / s.dt + 1e-9) + 1, 32)
+    # Durations are whole steps of at most ceil(T_max / dt) (see _durations).
+    n_steps = _bucket(math.ceil(s.max_duration / s.dt - 1e-9) + 1, 32)
     opts = dataclasses.replace(template.options(), n_steps=n_steps)
     values = {
         "object.position[0]": tab[:, 6],
@@ -495,8 +496,9 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
     # the search repeats until the best path consists of verified candidates only.
     # Candidates whose support contacts leave a support finger's workspace are struck
     # out first by kinematics alone (no SOCP needed).
-    verify = _SupportVerifier(plans, prims.scene, hand, grasps, valid, say)
-    holds = _static_holds(hand, grasps, o.mass, supports)
+    sopts = hc.options()  # the hand's [support] settings
+    verify = _SupportVerifier(plans, prims.scene, hand, grasps, valid, say, sopts)
+    holds = _static_holds(hand, grasps, o.mass, supports, legs[0].poses[0][:3, :3], sopts)
     # Best first over the roles: verify the path of the role whose lower bound is
     # lowest; stop when that path is verified throughout (then no role can beat it).
     # A role whose supports cannot hold the object alone composes one primitive only.
@@ -507,19 +509,40 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
         verify.unreachable[r] = ~reach[r]
     limit = {r: s.max_primitives if holds[r][0] == SupportStatus.OK else 1 for r in reach}
     results: list[tuple[float, int, list | None, str]] = []
+    costs: dict[int, np.ndarray] = {}
     while True:
         results = []
         todo_of: dict[int, list[int]] = {}
         for r in reach:
             ok_r, force_r = verify.known(r, n)
             feasible = planar_ok & ok_r & reach[r]
-            cost = cost0 + s.w_force * force_r
+            cost = costs[r] = cost0 + s.w_force * force_r
             comp_legs, why = [], ""
+            if limit[r] == 1 and len(legs) > 1:
+                why = (
+                    "the supports cannot hold the object alone at the switch between legs "
+                    f"({SupportStatus(holds[r][0]).name})"
+                )
+                results.append((math.inf, r, None, why))
+                continue
             for k in range(len(legs)):
                 path = _shortest_path(tab, k, pairs, feasible, cost, N, s, limit[r])
                 if path is None:
                     why = f"leg {k}: " + _explain(
-                        tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible, hits
+                        tab,
+                        k,
+                        pairs,
+                        legs,
+                        steps_ok,
+                        st,
+                        valid,
+                        verify,
+                        r,
+                        s,
+                        feasible,
+                        hits,
+                        np.asarray(plans.object_pose[..., 0]),
+                        limit[r],
                     )
                     if limit[r] == 1:
                         why += (
@@ -552,6 +575,7 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
             break  # nothing feasible, or the cheapest lower bound is verified: optimal
         verify.check(lead[1], todo_of[lead[1]])
     total, r, best_legs, why = results[0]
+    cost = costs[r]
     out = {
         "n_candidates": n,
         "n_planar_feasible": int(planar_ok.sum()),
@@ -613,13 +637,13 @@ class _SupportVerifier:
 
     BATCH = 16
 
-    def __init__(self, plans, scenes, hand, grasps, valid, say):
+    def __init__(self, plans, scenes, hand, grasps, valid, say, sopts: SupportOptions):
         self.plans, self.scenes, self.hand, self.grasps = plans, scenes, hand, grasps
         self.valid, self.say = valid, say
         self.done: dict = {}  # (role, candidate) → (ok, max force, status name, arrays)
         self.n_checked = 0
         self.unreachable: dict = {}  # role → (n,) bool, by kinematics
-        self.fn = _support_batch(SupportOptions())
+        self.fn = _support_batch(sopts)
 
     def checked(self, r, c) -> bool:
         return (r, int(c)) in self.done
@@ -706,15 +730,17 @@ def _support_reach(hand, m, supports, legs, contacts, tab, per_segment: int = 8)
     return ok
 
 
-def _static_holds(hand, grasps, mass, supports):
-    """Per role: (SupportStatus, max force) of the supports alone holding the object at rest."""
+def _static_holds(hand, grasps, mass, supports, R, sopts):
+    """Per role: (SupportStatus, max force) of the supports alone holding the object at
+    rest with orientation R (3, 3) (body-frame contacts rotated into the hand frame)."""
     n_roles = grasps.contacts.shape[0]
     g = jnp.asarray(hand.gravity)
     from ..hand.model import contact_frame
 
-    Q = jax.vmap(jax.vmap(contact_frame))(grasps.normals)
+    R = jnp.asarray(R)
+    Q = R @ jax.vmap(jax.vmap(contact_frame))(grasps.normals)
     pr = SupportProblem(
-        p=grasps.contacts,
+        p=grasps.contacts @ R.T,
         Q=Q,
         mu=grasps.mu,
         wrench=jnp.broadcast_to(jnp.concatenate([mass * g, jnp.zeros(3)]), (n_roles, 6)),
@@ -722,7 +748,7 @@ def _static_holds(hand, grasps, mass, supports):
             jnp.stack([plane_normal(hand.bases[i]) for i in supports]), (n_roles, len(supports), 3)
         ),
     )
-    sol = solve_support(pr)
+    sol = solve_support(pr, sopts.out_of_plane)
     from ..hand.support import support_status
 
     st = np.asarray(support_status(sol.socp_status))
@@ -766,15 +792,23 @@ def _shortest_path(tab, k, pairs, feasible, cost, N, s, max_primitives=None):
     return path[::-1]
 
 
-def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible, hits):
-    """Why leg k cannot be composed: the furthest split point reached and what stops it."""
+def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible, hits, x, limit):
+    """Why leg k cannot be composed: the furthest split point reached within ``limit``
+    primitives and what stops it there (x: (n, steps) planned object x)."""
     reach = {0}
-    for _ in range(s.max_primitives):
+    for _ in range(limit):  # one more primitive per pass
+        new = set()
         for p, (i, j) in enumerate(pairs):
             if i in reach and np.any((tab[:, 0] == k) & (tab[:, 1] == p) & feasible):
-                reach.add(j)
+                new.add(j)
+        reach |= new
     far = max(reach)
     u = legs[k].u
+    if far == len(u) - 1:
+        return (
+            f"the goal needs more than {limit} primitive(s) (search.max_primitives, or one "
+            "if the supports cannot hold the object alone)"
+        )
     starts = [p for p, (i, _) in enumerate(pairs) if i == far]
     counts: dict[str, int] = {}
     first_u = []
@@ -786,8 +820,7 @@ def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible, h
                 name = "COLLISION"
             else:
                 name = StepStatus(int(st[c, f])).name
-            frac = f / max(1, int(valid[c].sum()) - 1)  # where the object is at that step
-            first_u.append(tab[c, 6] + (tab[c, 7] - tab[c, 6]) * frac)
+            first_u.append(x[c, f])  # where the object is at that step
         elif tab[c, 10] > 0:
             name = "TOO_LONG"
         else:

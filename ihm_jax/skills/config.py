@@ -68,10 +68,12 @@ class SearchSection(Section):
     """The composer's candidate grid and score (see :mod:`ihm_jax.skills.composer`)."""
 
     grid: Annotated[int, Field(ge=1, le=24)] = 12  # split points per leg
-    speeds: list[Pos] = Field(default=[0.015, 0.03, 0.06], min_length=1)  # mean, m/s
-    contact_offsets: list[Frac] = Field(default=[-1.0, -0.5, 0.0, 0.5, 1.0], min_length=1)  # × w/2
+    speeds: list[Pos] = Field(default=[0.015, 0.03, 0.06], min_length=1, max_length=8)  # m/s
+    contact_offsets: list[Frac] = Field(
+        default=[-1.0, -0.5, 0.0, 0.5, 1.0], min_length=1, max_length=16
+    )  # × w/2
     support_spreads: list[Annotated[float, Field(gt=0, le=1)]] = Field(
-        default=[0.4, 0.8], min_length=1
+        default=[0.4, 0.8], min_length=1, max_length=8
     )  # × w/2
     max_primitives: Annotated[int, Field(ge=1, le=24)] = 4
     min_duration: Pos = 0.3
@@ -87,6 +89,11 @@ class SearchSection(Section):
         if self.min_duration > self.max_duration:
             raise ValueError(
                 f"min_duration {self.min_duration} exceeds max_duration {self.max_duration}"
+            )
+        if self.max_duration / self.dt > 2000:
+            raise ValueError(
+                f"max_duration / dt = {self.max_duration / self.dt:.0f} steps exceeds 2000 "
+                "(every candidate is planned on that grid)"
             )
         if self.dt * 4 > self.min_duration:
             raise ValueError(f"dt {self.dt} must be ≤ min_duration / 4 = {self.min_duration / 4}")

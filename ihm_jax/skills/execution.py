@@ -6,7 +6,8 @@ and the surface it rests on, with the re-planning loop of thesis Fig 3.1
 (:func:`~ihm_jax.sim.rollout.closed_loop`) or the planned torques open loop. The task
 is closed at its level too: primitive k + 1 is re-planned from the object's *simulated*
 end of primitive k (its start waypoint is the measured COM x), so an error left by one
-primitive is corrected by the next, and its plan is checked feasible before it runs.
+primitive is corrected by the next, and the re-plan's LPs are checked feasible before
+it runs (its support forces and link clearance are the composer's, not re-checked).
 
 What the simulation does not model (docs/skills.md): the support fingers are the
 surface the box rests on (their forces are the composer's SOCPs, not simulated), and
@@ -166,7 +167,11 @@ def execute(
         carried = float(end[0]) if np.isfinite(end[0]) else math.nan
         if not np.isfinite(carried):
             break
-    completed = len(outcomes) == len(comp.primitives) and all(o.planned for o in outcomes)
+    completed = (
+        len(outcomes) == len(comp.primitives)
+        and all(o.planned for o in outcomes)
+        and bool(np.all(np.isfinite(outcomes[-1].final_pose)))
+    )
     goal_pose = comp.primitives[-1].goal
     end = outcomes[-1].final_pose
     assert comp.role is not None  # a feasible composition has its roles

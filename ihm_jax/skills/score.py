@@ -75,19 +75,22 @@ def score_hand(hc: HandConfig, name: str, base: SkillConfig | None = None, progr
             mass = DENSITY * w * h * depth
             cfg = base.model_copy(
                 update={
-                    "skill": base.skill.model_copy(update={"kind": skill, "start": None}),
+                    "skill": base.skill.model_copy(
+                        update={"kind": skill, "start": None, "distance": None}
+                    ),
                     "object": base.object.model_copy(
                         update={"size": (w, h), "depth": depth, "mass": mass, "inertia": None}
                     ),
                 }
             )
             y0 = SKILL_DEFAULTS[skill][1] + (w - 0.05) / 2
-            task = skill_task(skill, cfg.skill.distance, start=(0.0, y0, h / 2), height=h)
+            task = skill_task(skill, None, start=(0.0, y0, h / 2), height=h)
             comp = compose(task, cfg, hc)
             row = {
                 "skill": skill,
                 "object": size_name,
                 "size_m": [w, h, depth],
+                "distance_m": float(task.poses[-1, 1, 3] - task.poses[0, 1, 3]),
                 "mass_kg": round(mass, 6),
                 "success": comp.feasible,
                 "reason": comp.reason,
