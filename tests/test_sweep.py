@@ -463,6 +463,13 @@ def test_two_processes_split_and_merge(reference, folder):
     assert (out / "summary.json").is_file()
 
 
+def _flags_done(out) -> int:
+    try:
+        return int(np.asarray(zarr.open_group(out / "results.zarr", mode="r")["done"][:]).sum())
+    except Exception:  # the store is still being created
+        return 0
+
+
 def test_a_killed_run_resumes(tmp_path):
     """SIGKILL mid-run (after the first chunk is flagged), then resume: same bits."""
     _base(tmp_path)
@@ -481,7 +488,8 @@ def test_a_killed_run_resumes(tmp_path):
     flags = out / "results.zarr" / "done" / "c"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and p.poll() is None:
-        if flags.is_dir() and any(flags.iterdir()):
+        # a flag file can be listed before its contents land: wait until one reads as done
+        if flags.is_dir() and any(flags.iterdir()) and _flags_done(out) >= 1:
             break
         time.sleep(0.01)
     assert p.poll() is None, "the run ended before it could be killed"
