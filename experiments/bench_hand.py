@@ -1,0 +1,204 @@
+"""Benchmark: support-finger forces of a whole primitive on the hand, batched, against Clarabel.
+
+The default three-finger hand holding the thesis's sliding primitive (151 steps), with
+``--grasps`` random grasps (support contacts moved ±5 mm along the motion, μ ∈
+[0.6, 1.2]): every grasp × step support SOCP in one ``support_plan_batch`` call, in
+float64 and (in a subprocess with x64 off) float32. Peer in the same run: Clarabel
+through its own Python API on the same SOCPs (``support_socp`` data), a Python loop
+over the first ``--peer`` of them, rate extrapolated. Reports SOCPs/s, the ratio, and
+the agreement of F^max with Clarabel (float64) and of float32 with float64.
+
+    python -m experiments.bench_hand [--grasps 64] [--peer 300] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+
+F32 = "--float32-child" in sys.argv
+jax.config.update("jax_enable_x64", not F32)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from experiments._bench_common import host_info, jax_info, log, markdown_table  # noqa: E402
+from ihm_jax.hand.config import hand_preset  # noqa: E402
+from ihm_jax.hand.plan3d import _problem, support_plan_batch  # noqa: E402
+from ihm_jax.hand.support import SupportStatus, support_socp  # noqa: E402
+from ihm_jax.io import write_bytes, write_json  # noqa: E402
+from ihm_jax.planner import plan  # noqa: E402
+
+
+def _setup(n_grasps: int, seed: int = 0):
+    cfg, pc = hand_preset()
+    prim, popts = pc.primitive_arrays(), pc.options()
+    hand, grasp, sopts = cfg.hand_arrays(), cfg.grasp_arrays(pc), cfg.options()
+    p = plan(prim, popts)
+    rng = np.random.default_rng(seed)
+    M = grasp.contacts.shape[0]
+    dy = rng.uniform(-0.005, 0.005, (n_grasps, M))
+    contacts = np.broadcast_to(np.asarray(grasp.contacts), (n_grasps, M, 3)).copy()
+    contacts[:, :, 1] += dy
+    grasps = jax.tree.map(lambda a: jnp.broadcast_to(a, (n_grasps,) + a.shape), grasp)
+    grasps = type(grasp)(
+        contacts=jnp.asarray(contacts),
+        normals=grasps.normals,
+        mu=jnp.asarray(rng.uniform(0.6, 1.2, (n_grasps, M))),
+        depth=grasps.depth,
+        manipulator=grasp.manipulator,
+        supports=grasp.supports,
+    )
+    return p, prim.scene, hand, grasps, sopts
+
+
+def _ours(p, scene, hand, grasps, sopts):
+    sp = support_plan_batch(p, scene, hand, grasps, sopts)
+    sp.max_force.block_until_ready()
+    t0 = time.perf_counter()
+    sp = support_plan_batch(p, scene, hand, grasps, sopts)
+    sp.max_force.block_until_ready()
+    return sp, time.perf_counter() - t0
+
+
+def _clarabel(p, scene, hand, grasps, sopts, k):
+    import clarabel
+    import scipy.sparse as sps
+
+    _, _, pr = jax.vmap(lambda g: _problem(p, scene, hand, g, sopts))(grasps)
+    flat = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), pr)
+    data = jax.vmap(lambda q: support_socp(q, sopts.out_of_plane))(flat)
+    data = {key: np.asarray(v) for key, v in data.items()}
+    M = grasps.contacts.shape[1]
+    n = data["c"].shape[1]
+    p_eq = data["A_eq"].shape[1]
+    cones = [clarabel.ZeroConeT(p_eq)] + [clarabel.SecondOrderConeT(3)] * M
+    cones += [clarabel.SecondOrderConeT(4)] * M
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    zero = sps.csc_matrix((n, n))
+    objs, ok = np.full(k, np.nan), np.zeros(k, bool)
+    t0 = time.perf_counter()
+    for i in range(k):
+        A = sps.csc_matrix(np.vstack([data["A_eq"][i], data["G"][i]]))
+        b = np.concatenate([data["b_eq"][i], data["h"][i]])
+        r = clarabel.DefaultSolver(zero, data["c"][i], A, b, cones, settings).solve()
+        ok[i] = str(r.status) == "Solved"
+        objs[i] = r.obj_val if ok[i] else np.nan
+    return objs, ok, (time.perf_counter() - t0) / k
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--grasps", type=int, default=64)
+    ap.add_argument("--peer", type=int, default=300)
+    ap.add_argument("--out", default="results/bench_hand")
+    ap.add_argument("--float32-child", metavar="NPZ", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    p, scene, hand, grasps, sopts = _setup(args.grasps)
+    sp, dt = _ours(p, scene, hand, grasps, sopts)
+    if args.float32_child:
+        np.savez(
+            args.float32_child,
+            max_force=np.asarray(sp.max_force),
+            status=np.asarray(sp.status),
+            seconds=dt,
+        )
+        return 0
+    n = sp.max_force.size
+    log(f"{n} support SOCPs ({args.grasps} grasps × {p.t.shape[0]} steps): {dt:.3f} s")
+    with tempfile.TemporaryDirectory() as tmp:
+        f32 = Path(tmp) / "f32.npz"
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "experiments.bench_hand",
+                "--grasps",
+                str(args.grasps),
+                "--float32-child",
+                str(f32),
+            ],
+            check=True,
+        )
+        r32 = dict(np.load(f32))
+    st = np.asarray(sp.status).reshape(-1)
+    mf = np.asarray(sp.max_force).reshape(-1)
+    k = min(args.peer, n)
+    objs, ok, per = _clarabel(p, scene, hand, grasps, sopts, k)
+    both = ok & (st[:k] == SupportStatus.OK)
+    err = np.abs(mf[:k][both] - objs[both]) / np.maximum(1.0, np.abs(objs[both]))
+    st32 = r32["status"].reshape(-1)
+    both32 = (st == SupportStatus.OK) & (st32 == SupportStatus.OK)
+    err32 = np.abs(r32["max_force"].reshape(-1)[both32] - mf[both32]) / np.maximum(
+        1.0, np.abs(mf[both32])
+    )
+    # the last step is at rest, where the planar plan's kinetic-friction direction
+    # sign(v) is decided by rounding: float32 and float64 plans can differ there
+    last = np.zeros(sp.max_force.shape, bool)
+    last[:, -1] = True
+    inner = both32 & ~last.reshape(-1)
+    err32_inner = np.abs(r32["max_force"].reshape(-1)[inner] - mf[inner]) / np.maximum(
+        1.0, np.abs(mf[inner])
+    )
+    rows = [
+        [
+            "`support_plan_batch` float64",
+            f"{dt:.3f}",
+            f"{n / dt:,.0f}",
+            f"{(st == 0).mean():.4f}",
+            f"{per * n / dt:.2f}",
+            f"vs Clarabel: max rel {err.max():.1e} ({both.sum()} both solved)",
+        ],
+        [
+            "`support_plan_batch` float32",
+            f"{float(r32['seconds']):.3f}",
+            f"{n / float(r32['seconds']):,.0f}",
+            f"{(st32 == 0).mean():.4f}",
+            f"{per * n / float(r32['seconds']):.2f}",
+            f"vs float64: max rel {err32_inner.max():.1e} (median {np.median(err32):.1e}) "
+            f"except the final rest step; {err32.max():.1e} there",
+        ],
+        [
+            f"Clarabel direct ({k} timed)",
+            f"{per * n:.3f}",
+            f"{1 / per:,.0f}",
+            f"{ok.mean():.4f}",
+            "1.0",
+            "—",
+        ],
+    ]
+    md = markdown_table(
+        ["solver", "time for all [s]", "SOCPs/s", "solved", "× Clarabel", "agreement of F^max"],
+        rows,
+    )
+    out = Path(args.out)
+    write_json(
+        out / "bench_hand.json",
+        {
+            "host": host_info(["jax", "jaxlib", "clarabel"]),
+            "jax": jax_info(),
+            "socps": n,
+            "float64_s": dt,
+            "float32_s": float(r32["seconds"]),
+            "clarabel_s_per_socp": per,
+            "max_rel_err_vs_clarabel": float(err.max()),
+            "max_rel_err_f32": float(err32.max()),
+            "median_rel_err_f32": float(np.median(err32)),
+            "max_rel_err_f32_except_last_step": float(err32_inner.max()),
+            "solved_f64": float((st == 0).mean()),
+            "solved_f32": float((st32 == 0).mean()),
+        },
+    )
+    write_bytes(out / "bench_hand.md", md.encode())
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
