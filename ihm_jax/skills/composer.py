@@ -62,13 +62,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import Config, parse_config
+from ..dynamics.finger import inverse_kinematics
 from ..hand.config import HandConfig
-from ..hand.model import Grasp, Hand, plane_normal
+from ..hand.model import Grasp, Hand, contact_frame, finger_params, plane_normal, point_to_plane
 from ..hand.plan3d import SupportOptions, _support_plan
-from ..hand.support import SupportProblem, SupportStatus, solve_support
+from ..hand.support import SupportProblem, SupportStatus, solve_support, support_status
 from ..planner import Plan, PlanOptions, Primitive, StepStatus, plan_batch
 from .config import SearchSection, SkillConfig
-from .task import Task
+from .task import Task, pose
 
 __all__ = [
     "Candidates",
@@ -81,6 +82,7 @@ __all__ = [
     "compose_skill",
     "finger_collisions",
     "task_legs",
+    "with_path",
 ]
 
 _STATUS_MEANING = {
@@ -508,12 +510,13 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
     for r in reach:
         verify.unreachable[r] = ~reach[r]
     limit = {r: s.max_primitives if holds[r][0] == SupportStatus.OK else 1 for r in reach}
-    results: list[tuple[float, int, list | None, str]] = []
+    by_role: dict[int, tuple[float, int, list | None, str]] = {}
     costs: dict[int, np.ndarray] = {}
+    todo_of: dict[int, list[int]] = {}
+    stale = set(reach)  # roles whose verified candidates changed since their last path
+    x_plan = np.asarray(plans.object_pose)[..., 0]  # for the reasons of failures
     while True:
-        results = []
-        todo_of: dict[int, list[int]] = {}
-        for r in reach:
+        for r in stale:
             ok_r, force_r = verify.known(r, n)
             feasible = planar_ok & ok_r & reach[r]
             cost = costs[r] = cost0 + s.w_force * force_r
@@ -523,7 +526,7 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
                     "the supports cannot hold the object alone at the switch between legs "
                     f"({SupportStatus(holds[r][0]).name})"
                 )
-                results.append((math.inf, r, None, why))
+                by_role[r] = (math.inf, r, None, why)
                 continue
             for k in range(len(legs)):
                 path = _shortest_path(tab, k, pairs, feasible, cost, N, s, limit[r])
@@ -541,7 +544,7 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
                         s,
                         feasible,
                         hits,
-                        np.asarray(plans.object_pose[..., 0]),
+                        x_plan,
                         limit[r],
                     )
                     if limit[r] == 1:
@@ -552,11 +555,11 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
                     break
                 comp_legs.append(path)
             if why:
-                results.append((math.inf, r, None, why))
+                by_role[r] = (math.inf, r, None, why)
                 continue
             n_sw = sum(len(lp) for lp in comp_legs) - 1
             total = sum(cost[c] for lp in comp_legs for c in lp)
-            results.append((total + s.w_time * s.regrasp_time * n_sw, r, comp_legs, ""))
+            by_role[r] = (total + s.w_time * s.regrasp_time * n_sw, r, comp_legs, "")
             todo = [c for lp in comp_legs for c in lp if not verify.checked(r, c)]
             # fill the batch with the next cheapest unverified candidates of those segments
             for c in list(todo):
@@ -569,11 +572,12 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
                     if c2 not in todo and not verify.checked(r, c2):
                         todo.append(int(c2))
             todo_of[r] = todo
-        results.sort(key=lambda z: z[0])
+        results = sorted(by_role.values(), key=lambda z: (z[0], z[1]))
         lead = results[0]
         if lead[2] is None or not todo_of[lead[1]]:
             break  # nothing feasible, or the cheapest lower bound is verified: optimal
         verify.check(lead[1], todo_of[lead[1]])
+        stale = {lead[1]}
     total, r, best_legs, why = results[0]
     cost = costs[r]
     out = {
@@ -705,9 +709,6 @@ _SUPPORT_FNS: dict = {}
 def _support_reach(hand, m, supports, legs, contacts, tab, per_segment: int = 8) -> np.ndarray:
     """(n,) bool: every support contact stays in its finger's workspace along the
     candidate's path (sampled ``per_segment`` times per grid interval)."""
-    from ..dynamics.finger import inverse_kinematics
-    from ..hand.model import finger_params, point_to_plane
-
     base = np.asarray(hand.bases[m])
     ok = np.ones(tab.shape[0], bool)
     for k, leg in enumerate(legs):
@@ -735,8 +736,6 @@ def _static_holds(hand, grasps, mass, supports, R, sopts):
     rest with orientation R (3, 3) (body-frame contacts rotated into the hand frame)."""
     n_roles = grasps.contacts.shape[0]
     g = jnp.asarray(hand.gravity)
-    from ..hand.model import contact_frame
-
     R = jnp.asarray(R)
     Q = R @ jax.vmap(jax.vmap(contact_frame))(grasps.normals)
     pr = SupportProblem(
@@ -749,8 +748,6 @@ def _static_holds(hand, grasps, mass, supports, R, sopts):
         ),
     )
     sol = solve_support(pr, sopts.out_of_plane)
-    from ..hand.support import support_status
-
     st = np.asarray(support_status(sol.socp_status))
     return [(int(st[r]), float(sol.max_force[r])) for r in range(n_roles)]
 
@@ -842,26 +839,33 @@ def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible, h
     return msg
 
 
-def _primitive(template, tab, c, plans, S, valid, base, leg, k, t0, cost):
-    from .task import pose
+def with_path(
+    cfg: Config, x0: float, x1: float, duration: float | None = None, contact_x=None
+) -> Config:
+    """The planar primitive ``cfg`` moved to run x0 → x1 (COM x, one segment), with its
+    duration and top-face contact x replaced when given."""
+    prim = {"waypoints": [x0, x1]}
+    if duration is not None:
+        prim["durations"] = [duration]
+    update = {
+        "object": cfg.object.model_copy(update={"position": (x0, cfg.object.position[1])}),
+        "primitive": cfg.primitive.model_copy(update=prim),
+    }
+    if contact_x is not None:
+        update["contact"] = cfg.contact.model_copy(
+            update={"position": (contact_x, cfg.contact.position[1])}
+        )
+    return cfg.model_copy(update=update)
 
+
+def _primitive(template, tab, c, plans, S, valid, base, leg, k, t0, cost):
     v = np.asarray(valid)
     P = {f: np.asarray(getattr(plans, f))[c][v] for f in Plan._fields}
     u0, u1, T, off = (float(x) for x in tab[c, 6:10])
     R = leg.poses[0][:3, :3]
     start = pose(base[:3, 3] + base[:3, :3] @ np.array([0.0, u0, leg.v]), R)
     goal = pose(base[:3, 3] + base[:3, :3] @ np.array([0.0, u1, leg.v]), R)
-    cfg = template.model_copy(
-        update={
-            "object": template.object.model_copy(update={"position": (u0, leg.v)}),
-            "contact": template.contact.model_copy(
-                update={"position": (off, template.contact.position[1])}
-            ),
-            "primitive": template.primitive.model_copy(
-                update={"waypoints": [u0, u1], "durations": [T]}
-            ),
-        }
-    )
+    cfg = with_path(template, u0, u1, T, off)
     cdef = P["c_defined"]
     cr = (
         (float(np.min(P["c"][cdef])), float(np.max(P["c"][cdef])))

@@ -24,11 +24,12 @@ import time
 
 import numpy as np
 
+from ..hand.rigid import rot_x
 from ..planner import StepStatus, plan
 from ..sim.control import ClosedLoopOptions
 from ..sim.model import SimOptions, build_model
 from ..sim.rollout import Rollout, closed_loop, open_loop, tracking_metrics
-from .composer import Composition
+from .composer import Composition, with_path
 from .config import SkillConfig
 
 __all__ = ["PrimitiveOutcome", "TaskOutcome", "execute"]
@@ -122,12 +123,7 @@ def execute(
         x0, goal = c.primitive.waypoints[0], c.primitive.waypoints[-1]
         if carried is not None:  # task-level feedback: start from the simulated end
             x0 = carried
-            c = c.model_copy(
-                update={
-                    "object": c.object.model_copy(update={"position": (x0, c.object.position[1])}),
-                    "primitive": c.primitive.model_copy(update={"waypoints": [x0, goal]}),
-                }
-            )
+            c = with_path(c, x0, goal)
         prim, opts = c.primitive_arrays(), c.options()
         p = plan(prim, opts)
         valid = np.asarray(p.valid)
@@ -177,7 +173,7 @@ def execute(
     assert comp.role is not None  # a feasible composition has its roles
     base = comp.role.base  # the planar end pose back in the hand frame (Eq 4.1)
     final = np.eye(4)
-    final[:3, :3] = base[:3, :3] @ _rot_x(end[2] if np.isfinite(end[2]) else 0.0)
+    final[:3, :3] = base[:3, :3] @ np.asarray(rot_x(end[2] if np.isfinite(end[2]) else 0.0))
     final[:3, 3] = base[:3, 3] + base[:3, :3] @ np.array([0.0, end[0], end[1]])
     pos_err = float(np.linalg.norm(final[:3, 3] - goal_pose[:3, 3])) if completed else math.inf
     ang_err = float(abs(end[2])) if completed else math.inf
@@ -190,8 +186,3 @@ def execute(
         completed=completed,
         seconds=time.perf_counter() - t0,
     )
-
-
-def _rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
