@@ -40,9 +40,15 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--rest-acceleration", type=float, default=0.0, help="dead band [m/s²] (0: off)"
     )
+    ap.add_argument(
+        "--hold",
+        action="store_true",
+        help="keep re-planning for the whole settling time after the goal is reached",
+    )
+    ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--out", default="results/closed_loop_sweep")
     args = ap.parse_args(argv)
-    prims, opts = randomized("sliding", args.n, seed=7, spread=args.spread)
+    prims, opts = randomized("sliding", args.n, seed=args.seed, spread=args.spread)
     cases = []
     for i in range(args.n):
         prim = jax.tree.map(lambda a, i=i: a[i], prims)
@@ -64,7 +70,7 @@ def main(argv=None) -> int:
         )
         finals, ok = [], 0
         for prim, p, sm in cases:
-            r = closed_loop(sm, prim, opts, cl, p)
+            r = closed_loop(sm, prim, opts, cl, p, stop_at_goal=not args.hold)
             m = tracking_metrics(r, p, sm)
             final = m["final_position_error_m"] if m["finite"] else float("inf")
             finals.append(final)

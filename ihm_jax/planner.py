@@ -392,6 +392,63 @@ def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
     )
 
 
+class TorqueSegments(NamedTuple):
+    """The torques each step admits, before any transmission constraint.
+
+    Per step the Newton–Euler rows leave a line of solutions, and the friction, sign,
+    torque- and force-limit rows cut it to an interval, so the feasible joint torques
+    form the segment τ(t) = τ0 + t dτ, t ∈ [t_lower, t_upper] (ends may be ±inf).
+    Each field has a leading time axis (n,).
+    """
+
+    t: Array  # (n,) step times
+    valid: Array  # (n,) inside the motion (False: padding)
+    ok: Array  # (n,) reachable, non-singular, object block regular
+    tau0: Array  # (n, 2) τ at t = 0 of the line
+    dtau: Array  # (n, 2) dτ/dt along the line
+    t_lower: Array  # (n,)
+    t_upper: Array  # (n,)
+    feasible: Array  # (n,) ok and the interval is not empty
+
+
+def _torque_segments(prim: Primitive, opts: PlanOptions, n_steps: int) -> TorqueSegments:
+    kind, gm = opts.kind, opts.ground_model
+    inf = jnp.full(2, jnp.inf, prim.scene.mass.dtype)
+    scene = dataclasses.replace(prim.scene, c_range=jnp.stack([-inf[0], inf[1]]))
+    grid = time_grid(jnp.sum(prim.durations), opts.dt, n_steps)
+    _path, motion, _pk, q, qd, qdd, reachable, singular = _kinematics(prim, opts, grid.times)
+    geos = jax.vmap(lambda a, b, c, m: _geometry(scene, opts, a, b, c, m))(q, qd, qdd, motion)
+
+    def one(geo):
+        x0, d, regular = mech.line_of_solutions(kind, gm, scene, geo)
+        g = mech.inequality_lhs(kind, gm, scene, geo, d, 1.0)
+        r = mech.inequality_rhs(kind, gm, scene) - mech.inequality_lhs(
+            kind, gm, scene, geo, x0, 1.0
+        )
+        sol = solve_line_lp(g, r, x0[8:10], d[8:10], opts.objective)
+        return x0[8:10], d[8:10], sol.t_lower, sol.t_upper, regular, sol.status
+
+    tau0, dtau, lo, hi, regular, st = jax.vmap(one)(geos)
+    ok = reachable & ~singular & regular
+    return TorqueSegments(
+        grid.times, grid.valid, ok, tau0, dtau, lo, hi, ok & (st == LPStatus.SOLVED)
+    )
+
+
+_torque_segments_jit = jax.jit(_torque_segments, static_argnames=("opts", "n_steps"))
+
+
+def torque_segments(prim: Primitive, opts: PlanOptions = PlanOptions()) -> TorqueSegments:
+    """Every step's feasible joint torques, as a segment (see :class:`TorqueSegments`).
+
+    The scene's c range is ignored: this is the set a transmission must select from.
+    A single-actuator finger with a fixed c realises a step iff the line T1 = c T2
+    meets the segment (:mod:`ihm_jax.design.fixed_c`). Differentiable in every array
+    leaf of ``prim``; vmap over a batch (with ``opts.n_steps`` set) for many at once.
+    """
+    return _torque_segments_jit(prim, opts, _n_steps(prim, opts))
+
+
 def _n_steps(prim: Primitive, opts: PlanOptions) -> int:
     if opts.n_steps is not None:
         return int(opts.n_steps)

@@ -169,20 +169,33 @@ def test_open_loop_records_consistent_contacts(sliding):
     assert abs(resid) < 0.05 * np.mean(r.F34[sel, 1])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the re-planning loop is not yet robust on MuJoCo's chattering soft contact: "
-    "it reaches the goal on 7-10 of 12 random sliding variants depending on its gains "
-    "(experiments/closed_loop_sweep.py, docs/validation.md); the preset is lost while "
-    "settling at the goal at the defaults",
-)
+def test_c_engine_instability_is_flagged_not_reset(sliding):
+    """MuJoCo resets the state after a bad qacc; the rollout must not read as finite."""
+    _prim, _opts, p, sm = sliding
+    n = 11
+    short = p._replace(**{k: getattr(p, k)[:n] for k in p._fields})
+    r = open_loop(sm, short._replace(tau=short.tau * 1e9))
+    m = tracking_metrics(r, short, sm)
+    assert not m["finite"]
+    assert np.isnan(r.qpos[-1]).all() and r.t[-1] > 0  # not the start state at t = 0
+    assert np.all(np.diff(r.t) > 0)
+
+
 def test_closed_loop_sliding_reaches_goal_within_1mm(sliding):
+    """The thesis's sliding example: the loop stops at the goal, within 1 mm, at rest."""
     prim, opts, p, sm = sliding
-    r = closed_loop(sm, prim, opts, ClosedLoopOptions(period=opts.dt), p)
+    cl = ClosedLoopOptions(period=opts.dt)
+    r = closed_loop(sm, prim, opts, cl, p)
     m = tracking_metrics(r, p, sm)
     assert m["finite"]
     assert m["final_position_error_m"] <= 1e-3, m
+    period = round(cl.period / sm.model.opt.timestep)  # records per control period
+    mean_rate = (r.object_pose[-1, 0] - r.object_pose[-1 - period, 0]) / cl.period
+    assert abs(mean_rate) <= cl.goal_tolerance / 0.1
+    assert r.t[-1] >= float(np.sum(np.asarray(prim.durations)))  # not before the motion's end
+    assert r.t[-1] < float(np.sum(np.asarray(prim.durations))) + cl.settle_time
     assert np.all(r.status == 0)
+    assert m["max_position_error_m"] <= 5e-3, m  # tracked all along, not only at the end
 
 
 @pytest.fixture(scope="module")

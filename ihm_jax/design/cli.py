@@ -240,6 +240,13 @@ def cmd_design_study(args: argparse.Namespace) -> int:
 
     from ..io import write_json, write_npz
     from .study import c_ranges, check_range, feasibility_map, narrowest_range
+    from .transmission import (
+        best_fixed_c,
+        exact_feasibility_map,
+        most_robust_maximum,
+        narrowest_exact_range,
+        range_requirements,
+    )
 
     spec = _study_spec(args.spec)
     if args.per_kind is not None:
@@ -281,6 +288,44 @@ def cmd_design_study(args: argparse.Namespace) -> int:
             realised = fin[idx] & (r.c_min[idx] >= rec[0]) & (r.c_max[idx] <= rec[1])
             checks[kind] = check_range(sub, opts, rec, realised)
             _log(f"{kind}: checked the recommended range on {k} primitives with the planner")
+    # Exact: every range imposed on the planner (per-step arcs of admissible c).
+    fine = np.sinh(np.linspace(np.arcsinh(a_lo), np.arcsinh(b_hi), 8 * spec.grid))
+    need_map = np.concatenate([range_requirements(p_, o_, a) for _k, p_, o_ in libs])
+    need_fine = np.concatenate([range_requirements(p_, o_, fine) for _k, p_, o_ in libs])
+    frac_exact = exact_feasibility_map(need_map, a, b)
+    rec_exact = narrowest_exact_range(need_fine, fine, spec.target)
+    targets_exact = {}
+    for p in (0.5, 0.75, 0.8, 0.9, 0.95, 0.99):
+        nr = narrowest_exact_range(need_fine, fine, p)
+        targets_exact[str(p)] = list(nr) if nr else None
+    checks_exact = {}
+    if rec_exact is not None and args.check > 0:
+        j = int(np.argmin(np.abs(fine - rec_exact[0])))
+        offset = 0
+        for kind, prims, opts in libs:
+            k = min(args.check, prims.durations.shape[0])
+            sub = jax.tree.map(lambda x, k=k: x[:k], prims)
+            realised = need_fine[offset : offset + k, j] <= rec_exact[1]
+            checks_exact[kind] = check_range(sub, opts, rec_exact, realised)
+            offset += prims.durations.shape[0]
+    _log(f"exact narrowest range for {spec.target:.0%}: {rec_exact}")
+    # Single-actuator fingers: the one fixed c realising the most of the library.
+    grid = 1024
+    psis = -np.pi / 2 + np.pi * (np.arange(grid) + 1) / grid
+    counts = np.zeros(grid)
+    single, curves = {}, {}
+    for kind, prims, opts in libs:
+        c_k, cov_k, curve = best_fixed_c(prims, opts, grid)
+        counts += curve * prims.durations.shape[0]
+        curves[kind] = curve
+        single[kind] = {"best_c": c_k, "coverage": cov_k}
+        _log(f"{kind}: best fixed c {c_k:.4g} realises {cov_k:.1%}")
+    curve_all = counts / r.feasible.size
+    k_best = most_robust_maximum(curve_all)
+    single["all_kinds"] = {
+        "best_c": float(np.tan(psis[k_best])),
+        "coverage": float(curve_all[k_best]),
+    }
     max_frac = float(fin.mean())
     summary = {
         "spec": dataclasses.asdict(spec),
@@ -292,6 +337,13 @@ def cmd_design_study(args: argparse.Namespace) -> int:
         "narrowest_range_by_target": targets,
         "per_kind": per_kind,
         "planner_check_of_recommended_range": checks,
+        "exact": {
+            "recommended_c_range": list(rec_exact) if rec_exact else None,
+            "narrowest_range_by_target": targets_exact,
+            "planner_check_of_recommended_range": checks_exact,
+            "max_fraction": float(np.nanmax(frac_exact)),
+        },
+        "single_actuator_fixed_c": single,
         "seconds": round(time.perf_counter() - t0, 1),
     }
     out = Path(args.out)
@@ -304,14 +356,60 @@ def cmd_design_study(args: argparse.Namespace) -> int:
         status_counts=r.status_counts,
     )
     write_npz(out / "feasibility_map.npz", c_min_grid=a, c_max_grid=b, fraction=frac)
+    write_npz(
+        out / "fixed_c_coverage.npz",
+        psi=psis,
+        c=np.tan(psis),
+        fraction=curve_all,
+        **{f"fraction_{k}": v for k, v in curves.items()},
+    )
+    write_npz(out / "feasibility_map_exact.npz", c_min_grid=a, c_max_grid=b, fraction=frac_exact)
     _heatmap(a, b, frac, rec, spec, out / "feasibility_map.png")
+    _heatmap(a, b, frac_exact, rec_exact, spec, out / "feasibility_map_exact.png", exact=True)
+    _fixed_c_figure(psis, curve_all, curves, single, out / "fixed_c_coverage.png")
     write_json(out / "summary.json", summary)
     print(json.dumps({k: summary[k] for k in ("primitives", "target", "recommended_c_range")}))
-    _log(f"wrote {out}/summary.json, c_ranges.npz, feasibility_map.npz/.png")
+    _log(
+        f"wrote {out}/summary.json, c_ranges.npz, feasibility_map.npz/.png, "
+        "fixed_c_coverage.npz/.png"
+    )
     return 0
 
 
-def _heatmap(a, b, frac, rec, spec, path):
+def _fixed_c_figure(psis, curve, curves, single, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from ..io import save_figure
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    for kind, cv in curves.items():
+        ax.plot(psis, cv, lw=0.9, alpha=0.8, label=kind)
+    ax.plot(psis, curve, "k-", lw=1.6, label="whole library")
+    best = single["all_kinds"]
+    ax.plot(
+        [np.arctan(best["best_c"])],
+        [best["coverage"]],
+        "r*",
+        ms=11,
+        label=f"best c = {best['best_c']:.3g}: {best['coverage']:.1%}",
+    )
+    ticks = [-30, -3, -1, -0.3, 0, 0.3, 1, 3, 30]
+    ax.set_xticks(np.arctan(ticks), [str(t) for t in ticks], fontsize=7)
+    ax.set_xlabel("fixed transmission coefficient c = T1/T2 (axis: arctan c)")
+    ax.set_ylabel("fraction realised")
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=120)
+    plt.close(fig)
+
+
+def _heatmap(a, b, frac, rec, spec, path, exact=False):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -329,8 +427,10 @@ def _heatmap(a, b, frac, rec, spec, path):
     ax.set_yscale("symlog", linthresh=0.1)
     ax.set_xlabel("mechanism c_min")
     ax.set_ylabel("mechanism c_max")
+    how = "range imposed (exact)" if exact else "free plan inside the range (sufficient)"
     ax.set_title(
-        f"{frac.shape[0]}×{frac.shape[1]} ranges, kinds {', '.join(spec.kinds)}", fontsize=9
+        f"{frac.shape[0]}×{frac.shape[1]} ranges, kinds {', '.join(spec.kinds)}: {how}",
+        fontsize=9,
     )
     fig.tight_layout()
     save_figure(fig, path, dpi=120)

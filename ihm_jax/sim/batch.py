@@ -119,6 +119,7 @@ def make_batch_rollout(
     substeps: int,
     thresholds: Thresholds = Thresholds(),
     closed_loop: tuple[Primitive, PlanOptions, ClosedLoopOptions, int] | None = None,
+    stop_at_goal: bool = True,
 ):
     """A jitted function ``(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,)) → BatchResult``.
 
@@ -130,6 +131,10 @@ def make_batch_rollout(
       closed_loop: ``(prim, opts, cl, n_periods)``: re-plan every plan step from the
         simulated state for ``n_periods`` periods (torques then come from the
         controller, ``tau`` is ignored except to size the batch).
+      stop_at_goal: closed loop only: a world whose object is at the last waypoint
+        within ``cl.goal_tolerance`` and at rest (mean rate over the period) after the
+        primitive's time is frozen there, as :func:`ihm_jax.sim.rollout.closed_loop`
+        stops.
     """
     from mujoco import mjx
 
@@ -194,8 +199,11 @@ def make_batch_rollout(
             wp = jnp.asarray(prim.waypoints, dtype)
             dur = jnp.asarray(prim.durations, dtype)
 
+            axis = 2 if popts.kind == "tipping" else 0
+            goal, t_motion = wp[-1], jnp.sum(dur)
+
             def period(carry, k):
-                d, acc, cs = carry
+                d, acc, cs, done = carry
                 pose = jnp.concatenate([start + d.qpos[2:4], d.qpos[4:5]]).astype(dtype)
                 vel = d.qvel[2:5]
                 t = k * jnp.asarray(cl.period, dtype)
@@ -204,12 +212,26 @@ def make_batch_rollout(
                 )
                 tau_k = jnp.where(ok, tau_k, 0.0)
                 u = jnp.broadcast_to(to_ctrl(tau_k), (substeps, nu))
-                d, _ = jax.lax.scan(physics, d, u)
-                acc = health(d, acc)
-                return (d, acc, cs), observe(d)
+                d_next, _ = jax.lax.scan(physics, d, u)
+                if stop_at_goal:  # a world at its goal stays as it is (the loop stopped)
+                    d_next = jax.tree.map(lambda a, b: jnp.where(done, a, b), d, d_next)
+                    end = jnp.concatenate([start + d_next.qpos[2:4], d_next.qpos[4:5]])
+                    at_goal = (
+                        (t + cl.period >= t_motion - 1e-9)
+                        & (jnp.abs(end[axis] - goal) <= cl.goal_tolerance)
+                        & (jnp.abs(end[axis] - pose[axis]) <= cl.goal_tolerance / 0.1 * cl.period)
+                    )
+                    done = done | at_goal
+                acc = health(d_next, acc)
+                return (d_next, acc, cs, done), observe(d_next)
 
-            carry0 = (d0, (jnp.asarray(True), jnp.zeros((), dtype)), initial_control_state(dtype))
-            (_, (finite, vmax), _), obs = jax.lax.scan(period, carry0, jnp.arange(n_periods))
+            carry0 = (
+                d0,
+                (jnp.asarray(True), jnp.zeros((), dtype)),
+                initial_control_state(dtype),
+                jnp.asarray(False),
+            )
+            (_, (finite, vmax), _, _), obs = jax.lax.scan(period, carry0, jnp.arange(n_periods))
         pose0 = jnp.concatenate([start, jnp.zeros(1, start.dtype)]).astype(dtype)
         poses = jnp.concatenate([pose0[None], obs[0]])
         fn = jnp.concatenate([jnp.full((1,), jnp.inf, dtype), obs[1]])

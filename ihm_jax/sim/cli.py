@@ -51,7 +51,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     t0 = time.perf_counter()
     if args.engine == "mujoco":
-        r = closed_loop(sm, prim, opts, cl, p) if args.closed_loop else open_loop(sm, p)
+        r = (
+            closed_loop(sm, prim, opts, cl, p, stop_at_goal=not args.hold)
+            if args.closed_loop
+            else open_loop(sm, p)
+        )
         metrics = tracking_metrics(r, p, sm, scene=prim.scene)
         arrays = {k: np.asarray(v) for k, v in r._asdict().items()}
     else:
@@ -63,7 +67,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         sub = round(opts.dt / sopts.timestep)
         n_periods = round((float(np.sum(np.asarray(prim.durations))) + cl.settle_time) / cl.period)
         loop = (prim, opts, cl, n_periods) if args.closed_loop else None
-        res = make_batch_rollout(sm, mjx.put_model(sm.model), sub, closed_loop=loop)(tau, pose, ok)
+        fn = make_batch_rollout(
+            sm, mjx.put_model(sm.model), sub, closed_loop=loop, stop_at_goal=not args.hold
+        )
+        res = fn(tau, pose, ok)
         arrays = {k: np.asarray(v)[0] for k, v in res._asdict().items()}
         metrics = {
             k: float(arrays[k])
@@ -184,6 +191,11 @@ def add_subcommands(sub) -> None:
     s.add_argument("--preset", choices=presets, default=None)
     s.add_argument("--out", default="out/simulate")
     s.add_argument("--closed-loop", action="store_true", help="re-plan every control period")
+    s.add_argument(
+        "--hold",
+        action="store_true",
+        help="closed loop: keep re-planning for the whole settling time after the goal",
+    )
     s.add_argument("--engine", choices=("mujoco", "mjx"), default="mujoco")
     s.add_argument("--timestep", type=float, default=5e-4)
     s.add_argument("--no-figures", action="store_true")

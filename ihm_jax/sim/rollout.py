@@ -108,6 +108,14 @@ def _applied_torques(sm: SimModel, ctrl: np.ndarray) -> np.ndarray:
     return np.stack([c * ctrl[..., 0], ctrl[..., 0]], axis=-1)
 
 
+# MuJoCo's instability warnings: after one it resets the state to the model's start.
+_UNSTABLE = (
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+)
+
+
 class _Recorder:
     """Reads the contacts of one MjData into planner-frame quantities."""
 
@@ -123,9 +131,36 @@ class _Recorder:
         self.jac2 = np.zeros((3, m.nv))
         self.jac3 = np.zeros((3, m.nv))
         self.rows: list[tuple] = []
+        self.diverged = False
 
     def record(self, d: mujoco.MjData, tau, status, reference) -> None:
+        """Append the state now; after an instability, a non-finite row, once."""
         m = self.sm.model
+        if self.diverged:
+            return
+        if any(d.warning[w].number > 0 for w in _UNSTABLE):
+            # MuJoCo reset the state to the model's start after a bad qacc/qpos/qvel; a
+            # reset is not a state of this run, so record the divergence as NaN.
+            self.diverged = True
+            t_prev = self.rows[-1][0] if self.rows else 0.0
+            nan = np.full(m.nq, np.nan), np.full(m.nv, np.nan)
+            z = np.full(2, np.nan)
+            self.rows.append(
+                (
+                    t_prev + m.opt.timestep,
+                    *nan,
+                    np.asarray(tau, float).copy(),
+                    z,
+                    z,
+                    math.nan,
+                    math.nan,
+                    math.nan,
+                    math.nan,
+                    int(status),
+                    float(reference),
+                )
+            )
+            return
         F23 = np.zeros(2)
         F34 = np.zeros(2)
         fn = 0.0
@@ -239,6 +274,8 @@ def open_loop(sm: SimModel, p: Plan, interpolation: str = "linear", record_every
         _step_with_torques(sm, d, tau)
         if (i + 1) % record_every == 0 or i == n - 1:
             rec.record(d, _applied_torques(sm, d.ctrl), ok, math.nan)
+            if rec.diverged:
+                break
     return rec.result()
 
 
@@ -248,13 +285,17 @@ def closed_loop(
     opts: PlanOptions,
     cl: ClosedLoopOptions | None = None,
     p: Plan | None = None,
-    stop_at_goal: bool = False,
+    stop_at_goal: bool = True,
 ) -> Rollout:
     """Re-plan every control period from the simulated state (thesis Fig 3.1).
 
-    Runs for the primitive's duration plus ``cl.settle_time``; with ``stop_at_goal``
-    it stops early once the object is at the last waypoint within
-    ``cl.goal_tolerance`` and at rest (|ṡ| below tolerance / 0.1 s).
+    Runs until the object is at the last waypoint within ``cl.goal_tolerance`` and at
+    rest (its mean |ṡ| over the last period below tolerance / 0.1 s), once the
+    primitive's time is over, or until
+    its duration plus ``cl.settle_time`` has passed. ``stop_at_goal=False`` keeps the
+    loop running for the whole settling time, i.e. holding the object at the goal
+    with the same re-planning law; on MuJoCo's soft contacts that is less robust
+    (docs/validation.md).
 
     Args:
       sm: the compiled model; prim, opts: the primitive and planner options.
@@ -310,9 +351,14 @@ def closed_loop(
         for _ in range(sub):
             _step_with_torques(sm, d, tau)
             rec.record(d, _applied_torques(sm, d.ctrl), status, ref)
+        if rec.diverged:
+            break
         if stop_at_goal and d.time >= total - cl.settle_time:
-            s = pose[2] if opts.kind == "tipping" else pose[0]
-            v = vel[2] if opts.kind == "tipping" else vel[0]
+            # At the goal now, and at rest: moved less than tolerance / 0.1 s over the
+            # period (the mean rate; the instantaneous one is contact chatter).
+            axis = 2 if opts.kind == "tipping" else 0
+            end_pose = object_pose(sm, d.qpos)
+            s, v = end_pose[axis], (end_pose[axis] - pose[axis]) / cl.period
             if abs(s - goal) <= cl.goal_tolerance and abs(v) <= cl.goal_tolerance / 0.1:
                 break
     return rec.result()

@@ -1,0 +1,365 @@
+r"""Single-actuator fingers: which primitives a fixed transmission coefficient realises,
+and the c and link lengths that realise the most.
+
+A finger with one actuator and a fixed coupling produces :math:`T_1 = c\,T_2` at every
+instant. Per step, the torques the mechanism admits form a segment
+:math:`\tau(t) = \tau_0 + t\,d\tau,\ t\in[t_-, t_+]`
+(:func:`ihm_jax.planner.torque_segments`), so the step is realisable with c iff the
+line :math:`\{\lambda (c, 1)\}` meets that segment. Both signs of the actuator effort
+λ are allowed. In the angle :math:`\psi = \arctan c \in (-\pi/2, \pi/2]` (c = ∞ is
+ψ = π/2, T2 = 0) the segment covers an arc of directions, modulo π: from
+:math:`\varphi_P = \operatorname{atan2}(P_1, P_2)` over the signed sweep
+:math:`\Delta = \operatorname{atan2}(P\times Q, P\cdot Q)`, P and Q the segment's ends
+(an infinite end is the direction ∓dτ). The step's *margin* is the signed angular
+distance of ψ to the arc's nearest end: positive inside, negative outside, in radians.
+A primitive's margin is the smallest over its steps; it is realised iff that is ≥ 0.
+
+Unlike a range ``[c_min, c_max]`` checked on the minimum-torque plan
+(:mod:`ihm_jax.design.study`), this is exact: the plan with T1 = c T2 imposed is
+unique per step (the point where the line meets the segment), and feasible iff the
+margin is ≥ 0. The tests recount it with the planner's LP, c imposed as a range of
+width 2e-6 (1 + |c|).
+
+Design: maximise the mean smooth coverage :math:`\sigma(M_i/\tau)` (τ annealed) over
+:math:`(z, \psi)` with :math:`L_k = L_k^{(0)} e^{z_k}` (:func:`scale_links`), by Adam
+(optax, ``apply_if_finite``) on exact reverse-mode gradients (the segments are in
+closed form, no LP iterations). The result is the best iterate by exact coverage, with
+c then re-chosen on a grid of ψ for its lengths (the iterate's own c if that is
+better).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ..planner import PlanOptions, Primitive, TorqueSegments, _torque_segments
+from .links import scale_links
+from .metrics import design_steps, smooth_min
+
+__all__ = [
+    "FixedCDesign",
+    "FixedCDesignResult",
+    "StepArcs",
+    "best_fixed_c",
+    "coverage",
+    "design_fixed_c",
+    "exact_feasibility_map",
+    "fixed_c_margins",
+    "most_robust_maximum",
+    "narrowest_exact_range",
+    "range_requirements",
+    "step_arcs",
+    "step_margins",
+]
+
+_HALF_PI = math.pi / 2
+
+
+def _wrap_half(a):
+    """a modulo π, in (−π/2, π/2]."""
+    return _HALF_PI - jnp.mod(_HALF_PI - a, math.pi)
+
+
+class StepArcs(NamedTuple):
+    """The c values each step admits, as arcs of ψ = arctan c modulo π."""
+
+    start: jax.Array  # (n,) the arc's first direction, in (−π/2, π/2]
+    width: jax.Array  # (n,) its extent in [0, π] (π: every c)
+    status: jax.Array  # (n,) 1 constrains, 0 padding (no constraint), −1 no c at all
+
+
+def step_arcs(seg: TorqueSegments) -> StepArcs:
+    """Arcs of each step's admissible c (see the module doc); (n,) per field."""
+    lo_fin, hi_fin = jnp.isfinite(seg.t_lower), jnp.isfinite(seg.t_upper)
+    tl = jnp.where(lo_fin, seg.t_lower, 0.0)
+    th = jnp.where(hi_fin, seg.t_upper, 0.0)
+    P = jnp.where(lo_fin[:, None], seg.tau0 + tl[:, None] * seg.dtau, -seg.dtau)
+    Q = jnp.where(hi_fin[:, None], seg.tau0 + th[:, None] * seg.dtau, seg.dtau)
+    # Directions as atan2(T1, T2), so that tan = T1/T2 = c; the sweep from P to Q in
+    # that angle is atan2(Q × P, P · Q) with × taken in (T1, T2) order.
+    cross = P[:, 1] * Q[:, 0] - P[:, 0] * Q[:, 1]
+    sweep = jnp.arctan2(cross, P[:, 0] * Q[:, 0] + P[:, 1] * Q[:, 1])
+    phi_p = jnp.arctan2(P[:, 0], P[:, 1])
+    start = _wrap_half(jnp.where(sweep >= 0, phi_p, phi_p + sweep))
+    width = jnp.abs(sweep)
+    # τ = 0 admissible (the segment through the origin, or ending on it), or a whole
+    # line (both ends infinite): every c.
+    zero_end = (jnp.max(jnp.abs(P), 1) == 0) | (jnp.max(jnp.abs(Q), 1) == 0)
+    every = zero_end | (width >= math.pi * (1 - 1e-12)) | (~lo_fin & ~hi_fin)
+    width = jnp.where(every, math.pi, width)
+    status = jnp.where(seg.valid, jnp.where(seg.feasible, 1, -1), 0)
+    return StepArcs(start, width, status.astype(jnp.int32))
+
+
+def step_margins(seg: TorqueSegments, psi) -> jax.Array:
+    """Signed angular margin (n,) [rad] of each step for c = tan ψ (see module doc).
+
+    Steps outside the motion are +π/2 (they do not constrain); steps that are
+    unreachable, singular or infeasible at every c are −π/2.
+    """
+    arcs = step_arcs(seg)
+    delta = jnp.mod(psi - arcs.start, math.pi)
+    inside = jnp.minimum(delta, arcs.width - delta)
+    outside = -jnp.minimum(delta - arcs.width, math.pi - delta)
+    m = jnp.where(delta <= arcs.width, inside, outside)
+    m = jnp.where(arcs.width >= math.pi, _HALF_PI, m)
+    return jnp.where(arcs.status == 1, m, jnp.where(arcs.status == 0, _HALF_PI, -_HALF_PI))
+
+
+def _step_upper_ends(arcs: StepArcs, alpha) -> jax.Array:
+    """β_k(α) (n,): the smallest arctan c_max that lets step k meet [tan α, c_max]."""
+    in_arc = (jnp.mod(alpha - arcs.start, math.pi) <= arcs.width) | (arcs.width >= math.pi)
+    b = jnp.where(in_arc, alpha, jnp.where(arcs.start > alpha, arcs.start, jnp.inf))
+    # +inf (beyond ψ = π/2): no range with this lower end; −inf: no constraint.
+    return jnp.where(arcs.status == 1, b, jnp.where(arcs.status == 0, -jnp.inf, jnp.inf))
+
+
+def range_requirements(prims: Primitive, opts: PlanOptions, c_min: np.ndarray) -> np.ndarray:
+    """For each primitive and each c_min, the smallest c_max of a realising range.
+
+    A mechanism with range [a, b] realises a primitive iff every step admits some
+    c ∈ [a, b] (both actuation signs, as ``actuation = "either"``): exact, the range
+    imposed, not checked on the free plan. Per step that is the arc test of
+    :func:`step_arcs`; the smallest b for a given a is the largest over the steps.
+
+    Args:
+      prims: a batch (leading axis), one kind.
+      c_min: (A,) lower ends a.
+
+    Returns:
+      (B, A) smallest b: +inf where only b = +inf will do (some step needs T2 = 0,
+      c = ∞), NaN where no b will (a step admits no c ≥ a, or no torques at all).
+    """
+    n = _batch_steps(prims, opts)
+    segs = _segments_jit(prims, opts, n)
+    dt = segs.tau0.dtype
+    psi = np.asarray(_requirements_jit(segs, jnp.arctan(jnp.asarray(c_min, dt))))
+    out = np.tan(np.minimum(psi, _HALF_PI))
+    return np.where(psi > _HALF_PI, np.nan, np.where(psi == _HALF_PI, np.inf, out))
+
+
+def _requirements(segs: TorqueSegments, alphas) -> jax.Array:
+    arcs = jax.vmap(step_arcs)(segs)  # (B, n) per field
+
+    def one(alpha):
+        need = jax.vmap(lambda a: _step_upper_ends(a, alpha))(arcs)  # (B, n)
+        return jnp.maximum(alpha, jnp.max(need, axis=1))
+
+    return jax.lax.map(one, alphas).T  # (B, A)
+
+
+_requirements_jit = jax.jit(_requirements)
+
+
+def exact_feasibility_map(need: np.ndarray, c_min: np.ndarray, c_max: np.ndarray) -> np.ndarray:
+    """(A, M) fraction of a batch realised by [c_min_i, c_max_j] (NaN where a > b).
+
+    ``need`` (B, A): :func:`range_requirements` at ``c_min``; batches of several
+    kinds may be stacked along B.
+    """
+    frac = (need[:, :, None] <= c_max[None, None, :]).mean(axis=0)
+    return np.where(c_min[:, None] <= c_max[None, :], frac, np.nan)
+
+
+def narrowest_exact_range(
+    need: np.ndarray, c_min: np.ndarray, target: float
+) -> tuple[float, float] | None:
+    """The narrowest [a, b] over the grid of lower ends ``c_min`` (A,) realising at least
+    ``target`` of the batch; None if no finite range does. Exact in b, gridded in a."""
+    B = need.shape[0]
+    k = math.ceil(target * B - 1e-9)
+    if not 1 <= k <= B:
+        return None
+    b = np.sort(np.where(np.isnan(need), np.inf, need), axis=0)[k - 1]  # k-th smallest per a
+    width = np.where(np.isfinite(b), b - c_min, np.inf)
+    j = int(np.argmin(width))
+    return None if not np.isfinite(width[j]) else (float(c_min[j]), float(b[j]))
+
+
+def _segments(prims: Primitive, opts: PlanOptions, n_steps: int) -> TorqueSegments:
+    return jax.vmap(lambda p: _torque_segments(p, opts, n_steps))(prims)
+
+
+def _primitive_margins(segs: TorqueSegments, psi, temperature: float | None) -> jax.Array:
+    m = jax.vmap(lambda s: step_margins(s, psi))(segs)  # (B, n)
+    if temperature is None:
+        return jnp.min(m, axis=1)
+    return smooth_min(m, segs.valid, temperature)
+
+
+def fixed_c_margins(prims: Primitive, opts: PlanOptions, c: float) -> np.ndarray:
+    """Margin (B,) [rad] of each primitive of a batch for a fixed c: realised iff ≥ 0."""
+    n = _batch_steps(prims, opts)
+    segs = _segments_jit(prims, opts, n)
+    return np.asarray(_margins_jit(segs, jnp.arctan(jnp.asarray(c, segs.tau0.dtype))))
+
+
+def best_fixed_c(
+    prims: Primitive, opts: PlanOptions, grid: int = 1024
+) -> tuple[float, float, np.ndarray]:
+    """The fixed c realising the most primitives, on a grid of ψ = arctan c.
+
+    The grid is uniform in ψ over (−π/2, π/2], so it covers c = ±∞ and is finest near
+    c = 0; its resolution is π / grid in ψ. Among the best grid points the middle one
+    of the widest run is returned (the most robust choice).
+
+    Returns:
+      (c, coverage at c, coverage (grid,) over the grid of ψ).
+    """
+    n = _batch_steps(prims, opts)
+    segs = _segments_jit(prims, opts, n)
+    dt = segs.tau0.dtype
+    psis = -_HALF_PI + math.pi * (np.arange(grid) + 1) / grid
+    cov = np.asarray(_grid_coverage_jit(segs, jnp.asarray(psis, dt)))
+    mid = most_robust_maximum(cov)
+    return float(np.tan(psis[mid])), float(cov[mid]), cov
+
+
+def most_robust_maximum(curve: np.ndarray) -> int:
+    """Index in the middle of the widest run of maxima of a 1-D curve."""
+    on = np.concatenate([[False], curve == curve.max(), [False]])
+    starts = np.flatnonzero(~on[:-1] & on[1:])
+    ends = np.flatnonzero(on[:-1] & ~on[1:])
+    k = int(np.argmax(ends - starts))
+    return int((starts[k] + ends[k] - 1) // 2)
+
+
+def _batch_steps(prims: Primitive, opts: PlanOptions) -> int:
+    T = np.asarray(prims.durations)
+    if T.ndim != 2:
+        raise ValueError("prims must have a leading batch axis (durations of shape (B, S))")
+    return design_steps(float(T.sum(axis=1).max()), opts.dt)
+
+
+_segments_jit = jax.jit(_segments, static_argnames=("opts", "n_steps"))
+_margins_jit = jax.jit(lambda segs, psi: _primitive_margins(segs, psi, None))
+_grid_coverage_jit = jax.jit(
+    lambda segs, psis: jax.lax.map(
+        lambda psi: jnp.mean((_primitive_margins(segs, psi, None) >= 0).astype(psis.dtype)),
+        psis,
+    )
+)
+
+
+def coverage(
+    prims: Primitive, opts: PlanOptions, n_steps: int, theta: jax.Array, temperature
+) -> tuple[jax.Array, jax.Array]:
+    """(smooth, exact) coverage of a batch at θ = (z1, z2, ψ): links e^z, c = tan ψ.
+
+    Smooth: mean σ(M_i/τ), with the min over steps smoothed at τ / (10 log n) so that
+    its bias (≤ τ' log n below the min) stays a tenth of τ. Exact: mean [M_i ≥ 0].
+    """
+    segs = _segments(scale_links(prims, theta[:2]), opts, n_steps)
+    step_tau = 0.1 * temperature / math.log(n_steps)
+    soft = jax.nn.sigmoid(_primitive_margins(segs, theta[2], step_tau) / temperature)
+    hard = _primitive_margins(jax.lax.stop_gradient(segs), theta[2], None) >= 0
+    return jnp.mean(soft), jnp.mean(hard.astype(soft.dtype))
+
+
+@dataclasses.dataclass(frozen=True)
+class FixedCDesign:
+    """Settings of :func:`design_fixed_c` (validated on construction).
+
+    Attributes:
+      iterations: Adam iterations.
+      learning_rate: Adam step on (z, ψ).
+      temperature: (start, end) of the smooth coverage σ(M/τ) [rad], annealed
+        geometrically over the iterations: a wide start gives primitives far from
+        realised a gradient, a narrow end makes the smooth count the exact one.
+      max_scale: |z| ≤ log(max_scale): lengths stay within [L0 / s, s L0].
+      grid: ψ grid of the exact choice of c (before and after).
+      design_lengths: optimise the link lengths (False: c only, the thesis finger).
+    """
+
+    iterations: int = 60
+    learning_rate: float = 0.03
+    temperature: tuple[float, float] = (0.2, 0.02)
+    max_scale: float = 1.6
+    grid: int = 1024
+    design_lengths: bool = True
+
+    def __post_init__(self):
+        if not (isinstance(self.iterations, int) and self.iterations >= 1):
+            raise ValueError(f"iterations must be an integer ≥ 1, got {self.iterations!r}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
+        t0, t1 = self.temperature
+        if not (t0 > 0 and t1 > 0):
+            raise ValueError(f"temperature must be two values > 0, got {self.temperature!r}")
+        if not self.max_scale > 1:
+            raise ValueError(f"max_scale must be > 1, got {self.max_scale!r}")
+        if not (isinstance(self.grid, int) and self.grid >= 8):
+            raise ValueError(f"grid must be an integer ≥ 8, got {self.grid!r}")
+
+
+class FixedCDesignResult(NamedTuple):
+    c_before: float  # best fixed c for the original finger (grid)
+    coverage_before: float  # its exact coverage
+    c: float  # best fixed c for the designed finger (grid)
+    coverage: float  # its exact coverage
+    scale: np.ndarray  # (2,) L / L0 of the design
+    lengths: np.ndarray  # (2,) L1, L2 [m] (of the first primitive's finger)
+    history: np.ndarray  # (iterations, 5): smooth, exact coverage, c, scale1, scale2
+
+
+def design_fixed_c(
+    prims: Primitive,
+    opts: PlanOptions,
+    design: FixedCDesign = FixedCDesign(),
+    progress: Callable[[int, float, float, float], None] | None = None,
+) -> FixedCDesignResult:
+    """A fixed c, and optionally link lengths, realising the most of a library.
+
+    Args:
+      prims: a library of one kind (a leading axis on every leaf), one finger.
+      opts: their plan options.
+      design: optimiser settings.
+      progress: called as ``progress(iteration, smooth, exact, c)`` every 10 iterations.
+    """
+    n = _batch_steps(prims, opts)
+    c0, cov0, _ = best_fixed_c(prims, opts, design.grid)
+    bound = float(np.log(design.max_scale))
+    t0, t1 = design.temperature
+    taus = t0 * (t1 / t0) ** (np.arange(design.iterations) / max(design.iterations - 1, 1))
+
+    def objective(theta, tau):
+        return coverage(prims, opts, n, theta, tau)
+
+    value_and_grad = jax.jit(jax.value_and_grad(objective, has_aux=True))
+    opt = optax.apply_if_finite(optax.adam(design.learning_rate), max_consecutive_errors=1 << 30)
+    theta = jnp.array([0.0, 0.0, math.atan(c0)])
+    mask = jnp.array([1.0, 1.0, 1.0]) if design.design_lengths else jnp.array([0.0, 0.0, 1.0])
+    state = opt.init(theta)
+    history = []
+    best_theta, best_hard = theta, -1.0
+    for it in range(design.iterations):
+        (soft, hard), g = value_and_grad(theta, jnp.asarray(taus[it]))
+        soft, hard = float(soft), float(hard)
+        c_it = math.tan(float(theta[2]))
+        history.append([soft, hard, c_it, *np.exp(np.asarray(theta[:2]))])
+        if hard > best_hard:
+            best_theta, best_hard = theta, hard
+        if progress and (it % 10 == 0 or it == design.iterations - 1):
+            progress(it, soft, hard, c_it)
+        updates, state = opt.update(-g * mask, state, theta)  # ascend the coverage
+        theta = theta + updates * mask
+        theta = theta.at[:2].set(jnp.clip(theta[:2], -bound, bound))
+        # ψ lives on a circle of length π: keep it in (−π/2, π/2].
+        theta = theta.at[2].set(_wrap_half(theta[2]))
+    scaled = scale_links(prims, best_theta[:2])
+    c1, cov1, _ = best_fixed_c(scaled, opts, design.grid)
+    c_it = math.tan(float(best_theta[2]))
+    if best_hard > cov1:  # the iterate's own c is off the grid and better
+        c1, cov1 = c_it, float(np.mean(fixed_c_margins(scaled, opts, c_it) >= 0))
+    f = jax.tree.map(lambda a: a[0], prims.scene.finger)
+    scale = np.exp(np.asarray(best_theta[:2]))
+    lengths = np.array([float(f.l1), float(f.l2)]) * scale
+    return FixedCDesignResult(c0, cov0, c1, cov1, scale, lengths, np.asarray(history))
