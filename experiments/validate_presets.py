@@ -60,8 +60,9 @@ def main(argv=None) -> int:
                     m["max_position_error_m"],
                     m["rms_position_error_m"],
                 )
+            final = f"{fe:.2e} {unit}" if m["finite"] else f"diverged at {m['diverged_at_s']:.2f} s"
             rows.append(
-                f"| {name} | {mode.replace('_', ' ')} | {fe:.2e} {unit} | {me:.2e} {unit} | "
+                f"| {name} | {mode.replace('_', ' ')} | {final} | {me:.2e} {unit} | "
                 f"{re_:.2e} {unit} | {m['max_angle_error_rad']:.2e} | {m['max_slip_m_s']:.2e} | "
                 f"{100 * m['contact_loss_fraction']:.1f} % | {m['max_finger_penetration_m']:.1e} / "
                 f"{m['max_ground_penetration_m']:.1e} |"

@@ -6,6 +6,7 @@ planner's own forward kinematics, and MuJoCo's C engine for MJX.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from importlib import resources
@@ -257,3 +258,29 @@ def test_sim_options_validated():
     far = type(scene)(**{**scene.__dict__, "start": jnp.asarray([0.5, 0.015])})
     with pytest.raises(ValueError, match="workspace"):
         build_model(far, "tipping")
+
+
+def test_mjx_closed_loop_stops_at_the_goal_like_the_c_loop(sliding):
+    """The closed loop in JAX on MJX (float64): it reaches the goal, as the C loop does,
+    and a world at its goal is frozen there (the loop stopped)."""
+    from mujoco import mjx
+
+    prim0, opts, _p, sm = sliding
+    prim = dataclasses.replace(prim0, waypoints=jnp.array([0.05, 0.06]), durations=jnp.array([0.3]))
+    p = plan(prim, opts)
+    cl = ClosedLoopOptions(period=opts.dt, settle_time=0.2)
+    r = closed_loop(sm, prim, opts, cl, p)
+    c_final = abs(r.object_pose[-1, 0] - 0.06)
+    assert c_final <= 1e-3
+    n_periods = round((0.3 + cl.settle_time) / cl.period)
+    fn = make_batch_rollout(
+        sm, mjx.put_model(sm.model), 20, closed_loop=(prim, opts, cl, n_periods)
+    )
+    tau, pose, ok = plan_inputs(p)
+    res = fn(tau, pose, ok)
+    x = np.asarray(res.object_pose[0, :, 0])
+    assert abs(x[-1] - 0.06) <= 1e-3
+    assert abs(x[-1] - r.object_pose[-1, 0]) <= 1e-3  # both engines end at the goal
+    moved = np.flatnonzero(np.diff(x) != 0)
+    frozen_from = moved[-1] + 1  # the world's state is constant from here on
+    assert 30 <= frozen_from < x.size - 2  # after the motion (30 periods), before the end

@@ -138,7 +138,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         return {k: float(np.asarray(getattr(m, k))[0]) for k in m._fields}
 
     simulation = (
-        _simulate(prim, tuned_cfg.primitive_arrays(), opts, p0, p1) if args.simulate else None
+        _simulate(prim, tuned_cfg.primitive_arrays(), opts, p0, p1, args.min_horizon)
+        if args.simulate
+        else None
     )
     summary = {
         "source": str(args.config) if args.config else f"preset:{args.preset}",
@@ -179,8 +181,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
-def _simulate(prim0, prim1, opts, p0, p1) -> dict:
-    """Both plans in MuJoCo's C engine, open loop and re-planning closed loop (defaults)."""
+def _simulate(prim0, prim1, opts, p0, p1, min_horizon: float | None) -> dict:
+    """Both plans in MuJoCo's C engine, open loop and re-planning closed loop."""
     from ..sim.control import ClosedLoopOptions
     from ..sim.model import build_model
     from ..sim.rollout import closed_loop, open_loop, tracking_metrics
@@ -193,12 +195,15 @@ def _simulate(prim0, prim1, opts, p0, p1) -> dict:
         "contact_loss_fraction",
         "finite",
     )
-    out = {}
+    cl = ClosedLoopOptions(period=opts.dt)
+    if min_horizon is not None:
+        cl = dataclasses.replace(cl, min_horizon=min_horizon)
+    out = {"closed_loop_options": {"period": cl.period, "min_horizon": cl.min_horizon}}
     for label, prim, p in (("before", prim0, p0), ("after", prim1, p1)):
         sm = build_model(prim.scene, opts.kind, opts.elbow)
         runs = {
             "open_loop": open_loop(sm, p),
-            "closed_loop": closed_loop(sm, prim, opts, ClosedLoopOptions(period=opts.dt), p),
+            "closed_loop": closed_loop(sm, prim, opts, cl, p),
         }
         out[label] = {}
         for mode, r in runs.items():
@@ -453,6 +458,13 @@ def add_subcommands(sub) -> None:
         "--simulate",
         action="store_true",
         help="roll out both plans in MuJoCo (open and closed loop) and report the errors",
+    )
+    t.add_argument(
+        "--min-horizon",
+        type=float,
+        default=None,
+        help="--simulate: the closed loop's shortest re-plan horizon T_min [s] (default: "
+        "the loop's, 0.15; fast tuned segments need a shorter one, docs/design.md)",
     )
     t.set_defaults(func=cmd_tune)
     d = sub.add_parser("design-study", help="transmission-range study over a primitive library")

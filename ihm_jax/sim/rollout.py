@@ -376,7 +376,9 @@ def tracking_metrics(
     Returns:
       dict with max/rms/final position and angle errors, max and RMS slip [m/s],
       contact-loss fraction and count, max finger/ground penetration [m], the
-      largest |qvel| and whether every state is finite.
+      largest |qvel| and whether every state is finite. After a divergence
+      (``diverged_at_s`` not NaN) the max/RMS values are over the states before it
+      and the final errors are NaN.
     """
     valid = np.asarray(p.valid)
     t_plan = np.asarray(p.t)[valid]
@@ -386,22 +388,37 @@ def tracking_metrics(
     pos_err = np.linalg.norm(sim[:, :2] - pose_plan[:, :2], axis=1)
     ang_err = np.abs(sim[:, 2] - pose_plan[:, 2])
     final = r.object_pose[-1]
-    lost = r.finger_normal[1:] < lost_force
+    finite_rows = np.all(np.isfinite(r.qpos), axis=1) & np.all(np.isfinite(r.qvel), axis=1)
+    bad = np.flatnonzero(~finite_rows)
+    good = np.isfinite(pos_err) & np.isfinite(ang_err)
+    pe, ae = pos_err[good], ang_err[good]
+    fin = finite_rows[1:]
+    lost = r.finger_normal[1:][fin] < lost_force
+
+    def top(x):
+        x = x[np.isfinite(x)]
+        return float(np.max(x)) if x.size else math.nan
+
+    def rms(x):
+        x = x[np.isfinite(x)]
+        return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
+
     out = {
-        "max_position_error_m": float(np.max(pos_err)),
-        "rms_position_error_m": float(np.sqrt(np.mean(pos_err**2))),
+        "max_position_error_m": top(pe),
+        "rms_position_error_m": rms(pe),
         "final_position_error_m": float(np.linalg.norm(final[:2] - pose_plan[-1, :2])),
-        "max_angle_error_rad": float(np.max(ang_err)),
-        "rms_angle_error_rad": float(np.sqrt(np.mean(ang_err**2))),
+        "max_angle_error_rad": top(ae),
+        "rms_angle_error_rad": rms(ae),
         "final_angle_error_rad": float(abs(final[2] - pose_plan[-1, 2])),
-        "max_slip_m_s": float(np.max(r.slip)),
-        "rms_slip_m_s": float(np.sqrt(np.mean(r.slip**2))),
-        "contact_loss_fraction": float(np.mean(lost)),
+        "max_slip_m_s": top(r.slip),
+        "rms_slip_m_s": rms(r.slip),
+        "contact_loss_fraction": float(np.mean(lost)) if lost.size else math.nan,
         "contact_loss_steps": int(np.sum(lost)),
-        "max_finger_penetration_m": float(np.max(r.finger_depth)),
-        "max_ground_penetration_m": float(np.max(r.ground_depth)),
-        "max_abs_qvel": float(np.max(np.abs(r.qvel))),
-        "finite": bool(np.all(np.isfinite(r.qpos)) and np.all(np.isfinite(r.qvel))),
+        "max_finger_penetration_m": top(r.finger_depth),
+        "max_ground_penetration_m": top(r.ground_depth),
+        "max_abs_qvel": top(np.abs(r.qvel).ravel()),
+        "finite": bool(bad.size == 0),
+        "diverged_at_s": float(r.t[bad[0]]) if bad.size else math.nan,
         "duration_s": float(r.t[-1]),
     }
     if scene is not None:  # fingertip-to-contact-point distance at the end
