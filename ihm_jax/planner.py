@@ -443,7 +443,7 @@ def torque_segments(prim: Primitive, opts: PlanOptions = PlanOptions()) -> Torqu
 
     The scene's c range is ignored: this is the set a transmission must select from.
     A single-actuator finger with a fixed c realises a step iff the line T1 = c T2
-    meets the segment (:mod:`ihm_jax.design.fixed_c`). Differentiable in every array
+    meets the segment (:mod:`ihm_jax.design.transmission`). Differentiable in every array
     leaf of ``prim``; vmap over a batch (with ``opts.n_steps`` set) for many at once.
     """
     return _torque_segments_jit(prim, opts, _n_steps(prim, opts))

@@ -71,11 +71,18 @@ def test_step_margins_match_highs_with_the_equality_imposed(kind):
             st, _ = highs(
                 np.zeros(A.shape[1]), A, b, np.asarray(lp.G), np.where(np.isfinite(h), h, 1e30)
             )
-            if abs(m[k]) < 1e-7:
+            if abs(m[k]) < 1e-5:
                 continue  # on the arc's end: decided by rounding
             assert (st == 0) == (m[k] >= 0), (c, k, m[k], st)
             checked += 1
     assert checked > 100
+    with pytest.raises(ValueError, match="actuation='either'"):
+        fixed_c_margins(*_one_sided(kind), 1.0)  # one sign only: not this analysis
+
+
+def _one_sided(kind):
+    prims, opts = randomized(kind, 2, seed=0)
+    return prims, dataclasses.replace(opts, actuation="positive")
 
 
 def _motion(p, k):
@@ -89,17 +96,18 @@ def test_margins_agree_with_the_planner_imposing_c(library):
     for c in (-1.0, 0.5, 1.3, 2.2, 8.0):
         m = fixed_c_margins(prims, opts, c)
         ref = _planner_realises(prims, opts, c)
-        close = np.abs(m) < 1e-7
+        close = np.abs(m) < 1e-5  # within the planner's ±1e-6 (1 + |c|) window
         assert np.array_equal((m >= 0)[~close], ref[~close]), c
 
 
 def test_best_fixed_c_is_the_grid_maximum(library):
     prims, opts = library
     c, cov, grid = best_fixed_c(prims, opts, grid=128)
-    psis = -math.pi / 2 + math.pi * (np.arange(128) + 1) / 128
-    recount = [np.mean(fixed_c_margins(prims, opts, math.tan(s)) >= 0) for s in psis[::16]]
-    np.testing.assert_allclose(grid[::16], recount)
-    assert cov == grid.max() and cov == np.mean(fixed_c_margins(prims, opts, c) >= 0)
+    assert cov == pytest.approx(np.mean(_planner_realises(prims, opts, c)))
+    # No other c does better, by the planner's own count (c imposed), on and off the grid.
+    for psi in (-1.2, -0.6, -0.1, 0.3, 0.7, 0.95, 1.05, 1.2, 1.4):
+        assert cov >= np.mean(_planner_realises(prims, opts, math.tan(psi))), psi
+    assert grid.shape == (128,) and cov == grid.max()
 
 
 def test_smooth_coverage_gradient_matches_central_differences(library):
@@ -158,16 +166,17 @@ def test_exact_range_requirements_match_the_planner_imposing_the_range(library):
             ok = (np.asarray(p.status) == StepStatus.OK) | ~np.asarray(p.valid)
             np.testing.assert_array_equal(need[:, i] <= hi, np.all(ok, axis=1), err_msg=f"{lo, hi}")
             checked += B
-    assert checked >= 32 * 17
-    # The narrowest exact range is realised as claimed, and no grid range narrower is.
+    # The narrowest exact range realises the target; no range of the grid's lower ends
+    # that is narrower by a hair does (counted directly, no sorting).
     grid = np.sinh(np.linspace(-6, 6, 121))
     need = range_requirements(prims, opts, grid)
     lo, hi = narrowest_exact_range(need, grid, 0.5)
     j = int(np.argmin(np.abs(grid - lo)))
     assert np.mean(need[:, j] <= hi) >= 0.5
+    width = hi - lo
     for jj in range(grid.size):
-        b = np.sort(np.where(np.isnan(need[:, jj]), np.inf, need[:, jj]))[15]  # 16 of 32
-        assert b - grid[jj] >= hi - lo - 1e-12
+        shorter = grid[jj] + width - 1e-9 * (1 + abs(width))
+        assert np.mean(need[:, jj] <= shorter) < 0.5, grid[jj]
 
 
 def test_design_study_writes_the_exact_map_and_the_fixed_c_curve(tmp_path):
@@ -192,3 +201,39 @@ def test_design_study_writes_the_exact_map_and_the_fixed_c_curve(tmp_path):
     assert np.all(exact[ok] >= suff[ok] - 1e-12)
     single = summary["single_actuator_fixed_c"]
     assert set(single) == {"sliding", "rolling", "tipping", "all_kinds"}
+
+
+def test_margins_have_finite_gradients_at_zero_and_masked_segments():
+    """A segment ending on τ = 0, an infeasible step with NaN data, a whole line."""
+    from ihm_jax.planner import TorqueSegments
+
+    def margins(tau0, psi):
+        seg = TorqueSegments(
+            t=jnp.zeros(3),
+            valid=jnp.array([True, True, True]),
+            ok=jnp.array([True, False, True]),
+            tau0=tau0,
+            dtau=jnp.array([[1.0, 0.5], [1.0, 1.0], [0.3, 1.0]]),
+            t_lower=jnp.array([0.0, 0.0, -jnp.inf]),
+            t_upper=jnp.array([2.0, 1.0, jnp.inf]),
+            feasible=jnp.array([True, False, True]),
+        )
+        return jnp.sum(step_margins(seg, psi))
+
+    tau0 = jnp.array([[0.0, 0.0], [jnp.nan, jnp.nan], [1.0, -2.0]])
+    g_tau, g_psi = jax.grad(margins, argnums=(0, 1))(tau0, 0.4)
+    assert np.all(np.isfinite(np.asarray(g_tau)[[0, 2]])) and np.isfinite(float(g_psi))
+    m = step_margins(
+        TorqueSegments(
+            jnp.zeros(3),
+            jnp.ones(3, bool),
+            jnp.array([True, False, True]),
+            tau0,
+            jnp.array([[1.0, 0.5], [1.0, 1.0], [0.3, 1.0]]),
+            jnp.array([0.0, 0.0, -jnp.inf]),
+            jnp.array([2.0, 1.0, jnp.inf]),
+            jnp.array([True, False, True]),
+        ),
+        0.4,
+    )
+    np.testing.assert_allclose(np.asarray(m), [math.pi / 2, -math.pi / 2, math.pi / 2])

@@ -9,15 +9,18 @@ line :math:`\{\lambda (c, 1)\}` meets that segment. Both signs of the actuator e
 λ are allowed. In the angle :math:`\psi = \arctan c \in (-\pi/2, \pi/2]` (c = ∞ is
 ψ = π/2, T2 = 0) the segment covers an arc of directions, modulo π: from
 :math:`\varphi_P = \operatorname{atan2}(P_1, P_2)` over the signed sweep
-:math:`\Delta = \operatorname{atan2}(P\times Q, P\cdot Q)`, P and Q the segment's ends
-(an infinite end is the direction ∓dτ). The step's *margin* is the signed angular
-distance of ψ to the arc's nearest end: positive inside, negative outside, in radians.
-A primitive's margin is the smallest over its steps; it is realised iff that is ≥ 0.
+:math:`\Delta = \operatorname{atan2}(P_2 Q_1 - P_1 Q_2,\ P\cdot Q)` (the turn from
+P to Q in that angle), P and Q the segment's ends. An infinite end is the direction
+∓dτ, a limit the segment approaches but never reaches: that end of the arc is open.
+The step's *margin* is the signed angular distance of ψ to the arc's nearest end:
+positive inside, negative outside, in radians. A primitive's margin is the smallest
+over its steps; it is realised iff that is ≥ 0.
 
 Unlike a range ``[c_min, c_max]`` checked on the minimum-torque plan
-(:mod:`ihm_jax.design.study`), this is exact: the plan with T1 = c T2 imposed is
-unique per step (the point where the line meets the segment), and feasible iff the
-margin is ≥ 0. The tests recount it with the planner's LP, c imposed as a range of
+(:mod:`ihm_jax.design.study`), this is exact: with T1 = c T2 imposed the step's
+plan is the point where the line meets the segment (unique unless the segment lies on
+the line or passes through τ = 0), and it exists iff the margin is ≥ 0 (> 0 at an
+open end). The tests recount it with the planner's LP, c imposed as a range of
 width 2e-6 (1 + |c|).
 
 Design: maximise the mean smooth coverage :math:`\sigma(M_i/\tau)` (τ annealed) over
@@ -61,6 +64,8 @@ __all__ = [
 ]
 
 _HALF_PI = math.pi / 2
+# How far past an open arc end [rad of ψ] a range must reach to realise it.
+OPEN_END_RAD = 1e-9
 
 
 def _wrap_half(a):
@@ -74,6 +79,7 @@ class StepArcs(NamedTuple):
     start: jax.Array  # (n,) the arc's first direction, in (−π/2, π/2]
     width: jax.Array  # (n,) its extent in [0, π] (π: every c)
     status: jax.Array  # (n,) 1 constrains, 0 padding (no constraint), −1 no c at all
+    open_start: jax.Array  # (n,) bool: the first direction is a limit (infinite end)
 
 
 def step_arcs(seg: TorqueSegments) -> StepArcs:
@@ -83,20 +89,27 @@ def step_arcs(seg: TorqueSegments) -> StepArcs:
     th = jnp.where(hi_fin, seg.t_upper, 0.0)
     P = jnp.where(lo_fin[:, None], seg.tau0 + tl[:, None] * seg.dtau, -seg.dtau)
     Q = jnp.where(hi_fin[:, None], seg.tau0 + th[:, None] * seg.dtau, seg.dtau)
-    # Directions as atan2(T1, T2), so that tan = T1/T2 = c; the sweep from P to Q in
-    # that angle is atan2(Q × P, P · Q) with × taken in (T1, T2) order.
+    # τ = 0 admissible (the segment through the origin, or ending on it), or a whole
+    # line (both ends infinite): every c. Zero or masked vectors go through the angles
+    # as a dummy direction, so that no NaN reaches a gradient through ``where``.
+    zero_end = (jnp.max(jnp.abs(P), 1) == 0) | (jnp.max(jnp.abs(Q), 1) == 0)
+    usable = seg.feasible & ~zero_end & jnp.all(jnp.isfinite(P) & jnp.isfinite(Q), axis=1)
+    dummy = jnp.array([0.0, 1.0], P.dtype)
+    P = jnp.where(usable[:, None], P, dummy)
+    Q = jnp.where(usable[:, None], Q, dummy)
+    # Directions as atan2(T1, T2), so that tan = T1/T2 = c; the turn from P to Q in
+    # that angle is atan2(P2 Q1 − P1 Q2, P · Q).
     cross = P[:, 1] * Q[:, 0] - P[:, 0] * Q[:, 1]
     sweep = jnp.arctan2(cross, P[:, 0] * Q[:, 0] + P[:, 1] * Q[:, 1])
     phi_p = jnp.arctan2(P[:, 0], P[:, 1])
-    start = _wrap_half(jnp.where(sweep >= 0, phi_p, phi_p + sweep))
+    forward = sweep >= 0
+    start = _wrap_half(jnp.where(forward, phi_p, phi_p + sweep))
+    open_start = jnp.where(forward, ~lo_fin, ~hi_fin)
     width = jnp.abs(sweep)
-    # τ = 0 admissible (the segment through the origin, or ending on it), or a whole
-    # line (both ends infinite): every c.
-    zero_end = (jnp.max(jnp.abs(P), 1) == 0) | (jnp.max(jnp.abs(Q), 1) == 0)
     every = zero_end | (width >= math.pi * (1 - 1e-12)) | (~lo_fin & ~hi_fin)
     width = jnp.where(every, math.pi, width)
     status = jnp.where(seg.valid, jnp.where(seg.feasible, 1, -1), 0)
-    return StepArcs(start, width, status.astype(jnp.int32))
+    return StepArcs(start, width, status.astype(jnp.int32), open_start & ~every)
 
 
 def step_margins(seg: TorqueSegments, psi) -> jax.Array:
@@ -117,7 +130,9 @@ def step_margins(seg: TorqueSegments, psi) -> jax.Array:
 def _step_upper_ends(arcs: StepArcs, alpha) -> jax.Array:
     """β_k(α) (n,): the smallest arctan c_max that lets step k meet [tan α, c_max]."""
     in_arc = (jnp.mod(alpha - arcs.start, math.pi) <= arcs.width) | (arcs.width >= math.pi)
-    b = jnp.where(in_arc, alpha, jnp.where(arcs.start > alpha, arcs.start, jnp.inf))
+    # An open start is never reached: the range must reach a hair beyond it.
+    first = jnp.where(arcs.open_start, arcs.start + OPEN_END_RAD, arcs.start)
+    b = jnp.where(in_arc, alpha, jnp.where(arcs.start > alpha, first, jnp.inf))
     # +inf (beyond ψ = π/2): no range with this lower end; −inf: no constraint.
     return jnp.where(arcs.status == 1, b, jnp.where(arcs.status == 0, -jnp.inf, jnp.inf))
 
@@ -135,8 +150,10 @@ def range_requirements(prims: Primitive, opts: PlanOptions, c_min: np.ndarray) -
       c_min: (A,) lower ends a.
 
     Returns:
-      (B, A) smallest b: +inf where only b = +inf will do (some step needs T2 = 0,
-      c = ∞), NaN where no b will (a step admits no c ≥ a, or no torques at all).
+      (B, A) smallest b: +inf where only b = +inf will do (a step's arc starts at
+      ψ = π/2, c = ∞), NaN where no b will (a step admits no c ≥ a, or no torques at
+      all). Where an arc's first direction is open (an infinite segment end), b is
+      that direction plus ``OPEN_END_RAD`` in ψ.
     """
     n = _batch_steps(prims, opts)
     segs = _segments_jit(prims, opts, n)
@@ -179,6 +196,7 @@ def narrowest_exact_range(
     if not 1 <= k <= B:
         return None
     b = np.sort(np.where(np.isnan(need), np.inf, need), axis=0)[k - 1]  # k-th smallest per a
+    b = np.maximum(b, c_min)  # tan(arctan a) may round below a
     width = np.where(np.isfinite(b), b - c_min, np.inf)
     j = int(np.argmin(width))
     return None if not np.isfinite(width[j]) else (float(c_min[j]), float(b[j]))
@@ -232,7 +250,16 @@ def most_robust_maximum(curve: np.ndarray) -> int:
     return int((starts[k] + ends[k] - 1) // 2)
 
 
+def _check_actuation(opts: PlanOptions) -> None:
+    if opts.actuation != "either":
+        raise ValueError(
+            "the transmission analysis allows both signs of the actuator effort; it needs "
+            f"PlanOptions(actuation='either'), got {opts.actuation!r}"
+        )
+
+
 def _batch_steps(prims: Primitive, opts: PlanOptions) -> int:
+    _check_actuation(opts)
     T = np.asarray(prims.durations)
     if T.ndim != 2:
         raise ValueError("prims must have a leading batch axis (durations of shape (B, S))")

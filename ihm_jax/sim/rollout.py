@@ -290,8 +290,8 @@ def closed_loop(
     """Re-plan every control period from the simulated state (thesis Fig 3.1).
 
     Runs until the object is at the last waypoint within ``cl.goal_tolerance`` and at
-    rest (its mean |ṡ| over the last period below tolerance / 0.1 s), once the
-    primitive's time is over, or until
+    rest (its net displacement over the last period below tolerance / 0.1 s × the
+    period), once the primitive's time is over, or until
     its duration plus ``cl.settle_time`` has passed. ``stop_at_goal=False`` keeps the
     loop running for the whole settling time, i.e. holding the object at the goal
     with the same re-planning law; on MuJoCo's soft contacts that is less robust
@@ -353,7 +353,7 @@ def closed_loop(
             rec.record(d, _applied_torques(sm, d.ctrl), status, ref)
         if rec.diverged:
             break
-        if stop_at_goal and d.time >= total - cl.settle_time:
+        if stop_at_goal and d.time >= total - cl.settle_time - 1e-9:
             # At the goal now, and at rest: moved less than tolerance / 0.1 s over the
             # period (the mean rate; the instantaneous one is contact chatter).
             axis = 2 if opts.kind == "tipping" else 0
