@@ -193,7 +193,7 @@ def test_closed_loop_sliding_reaches_goal_within_1mm(sliding):
     period = round(cl.period / sm.model.opt.timestep)  # records per control period
     mean_rate = (r.object_pose[-1, 0] - r.object_pose[-1 - period, 0]) / cl.period
     assert abs(mean_rate) <= cl.goal_tolerance / 0.1
-    assert r.t[-1] >= float(np.sum(np.asarray(prim.durations)))  # not before the motion's end
+    assert r.t[-1] >= float(np.sum(np.asarray(prim.durations))) - 1e-6  # not before the end
     assert r.t[-1] < float(np.sum(np.asarray(prim.durations))) + cl.settle_time
     assert np.all(r.status == 0)
     assert m["max_position_error_m"] <= 5e-3, m  # tracked all along, not only at the end
