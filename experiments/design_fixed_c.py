@@ -4,8 +4,8 @@
 For each kind: a library of random variants (``presets.randomized``); the best fixed c
 for the thesis finger (exact, on a grid of ψ = arctan c); then c and the link lengths
 optimised together; the exact fraction realised before and after, on the library and
-on a held-out library (another seed). Every count is checked against the planner with
-c imposed (``c_range = c ± 1e-6 (1 + |c|)``, both actuation signs).
+on a held-out library (another seed). Every verdict is checked against the planner
+with c imposed (``c_range = c ± 1e-6 (1 + |c|)``, ``study.check_range``).
 
     python -m experiments.design_fixed_c --kinds tipping rolling
 """
@@ -13,7 +13,6 @@ c imposed (``c_range = c ± 1e-6 (1 + |c|)``, both actuation signs).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 
@@ -25,22 +24,16 @@ import numpy as np  # noqa: E402
 
 from experiments._bench_common import host_info, log  # noqa: E402
 from ihm_jax.design.links import scale_links  # noqa: E402
+from ihm_jax.design.study import check_range  # noqa: E402
 from ihm_jax.design.transmission import FixedCDesign, design_fixed_c, fixed_c_margins  # noqa: E402
 from ihm_jax.io import write_json  # noqa: E402
-from ihm_jax.planner import StepStatus, plan_batch  # noqa: E402
 from ihm_jax.presets import randomized  # noqa: E402
 
 
-def planner_count(prims, opts, c: float) -> float:
-    """Fraction of ``prims`` the planner finds feasible with T1 = c T2 imposed."""
+def planner_count(prims, opts, c: float, realised: np.ndarray) -> dict:
+    """The planner with T1 = c T2 imposed (``study.check_range``) against ``realised``."""
     eps = 1e-6 * (1 + abs(c))
-    B = prims.durations.shape[0]
-    rng = jnp.broadcast_to(jnp.array([c - eps, c + eps]), (B, 2))
-    scene = dataclasses.replace(prims.scene, c_range=rng)
-    o = dataclasses.replace(opts, actuation="either")
-    p = plan_batch(dataclasses.replace(prims, scene=scene), o)
-    ok = (np.asarray(p.status) == StepStatus.OK) | ~np.asarray(p.valid)
-    return float(np.mean(np.all(ok, axis=1)))
+    return check_range(prims, opts, (c - eps, c + eps), realised)
 
 
 def main() -> int:
@@ -67,14 +60,16 @@ def main() -> int:
         z = jnp.log(jnp.asarray(r.scale))
         held, _ = randomized(kind, args.held_out, seed=99, spread=0.3)
         designed, held_designed = scale_links(prims, z), scale_links(held, z)
-        h0 = float(np.mean(fixed_c_margins(held, opts, r.c_before) >= 0))
-        h1 = float(np.mean(fixed_c_margins(held_designed, opts, r.c) >= 0))
-        check = {
-            "library_before": planner_count(prims, opts, r.c_before),
-            "library_after": planner_count(designed, opts, r.c),
-            "held_out_before": planner_count(held, opts, r.c_before),
-            "held_out_after": planner_count(held_designed, opts, r.c),
+        cases = {
+            "library_before": (prims, r.c_before),
+            "library_after": (designed, r.c),
+            "held_out_before": (held, r.c_before),
+            "held_out_after": (held_designed, r.c),
         }
+        realised = {k: fixed_c_margins(p_, opts, c_) >= 0 for k, (p_, c_) in cases.items()}
+        h0 = float(np.mean(realised["held_out_before"]))
+        h1 = float(np.mean(realised["held_out_after"]))
+        check = {k: planner_count(p_, opts, c_, realised[k]) for k, (p_, c_) in cases.items()}
         rows.append(
             {
                 "kind": kind,

@@ -250,6 +250,7 @@ def cmd_design_study(args: argparse.Namespace) -> int:
         exact_feasibility_map,
         most_robust_maximum,
         narrowest_exact_range,
+        psi_grid,
         range_requirements,
     )
 
@@ -295,8 +296,10 @@ def cmd_design_study(args: argparse.Namespace) -> int:
             _log(f"{kind}: checked the recommended range on {k} primitives with the planner")
     # Exact: every range imposed on the planner (per-step arcs of admissible c).
     fine = np.sinh(np.linspace(np.arcsinh(a_lo), np.arcsinh(b_hi), 8 * spec.grid))
-    need_map = np.concatenate([range_requirements(p_, o_, a) for _k, p_, o_ in libs])
-    need_fine = np.concatenate([range_requirements(p_, o_, fine) for _k, p_, o_ in libs])
+    need = np.concatenate(
+        [range_requirements(p_, o_, np.concatenate([a, fine])) for _k, p_, o_ in libs]
+    )
+    need_map, need_fine = need[:, : a.size], need[:, a.size :]
     frac_exact = exact_feasibility_map(need_map, a, b)
     rec_exact = narrowest_exact_range(need_fine, fine, spec.target)
     targets_exact = {}
@@ -316,7 +319,7 @@ def cmd_design_study(args: argparse.Namespace) -> int:
     _log(f"exact narrowest range for {spec.target:.0%}: {rec_exact}")
     # Single-actuator fingers: the one fixed c realising the most of the library.
     grid = 1024
-    psis = -np.pi / 2 + np.pi * (np.arange(grid) + 1) / grid
+    psis = psi_grid(grid)
     counts = np.zeros(grid)
     single, curves = {}, {}
     for kind, prims, opts in libs:

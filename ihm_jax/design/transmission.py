@@ -58,6 +58,7 @@ __all__ = [
     "fixed_c_margins",
     "most_robust_maximum",
     "narrowest_exact_range",
+    "psi_grid",
     "range_requirements",
     "step_arcs",
     "step_margins",
@@ -234,11 +235,15 @@ def best_fixed_c(
     """
     n = _batch_steps(prims, opts)
     segs = _segments_jit(prims, opts, n)
-    dt = segs.tau0.dtype
-    psis = -_HALF_PI + math.pi * (np.arange(grid) + 1) / grid
-    cov = np.asarray(_grid_coverage_jit(segs, jnp.asarray(psis, dt)))
+    psis = psi_grid(grid)
+    cov = np.asarray(_grid_coverage_jit(segs, jnp.asarray(psis, segs.tau0.dtype)))
     mid = most_robust_maximum(cov)
     return float(np.tan(psis[mid])), float(cov[mid]), cov
+
+
+def psi_grid(n: int) -> np.ndarray:
+    """(n,) ψ = arctan c uniform over (−π/2, π/2]: the grid of :func:`best_fixed_c`."""
+    return -_HALF_PI + math.pi * (np.arange(n) + 1) / n
 
 
 def most_robust_maximum(curve: np.ndarray) -> int:

@@ -36,7 +36,7 @@ import numpy as np
 from jax import Array
 
 from ..planner import Plan, PlanOptions, Primitive, StepStatus
-from .control import ClosedLoopOptions, control_step, initial_control_state
+from .control import ClosedLoopOptions, at_goal, control_step, initial_control_state
 from .model import SimModel
 
 __all__ = ["BatchResult", "Thresholds", "Verdict", "make_batch_rollout", "verdict_counts"]
@@ -199,7 +199,6 @@ def make_batch_rollout(
             wp = jnp.asarray(prim.waypoints, dtype)
             dur = jnp.asarray(prim.durations, dtype)
 
-            axis = 2 if popts.kind == "tipping" else 0
             goal, t_motion = wp[-1], jnp.sum(dur)
 
             def period(carry, k):
@@ -216,12 +215,8 @@ def make_batch_rollout(
                 if stop_at_goal:  # a world at its goal stays as it is (the loop stopped)
                     d_next = jax.tree.map(lambda a, b: jnp.where(done, a, b), d, d_next)
                     end = jnp.concatenate([start + d_next.qpos[2:4], d_next.qpos[4:5]])
-                    at_goal = (
-                        (t + cl.period >= t_motion - 1e-9)
-                        & (jnp.abs(end[axis] - goal) <= cl.goal_tolerance)
-                        & (jnp.abs(end[axis] - pose[axis]) <= cl.goal_tolerance / 0.1 * cl.period)
-                    )
-                    done = done | at_goal
+                    over = t + cl.period >= t_motion - 1e-9
+                    done = done | (over & at_goal(popts.kind, cl, goal, pose, end))
                 acc = health(d_next, acc)
                 return (d_next, acc, cs, done), observe(d_next)
 

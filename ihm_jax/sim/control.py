@@ -42,7 +42,14 @@ from ..planner import PlanOptions, StepStatus
 from ..planner import solve_step as planner_solve_step
 from ..trajectory import sample_svaj, svaj_coefficients
 
-__all__ = ["ClosedLoopOptions", "ControlState", "control_step", "path_coordinate", "solve_step"]
+__all__ = [
+    "ClosedLoopOptions",
+    "ControlState",
+    "at_goal",
+    "control_step",
+    "path_coordinate",
+    "solve_step",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,6 +122,19 @@ def path_coordinate(kind: str, pose: Array, vel: Array) -> tuple[Array, Array]:
     if kind == "tipping":
         return pose[2], vel[2]
     return pose[0], vel[0]
+
+
+def at_goal(kind: str, cl: ClosedLoopOptions, goal, pose_before, pose_now):
+    """The loop's stop test: the object at the last waypoint and at rest.
+
+    |s − goal| ≤ tolerance now, and the net motion over the last period
+    |s − s_before| ≤ tolerance / 0.1 s × period (the mean rate; the instantaneous one
+    is contact chatter). NumPy or JAX inputs; the caller checks the time.
+    """
+    s, _ = path_coordinate(kind, pose_now, pose_now)
+    s_before, _ = path_coordinate(kind, pose_before, pose_before)
+    tol = cl.goal_tolerance
+    return (abs(s - goal) <= tol) & (abs(s - s_before) <= tol / 0.1 * cl.period)
 
 
 def solve_step(scene: mech.Scene, opts: PlanOptions, motion: mech.ObjectMotion, slide_sign=None):

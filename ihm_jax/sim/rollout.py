@@ -23,7 +23,13 @@ import mujoco
 import numpy as np
 
 from ..planner import Plan, PlanOptions, Primitive, StepStatus
-from .control import ClosedLoopOptions, ControlState, control_step_jit, initial_control_state
+from .control import (
+    ClosedLoopOptions,
+    ControlState,
+    at_goal,
+    control_step_jit,
+    initial_control_state,
+)
 from .model import SimModel, contact_point, object_pose
 
 __all__ = [
@@ -354,12 +360,7 @@ def closed_loop(
         if rec.diverged:
             break
         if stop_at_goal and d.time >= total - cl.settle_time - 1e-9:
-            # At the goal now, and at rest: moved less than tolerance / 0.1 s over the
-            # period (the mean rate; the instantaneous one is contact chatter).
-            axis = 2 if opts.kind == "tipping" else 0
-            end_pose = object_pose(sm, d.qpos)
-            s, v = end_pose[axis], (end_pose[axis] - pose[axis]) / cl.period
-            if abs(s - goal) <= cl.goal_tolerance and abs(v) <= cl.goal_tolerance / 0.1:
+            if at_goal(opts.kind, cl, goal, pose, object_pose(sm, d.qpos)):
                 break
     return rec.result()
 
@@ -390,8 +391,6 @@ def tracking_metrics(
     final = r.object_pose[-1]
     finite_rows = np.all(np.isfinite(r.qpos), axis=1) & np.all(np.isfinite(r.qvel), axis=1)
     bad = np.flatnonzero(~finite_rows)
-    good = np.isfinite(pos_err) & np.isfinite(ang_err)
-    pe, ae = pos_err[good], ang_err[good]
     fin = finite_rows[1:]
     lost = r.finger_normal[1:][fin] < lost_force
 
@@ -404,11 +403,11 @@ def tracking_metrics(
         return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
 
     out = {
-        "max_position_error_m": top(pe),
-        "rms_position_error_m": rms(pe),
+        "max_position_error_m": top(pos_err),
+        "rms_position_error_m": rms(pos_err),
         "final_position_error_m": float(np.linalg.norm(final[:2] - pose_plan[-1, :2])),
-        "max_angle_error_rad": top(ae),
-        "rms_angle_error_rad": rms(ae),
+        "max_angle_error_rad": top(ang_err),
+        "rms_angle_error_rad": rms(ang_err),
         "final_angle_error_rad": float(abs(final[2] - pose_plan[-1, 2])),
         "max_slip_m_s": top(r.slip),
         "rms_slip_m_s": rms(r.slip),
