@@ -37,6 +37,7 @@ def main(argv=None) -> int:
     ap.add_argument("--c-subset", type=int, default=64)
     ap.add_argument("--iterations", type=int, default=8)
     ap.add_argument("--ls-iterations", type=int, default=8)
+    ap.add_argument("--cone", choices=("elliptic", "pyramidal"), default="elliptic")
     ap.add_argument("--float64", action="store_true", help="default: float32 (GPU practice)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
@@ -57,7 +58,9 @@ def main(argv=None) -> int:
     from ihm_jax.variants import randomize
 
     prim, opts = preset("sliding")
-    sopts = SimOptions(iterations=a.iterations, ls_iterations=a.ls_iterations, tolerance=1e-8)
+    sopts = SimOptions(
+        iterations=a.iterations, ls_iterations=a.ls_iterations, tolerance=1e-8, cone=a.cone
+    )
     sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
     sm_ref = build_model(prim.scene, opts.kind, opts.elbow)  # C reference: SimOptions()
     sub = round(opts.dt / sopts.timestep)
@@ -107,7 +110,7 @@ def main(argv=None) -> int:
             "type": sopts.solver,
             "iterations": a.iterations,
             "ls_iterations": a.ls_iterations,
-            "cone": "elliptic",
+            "cone": a.cone,
             "contact_pairs": 2,
             "timestep": sopts.timestep,
         },

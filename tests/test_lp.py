@@ -319,6 +319,23 @@ def test_vmap_equals_loop_and_leading_axes():
             assert abs(float(shared.objective[i]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
 
 
+def test_chunked_batch_agrees_with_one_vmap(planted):
+    """The CPU default runs the batch in padded lax.map chunks; one vmap gives the same."""
+    lp, sol = planted  # chunked by the default
+    sub = {k: v[:300] for k, v in lp.kwargs().items()}
+    whole = solve_lp(**sub, chunk=None)
+    np.testing.assert_array_equal(np.asarray(whole.status), np.asarray(sol.status)[:300])
+    np.testing.assert_allclose(whole.x, np.asarray(sol.x)[:300], rtol=1e-9, atol=1e-9)
+    # Gradients flow through the chunks: d(Σ objective)/dc = x, per element (300 = 2
+    # chunks of 128 and a padded third).
+    g = jax.grad(lambda c: jnp.sum(solve_lp(**{**sub, "c": c}, chunk=128).objective))(
+        jnp.asarray(sub["c"])
+    )
+    np.testing.assert_allclose(g, whole.x, atol=1e-8)
+    with pytest.raises(ValueError, match="chunk"):
+        solve_lp(**sub, chunk=0)
+
+
 def test_user_jit_and_vmap_compose():
     lp = random_feasible_lp(4, N, P, M, seed=8)
     f = jax.jit(jax.vmap(lambda c, A, b, G, h, lb, ub: solve_lp(c, A, b, G, h, lb, ub).objective))

@@ -175,6 +175,20 @@ def test_vmap_equals_loop(grasps):
     np.testing.assert_allclose(np.asarray(two.objective).ravel(), sol.objective[:6], rtol=1e-8)
 
 
+def test_chunked_batch_agrees_with_one_vmap(grasps):
+    """The fixture ran in the CPU default's lax.map chunks; one vmap gives the same."""
+    feas, _, data, sol = grasps
+    idx = np.r_[0:150, N_FEAS : N_FEAS + 50]  # feasible and infeasible grasps
+    whole = solve_socp(**{k: v[idx] for k, v in data.items()}, q=feas.q, chunk=None)
+    np.testing.assert_array_equal(np.asarray(whole.status), np.asarray(sol.status)[idx])
+    ok = np.asarray(whole.status) == SOCPStatus.SOLVED
+    # Each run stops inside the tolerance; the chunk shape changes the rounding path
+    # (seen: 3e-8 relative), so the bound is the one against Clarabel, 10× tighter.
+    np.testing.assert_allclose(
+        np.asarray(whole.objective)[ok], np.asarray(sol.objective)[idx][ok], rtol=1e-7
+    )
+
+
 # ---------------------------------------------------------------------------
 # One grasp, unbatched: apex and gradients share one compilation.
 

@@ -16,6 +16,50 @@ from jax import Array, lax
 from ._status import RUNNING
 
 
+def map_batch(fn: Callable, arrays, axes, chunk: int | None):
+    """``vmap(fn)`` over the arrays whose axis is 0 (None: shared), in ``lax.map`` chunks.
+
+    ``chunk`` elements per vmapped chunk keep a chunk's intermediates in cache on the
+    CPU, and each chunk's while loop stops with its own slowest element. The batch is
+    padded to a whole number of chunks with copies of its first element, so one chunk
+    shape is compiled. ``None`` (or a batch no larger than ``chunk``) is one vmap. The
+    chunks are independent solves: results agree with one vmap to the solver's
+    tolerance (the chunk shape changes only the rounding path).
+    """
+    if all(ax is None for ax in axes):
+        return fn(*arrays)
+    B = next(a.shape[0] for a, ax in zip(arrays, axes) if ax == 0)
+    if chunk is None or B <= chunk:
+        return jax.vmap(fn, in_axes=axes)(*arrays)
+    nc = -(-B // chunk)
+    pad = nc * chunk - B
+
+    def split(a):
+        if pad:
+            a = jnp.concatenate([a, jnp.broadcast_to(a[:1], (pad, *a.shape[1:]))])
+        return a.reshape(nc, chunk, *a.shape[1:])
+
+    batched = [i for i, ax in enumerate(axes) if ax == 0]
+
+    def one_chunk(xs):
+        full = list(arrays)
+        for i, x in zip(batched, xs):
+            full[i] = x
+        return jax.vmap(fn, in_axes=axes)(*full)
+
+    out = lax.map(one_chunk, tuple(split(arrays[i]) for i in batched))
+    return jax.tree.map(lambda o: o.reshape(nc * chunk, *o.shape[2:])[:B], out)
+
+
+def resolve_chunk(chunk: int | None, cpu_default: int) -> int | None:
+    """``-1``: the backend's default (CPU: ``cpu_default`` per chunk; GPU: one vmap)."""
+    if chunk == -1:
+        return cpu_default if jax.default_backend() == "cpu" else None
+    if chunk is not None and not (isinstance(chunk, int) and chunk >= 1):
+        raise ValueError(f"chunk must be None, -1 or an integer ≥ 1, got {chunk!r}")
+    return chunk
+
+
 def certificate_distance(t, aty_max, byhz, axs_max, ctx) -> Array:
     """How far the better infeasibility certificate is from holding (≤ 1: it holds).
 

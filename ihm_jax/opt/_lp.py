@@ -61,6 +61,7 @@ from . import _ipm, _linalg
 from ._status import RUNNING, LPStatus
 
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
+CPU_CHUNK = 128  # LPs per vmapped chunk on CPU (docs/benchmarks.md: 1.2–1.3× at 10⁴ LPs)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -767,12 +768,12 @@ def _core_ndim() -> dict[str, int]:
     return {"c": 1, "A_eq": 2, "b_eq": 1, "G": 2, "h": 1, "lb": 1, "ub": 1}
 
 
-@functools.partial(jax.jit, static_argnames=("opts", "axes"))
-def _solve_batched(arrays, opts: LPOptions, axes):
+@functools.partial(jax.jit, static_argnames=("opts", "axes", "chunk"))
+def _solve_batched(arrays, opts: LPOptions, axes, chunk):
     fn = lambda *a: _solve_single(*a, opts)  # noqa: E731
-    if all(ax is None for ax in axes):
-        return fn(*arrays)
-    return jax.vmap(fn, in_axes=axes)(*arrays)
+    # Full-precision products: float32 tolerances do not survive TF32 matrix units.
+    with jax.default_matmul_precision("highest"):
+        return _ipm.map_batch(fn, arrays, axes, chunk)
 
 
 def solve_lp(
@@ -791,6 +792,7 @@ def solve_lp(
     kkt: str = "auto",
     refine: int = 0,
     ruiz_iters: int = 8,
+    chunk: int | None = -1,
     validate: bool = False,
 ) -> LPSolution:
     r"""Solve ``min cᵀx s.t. A_eq x = b_eq, G x ≤ h, lb ≤ x ≤ ub`` (batched).
@@ -803,6 +805,9 @@ def solve_lp(
       lb, ub: (..., n) bounds; ``±inf`` or ``|bound| ≥ 1e20`` means none. Default free.
       max_iter, tol_feas, tol_gap, tol_infeas, kkt, refine, ruiz_iters: see
         :class:`LPOptions`.
+      chunk: LPs per vmapped chunk of a ``lax.map`` (results do not depend on it);
+        None: one vmap over the batch; -1 (default): ``CPU_CHUNK`` on CPU, one vmap on
+        GPU.
       validate: if True and the data are concrete (not traced), raise
         :class:`LPInputError` naming the first non-finite entry instead of returning
         INVALID_INPUT for it.
@@ -832,7 +837,7 @@ def solve_lp(
         refine=refine,
         ruiz_iters=ruiz_iters,
     )
-    sol = _solve_batched(tuple(arrays), opts, tuple(axes))
+    sol = _solve_batched(tuple(arrays), opts, tuple(axes), _ipm.resolve_chunk(chunk, CPU_CHUNK))
     if batch_shape and len(batch_shape) != 1:
         sol = jax.tree.map(lambda a: a.reshape(batch_shape + a.shape[1:]), sol)
     return sol

@@ -65,6 +65,8 @@ from . import _ipm, _linalg
 from ._status import RUNNING, SOCPStatus
 from ._validate import LPInputError, concrete, first_bad
 
+CPU_CHUNK = 64  # SOCPs per vmapped chunk on CPU (docs/benchmarks.md: 1.7× at 10⁴ SOCPs)
+
 
 class SOCPInputError(LPInputError):
     """Invalid SOCP data, naming the offending array and index (or the cone sizes)."""
@@ -875,12 +877,11 @@ def _cone_sizes(l, q, m: int) -> _Cone:
     return _Cone(l, q)
 
 
-@functools.partial(jax.jit, static_argnames=("cone", "opts", "axes"))
-def _solve_batched(arrays, max_iter, cone: _Cone, opts: SOCPOptions, axes):
+@functools.partial(jax.jit, static_argnames=("cone", "opts", "axes", "chunk"))
+def _solve_batched(arrays, max_iter, cone: _Cone, opts: SOCPOptions, axes, chunk):
     fn = lambda *a: _solve_single(cone, *a, max_iter, opts)  # noqa: E731
-    if all(ax is None for ax in axes):
-        return fn(*arrays)
-    return jax.vmap(fn, in_axes=axes)(*arrays)
+    with jax.default_matmul_precision("highest"):  # as solve_lp: no TF32 products
+        return _ipm.map_batch(fn, arrays, axes, chunk)
 
 
 def solve_socp(
@@ -898,6 +899,7 @@ def solve_socp(
     tol_infeas: float | None = None,
     refine: int = 1,
     ruiz_iters: int = 8,
+    chunk: int | None = -1,
     validate: bool = False,
 ) -> SOCPSolution:
     r"""Solve ``min cᵀx s.t. A_eq x = b_eq, h − G x ∈ R₊^l × Q^{q₁} × …`` (batched).
@@ -913,6 +915,9 @@ def solve_socp(
       max_iter: iteration cap (a traced value: changing it does not recompile);
         reaching it gives MAX_ITERATIONS.
       tol_feas, tol_gap, tol_infeas, refine, ruiz_iters: see :class:`SOCPOptions`.
+      chunk: SOCPs per vmapped chunk of a ``lax.map`` (results do not depend on it);
+        None: one vmap over the batch; -1 (default): ``CPU_CHUNK`` on CPU, one vmap on
+        GPU.
       validate: if True and the data are concrete (not traced), raise
         :class:`SOCPInputError` naming the first non-finite entry instead of returning
         INVALID_INPUT for it.
@@ -940,7 +945,14 @@ def solve_socp(
         ruiz_iters=ruiz_iters,
     )
     # The cap is a traced value: changing it does not recompile.
-    sol = _solve_batched(tuple(arrays), jnp.asarray(max_iter, jnp.int32), cone, opts, tuple(axes))
+    sol = _solve_batched(
+        tuple(arrays),
+        jnp.asarray(max_iter, jnp.int32),
+        cone,
+        opts,
+        tuple(axes),
+        _ipm.resolve_chunk(chunk, CPU_CHUNK),
+    )
     if batch_shape and len(batch_shape) != 1:
         sol = jax.tree.map(lambda a: a.reshape(batch_shape + a.shape[1:]), sol)
     return sol

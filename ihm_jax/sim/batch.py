@@ -152,9 +152,13 @@ def make_batch_rollout(
             return ((c * tau[0] + tau[1]) / (c * c + 1.0))[None]
         return tau[:nu]
 
+    # Normal force of the condim-3 finger contact: the first efc row of an elliptic
+    # cone; the sum of the 4 facet forces of a pyramidal one.
+    n_rows = 4 if sm.options.cone == "pyramidal" else 1
+
     def observe(d):
         con = d._impl.contact
-        fn = d._impl.efc_force[efc]
+        fn = jnp.sum(d._impl.efc_force[efc : efc + n_rows])
         pos = con.pos[slot]
         n = con.frame[slot, 0]
         j2, _ = mjx.jac(mx, d, pos, link2)

@@ -71,6 +71,8 @@ class SimOptions:
       impratio: frictional-to-normal impedance ratio; > 1 makes elliptic-cone friction
         stickier (less creep at a contact that should stick).
       solver: "Newton" (reference) or "CG".
+      cone: friction cone, "elliptic" (reference: the thesis's circular cone, exactly)
+        or "pyramidal" (4 facets per contact; cheaper per iteration in MJX).
       iterations, ls_iterations, tolerance: constraint-solver limits.
       integrator: "implicitfast" (reference: it damped the contact chatter that "Euler"
         showed between the 0.5 kg link and the 0.05 kg box) or "Euler".
@@ -86,6 +88,7 @@ class SimOptions:
     solimp: tuple[float, float, float, float, float] = (0.99, 0.999, 1e-4, 0.5, 2.0)
     impratio: float = 10.0
     solver: str = "Newton"
+    cone: str = "elliptic"
     iterations: int = 50
     ls_iterations: int = 20
     tolerance: float = 1e-10
@@ -109,6 +112,10 @@ class SimOptions:
                 raise ValueError(f"SimOptions.{name} must be a finite number > 0, got {v!r}")
         if self.solver not in ("Newton", "CG"):
             raise ValueError(f"SimOptions.solver must be 'Newton' or 'CG', got {self.solver!r}")
+        if self.cone not in ("elliptic", "pyramidal"):
+            raise ValueError(
+                f"SimOptions.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}"
+            )
         if self.integrator not in ("Euler", "implicitfast"):
             raise ValueError(
                 f"SimOptions.integrator must be 'Euler' or 'implicitfast', got {self.integrator!r}"
@@ -272,7 +279,7 @@ def build_mjcf(scene: Scene, kind: str, elbow: str = "up", opts: SimOptions = Si
     xml = f"""<mujoco model="ihm_{kind}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{_f(opts.timestep)}" gravity="{_f([g[0], 0.0, g[1]])}"
-          integrator="{opts.integrator}" cone="elliptic" solver="{opts.solver}"
+          integrator="{opts.integrator}" cone="{opts.cone}" solver="{opts.solver}"
           iterations="{opts.iterations}" ls_iterations="{opts.ls_iterations}"
           tolerance="{_f(opts.tolerance)}" impratio="{_f(opts.impratio)}"/>
   <default>
