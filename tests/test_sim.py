@@ -248,11 +248,33 @@ def test_planted_nan_and_explosion_flagged(mjx_batch):
     assert all(x != Verdict.VALIDATED for x in v[1:])
 
 
+def test_pyramidal_cone_normal_force_is_the_facet_sum(sliding):
+    """The MJX rollout reads a pyramidal contact's normal force as the sum of its 4
+    facet rows; the C engine's own contact-force routine is the reference."""
+    prim, opts, p, _ = sliding
+    sm = build_model(prim.scene, opts.kind, opts.elbow, SimOptions(cone="pyramidal"))
+    assert sm.model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    d = mujoco.MjData(sm.model)
+    d.qpos[:] = sm.qpos0
+    d.ctrl[:] = np.asarray(p.tau)[0][: sm.model.nu]
+    for _ in range(40):
+        mujoco.mj_step(sm.model, d)
+    f6 = np.zeros(6)
+    assert d.ncon > 0
+    for i in range(d.ncon):
+        mujoco.mj_contactForce(sm.model, d, i, f6)
+        a = d.contact[i].efc_address
+        assert f6[0] > 0
+        np.testing.assert_allclose(d.efc_force[a : a + 4].sum(), f6[0], rtol=1e-10)
+
+
 def test_sim_options_validated():
     with pytest.raises(ValueError, match="timestep"):
         SimOptions(timestep=-1.0)
     with pytest.raises(ValueError, match="solref"):
         SimOptions(timestep=0.01)
+    with pytest.raises(ValueError, match="cone"):
+        SimOptions(cone="cubic")
     prim, _opts = preset("tipping")
     scene = prim.scene
     far = type(scene)(**{**scene.__dict__, "start": jnp.asarray([0.5, 0.015])})

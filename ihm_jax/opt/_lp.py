@@ -61,7 +61,7 @@ from . import _ipm, _linalg
 from ._status import RUNNING, LPStatus
 
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
-CPU_CHUNK = 128  # LPs per vmapped chunk on CPU (docs/benchmarks.md: 1.2–1.3× at 10⁴ LPs)
+CPU_CHUNK = 128  # LPs per vmapped chunk on CPU (docs/benchmarks.md: 1.0–1.3× at 10⁴ LPs)
 
 
 @dataclasses.dataclass(frozen=True)
