@@ -52,6 +52,7 @@ from ._bench_common import (  # noqa: E402
     median,
     quiet_stdout,
     run_watched,
+    strict_json,
     time_calls,
     write_atomic,
 )
@@ -671,19 +672,6 @@ def render_markdown(doc: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _jsonable(v: Any) -> Any:
-    """Strict JSON: numpy scalars to Python, non-finite floats to strings."""
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.generic):
-        v = v.item()
-    if isinstance(v, float) and not np.isfinite(v):
-        return "nan" if v != v else ("inf" if v > 0 else "-inf")
-    return v
-
-
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(
         prog="python -m experiments.bench_lp",
@@ -841,7 +829,7 @@ def main(argv=None) -> int:
         doc["elapsed_s"] = time.perf_counter() - t_start
         hw.update(state.get("jax", {}))
         doc["reference"] = state.get("reference", doc["reference"])
-        write_atomic(out_json, json.dumps(_jsonable(doc), indent=2) + "\n")
+        write_atomic(out_json, json.dumps(strict_json(doc), indent=2) + "\n")
         write_atomic(out_md, render_markdown(doc))
 
     def emit(row: Row) -> None:

@@ -41,6 +41,7 @@ from ._bench_common import (  # noqa: E402
     log,
     markdown_table,
     median,
+    strict_json,
     time_calls,
     write_atomic,
 )
@@ -248,18 +249,6 @@ def render(doc) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.generic):
-        v = v.item()
-    if isinstance(v, float) and not np.isfinite(v):
-        return "nan" if v != v else ("inf" if v > 0 else "-inf")
-    return v
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m experiments.bench_socp", description=__doc__.split("\n\n")[0]
@@ -285,7 +274,7 @@ def main(argv=None) -> int:
 
     def emit(row: Row):
         doc["rows"].append(dataclasses.asdict(row))
-        write_atomic(args.out / "bench_socp.json", json.dumps(_jsonable(doc), indent=2) + "\n")
+        write_atomic(args.out / "bench_socp.json", json.dumps(strict_json(doc), indent=2) + "\n")
         write_atomic(args.out / "bench_socp.md", render(doc))
         log(f"{row.batch} {row.solver} {row.dtype}: {row.socps_per_s} /s {row.error or ''}")
 
