@@ -7,15 +7,19 @@ Plans: ``ihm_jax.variants.randomize`` of the sliding preset (waypoint excursions
 planned with ``plan_batch``, first ``--steps`` plan steps (dt = 10 ms, 20 physics steps
 each). MJX runs them in one jitted, vmapped call; the C engine runs a subset
 (``--c-subset``) in a Python loop with the *same* solver settings and its rate is
-extrapolated to N (said so in the output). The C loop uses the reference settings
-(``SimOptions()``: Newton, 50 iterations, tolerance 1e-10), so agreement is measured
-against the reference engine, not against a C run as truncated as MJX's.
+extrapolated to N (said so in the output). The C loop uses the same model (same
+``--cone``) with the reference solver settings (Newton, 50 iterations, tolerance 1e-10),
+so agreement is measured against the reference engine, not against a C run as
+truncated as MJX's.
 Agreement: the largest object-position difference between MJX and C over the
 subset, at every plan step.
 
 MJX settings (chosen, not defaults): only the two explicit contact pairs (fingertip–
-object: 1 contact, object–ground: 4), elliptic cones, Newton with ``--iterations``
-(default 8) and ``--ls-iterations`` (default 8), float32 on GPU. With 2 and 4 both
+object: 1 contact, object–ground: 4), ``--cone`` (elliptic, the reference, or
+pyramidal: 3× faster in MJX, and at 8 iterations it matches the C engine's 50 to
+0.7 mm, where elliptic cones at 8 do not converge in every world; docs/benchmarks.md),
+Newton with ``--iterations`` (default 8) and ``--ls-iterations`` (default 8), float32
+on GPU. With 2 and 4 both
 engines diverged on this stiff-contact scene (the C engine too, same settings), so the
 fewer-iteration settings are not used; the C loop records once per plan step, as MJX.
 """
@@ -62,7 +66,8 @@ def main(argv=None) -> int:
         iterations=a.iterations, ls_iterations=a.ls_iterations, tolerance=1e-8, cone=a.cone
     )
     sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
-    sm_ref = build_model(prim.scene, opts.kind, opts.elbow)  # C reference: SimOptions()
+    # C reference: the same model (same cone), the reference solver settings.
+    sm_ref = build_model(prim.scene, opts.kind, opts.elbow, SimOptions(cone=a.cone))
     sub = round(opts.dt / sopts.timestep)
     t0 = time.perf_counter()
     p = plan_batch(
@@ -78,8 +83,9 @@ def main(argv=None) -> int:
     fn = make_batch_rollout(sm, mx, sub)
     args = (tau.astype(dtype), pose.astype(dtype), ok)
     t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
+    fn = fn.lower(*args).compile()  # ahead of time: the compile alone
     t_compile = time.perf_counter() - t0
+    jax.block_until_ready(fn(*args))  # warm-up
     t0 = time.perf_counter()
     res = jax.block_until_ready(fn(*args))
     t_mjx = time.perf_counter() - t0
