@@ -129,7 +129,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.n < 1 or args.chunk < 1:
         raise ValueError(f"--n and --chunk must be ≥ 1, got {args.n} and {args.chunk}")
     _cfg, prim, opts = _load(args)
-    sopts = SimOptions(timestep=args.timestep)
+    sopts = SimOptions(
+        timestep=args.timestep,
+        cone=args.cone,
+        iterations=args.iterations,
+        ls_iterations=args.ls_iterations,
+    )
     sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
     prims = randomize(
         prim, args.n, seed=args.seed, spread=args.spread, vary_scene=False, keep_total_duration=True
@@ -165,6 +170,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
     summary = {
         "config": str(args.config) if args.config else f"preset:{args.preset}",
         "n": args.n,
+        "solver": {
+            "cone": sopts.cone,
+            "iterations": sopts.iterations,
+            "ls_iterations": sopts.ls_iterations,
+            "timestep": sopts.timestep,
+        },
         "verdicts": counts,
         "counts_add_up": sum(counts.values()) == args.n,
         "first_indices_by_verdict": bad,
@@ -210,5 +221,13 @@ def add_subcommands(sub) -> None:
     v.add_argument("--spread", type=float, default=0.3)
     v.add_argument("--tolerance", type=float, default=2e-3, help="final error tolerance [m]")
     v.add_argument("--timestep", type=float, default=5e-4)
+    v.add_argument(
+        "--cone",
+        choices=("elliptic", "pyramidal"),
+        default="elliptic",
+        help="friction cone (pyramidal: ~3× faster on MJX, see docs/benchmarks.md)",
+    )
+    v.add_argument("--iterations", type=int, default=50, help="Newton iterations")
+    v.add_argument("--ls-iterations", type=int, default=20, help="line-search iterations")
     v.add_argument("--float32", action="store_true")
     v.set_defaults(func=cmd_validate)
