@@ -55,7 +55,7 @@ def resolve_chunk(chunk: int | None, cpu_default: int) -> int | None:
     """``-1``: the backend's default (CPU: ``cpu_default`` per chunk; GPU: one vmap)."""
     if chunk == -1:
         return cpu_default if jax.default_backend() == "cpu" else None
-    if chunk is not None and not (isinstance(chunk, int) and chunk >= 1):
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
         raise ValueError(f"chunk must be None, -1 or an integer ≥ 1, got {chunk!r}")
     return chunk
 

@@ -805,7 +805,8 @@ def solve_lp(
       lb, ub: (..., n) bounds; ``±inf`` or ``|bound| ≥ 1e20`` means none. Default free.
       max_iter, tol_feas, tol_gap, tol_infeas, kkt, refine, ruiz_iters: see
         :class:`LPOptions`.
-      chunk: LPs per vmapped chunk of a ``lax.map`` (results do not depend on it);
+      chunk: LPs per vmapped chunk of a ``lax.map`` (results agree to the
+        solver's tolerance for any chunk);
         None: one vmap over the batch; -1 (default): ``CPU_CHUNK`` on CPU, one vmap on
         GPU.
       validate: if True and the data are concrete (not traced), raise

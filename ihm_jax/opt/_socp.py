@@ -65,7 +65,7 @@ from . import _ipm, _linalg
 from ._status import RUNNING, SOCPStatus
 from ._validate import LPInputError, concrete, first_bad
 
-CPU_CHUNK = 64  # SOCPs per vmapped chunk on CPU (docs/benchmarks.md: 1.7× at 10⁴ SOCPs)
+CPU_CHUNK = 64  # SOCPs per vmapped chunk on CPU (docs/benchmarks.md: 2× at 10⁴ SOCPs)
 
 
 class SOCPInputError(LPInputError):
@@ -915,7 +915,8 @@ def solve_socp(
       max_iter: iteration cap (a traced value: changing it does not recompile);
         reaching it gives MAX_ITERATIONS.
       tol_feas, tol_gap, tol_infeas, refine, ruiz_iters: see :class:`SOCPOptions`.
-      chunk: SOCPs per vmapped chunk of a ``lax.map`` (results do not depend on it);
+      chunk: SOCPs per vmapped chunk of a ``lax.map`` (results agree to the
+        solver's tolerance for any chunk);
         None: one vmap over the batch; -1 (default): ``CPU_CHUNK`` on CPU, one vmap on
         GPU.
       validate: if True and the data are concrete (not traced), raise

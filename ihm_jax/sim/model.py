@@ -21,13 +21,14 @@ or a cylinder lying on its side (rolling), with the configured mass and planar
 inertia. The ground is a plane through the object's lowest point at t = 0.
 
 Contacts. Only two explicit pairs exist (every geom has contype = conaffinity = 0):
-fingertip–object with μ_finger and object–ground with μ_ground, condim 3, elliptic
-cones. The finger's links never collide (the base sits on the ground line). The
-fingertip is a sphere of radius ρ (``SimOptions.fingertip_radius``) fixed to link 2
-so that its surface point along the t = 0 contact normal is the link's end (L2 from
-joint 2): at t = 0 the planner's point tip is exactly on the contact point. As the
-finger turns relative to the object the sphere rolls and the contact point moves by
-at most ρ |Δθ₂| from the link end (a documented difference from the point contact).
+fingertip–object with μ_finger and object–ground with μ_ground, condim 3, elliptic cones
+(pyramidal on request, ``SimOptions.cone``). The finger's links never collide (the base
+sits on the ground line). The fingertip is a sphere of radius ρ
+(``SimOptions.fingertip_radius``) fixed to link 2 so that its surface point along the
+t = 0 contact normal is the link's end (L2 from joint 2): at t = 0 the planner's point tip
+is exactly on the contact point. As the finger turns relative to the object the sphere
+rolls and the contact point moves by at most ρ |Δθ₂| from the link end (a documented
+difference from the point contact).
 
 Actuation. ``"two"``: a torque motor on each joint, ctrl = (T1, T2).
 ``"single"``: one motor on a fixed tendon :math:`\ell = c\,q_1 + q_2`, whose
