@@ -16,12 +16,13 @@ subset, at every plan step.
 
 MJX settings (chosen, not defaults): only the two explicit contact pairs (fingertip–
 object: 1 contact, object–ground: 4), ``--cone`` (elliptic, the reference, or
-pyramidal: 3× faster in MJX, and at 8 iterations it matches the C engine's 50 to
-0.7 mm, where elliptic cones at 8 do not converge in every world; docs/benchmarks.md),
+pyramidal: 3× faster in MJX, and at 8 iterations it matches the C engine's 50 on
+the same cones to 0.1 mm over 10 plan steps, where elliptic cones at 8 do not
+converge in every world; docs/benchmarks.md),
 Newton with ``--iterations`` (default 8) and ``--ls-iterations`` (default 8), float32
-on GPU. With 2 and 4 both
-engines diverged on this stiff-contact scene (the C engine too, same settings), so the
-fewer-iteration settings are not used; the C loop records once per plan step, as MJX.
+on GPU. With 2 and 4 both engines diverged on this stiff-contact scene (the C engine
+too, same settings), so the fewer-iteration settings are not used; the C loop records
+once per plan step, as MJX.
 """
 
 from __future__ import annotations
