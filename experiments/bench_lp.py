@@ -40,6 +40,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ihm_jax import use_cpu_cores  # noqa: E402
 from ihm_jax.opt import LPStatus, solve_lp  # noqa: E402
 from ihm_jax.opt.problems import RandomLP, random_feasible_lp  # noqa: E402
 
@@ -233,6 +234,9 @@ def ihm_solver(kkt: str, opts: dict):
         s = solve_lp(c=c, A_eq=A, b_eq=b, G=G, h=h, lb=lb, ub=ub, kkt=kkt, **opts)
         return s.objective, s.status, s.iterations
 
+    # Called on concrete arrays: solve_lp jits, chunks and spreads over the devices itself.
+    batched.eager = True
+
     names = {int(s): s.name for s in LPStatus}
     return batched, {int(LPStatus.SOLVED)}, names, {"kkt": kkt, **opts}
 
@@ -320,9 +324,15 @@ def run_jax_peer(row: Row, spec, data: tuple, args, ref, planted) -> None:
     B = data[0].shape[0]
     row.settings.update(settings)
     row.timed_lps = B
-    fn = chunked(batched, B, args.chunk)
-    if 0 < args.chunk < B:
-        row.settings["chunk"] = args.chunk
+    if getattr(batched, "eager", False):
+        fn = batched
+        row.settings["devices"] = jax.local_device_count()
+        if jax.local_device_count() > 1:
+            row.note += f"batch spread over {jax.local_device_count()} devices; "
+    else:
+        fn = chunked(batched, B, args.chunk)
+        if 0 < args.chunk < B:
+            row.settings["chunk"] = args.chunk
 
     def call():
         return jax.block_until_ready(fn(*data))
@@ -503,6 +513,7 @@ def child_main(job_path: str) -> int:
     job = json.loads(Path(job_path).read_text())
     args = argparse.Namespace(**job["args"])
     pinned = pin_cpus(job["pin"])
+    use_cpu_cores(args.cpu_devices or None)
     write_atomic(Path(job["hello"]), json.dumps(jax_info()))
     d = Path(job["dir"])
     arrays = {a: np.load(d / f"{a}.npy", mmap_mode="r") for a in (*ARRAYS, "objective")}
@@ -753,6 +764,13 @@ def parse_args(argv=None):
         "--cpu-affinity", type=int, default=0, help="pin the JAX rows to this many CPUs (0: all)"
     )
     ap.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=0,
+        help="CPU backend: JAX devices (ihm_jax.use_cpu_cores) that solve_lp spreads its "
+        "batch over (0: one per CPU the row may use; 1: JAX's default single device)",
+    )
+    ap.add_argument(
         "--row-timeout",
         type=float,
         default=1800.0,
@@ -807,6 +825,7 @@ def main(argv=None) -> int:
     state: dict[str, Any] = {}
     if not args.isolate:
         pin_cpus(args.cpu_affinity)
+        use_cpu_cores(args.cpu_devices or None)
         state["jax"] = jax_info()
     doc: dict[str, Any] = {
         "benchmark": "bench_lp",

@@ -3,8 +3,8 @@
 Rows, per batch size, all on the same problems (``random_grasp_socp``, 1–4 contacts,
 μ ∈ [0.05, 2], padded to 4 contact slots: n = 13, p = 6, cones 4 × Q³ + 4 × Q⁴):
 
-* ihm_jax ``solve_socp`` (jit + batch; above ``--chunk`` a ``lax.map`` over chunks),
-  float64 and float32;
+* ihm_jax ``solve_socp`` (one call on the whole batch: its own jit, chunks and spread
+  over the CPU cores, ``--cpu-devices``), float64 and float32;
 * Clarabel through its own Python API and through cvxpy, Python loops over a subset
   (rate extrapolated to the batch).
 
@@ -31,6 +31,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ihm_jax import use_cpu_cores  # noqa: E402
 from ihm_jax.opt import SOCPStatus, solve_socp  # noqa: E402
 from ihm_jax.opt.problems import RandomGrasp, random_grasp_socp  # noqa: E402
 
@@ -130,30 +131,20 @@ def run_loop(row: Row, make, P: RandomGrasp, k: int):
     return obj
 
 
-def ihm_fn(B: int, chunk: int, q):
+def ihm_fn(chunk: int, q):
+    """``solve_socp`` on concrete arrays: it jits, chunks and spreads over devices itself."""
+
     def batched(c, A, b, G, h):
-        s = solve_socp(c=c, A_eq=A, b_eq=b, G=G, h=h, q=q)
+        s = solve_socp(c=c, A_eq=A, b_eq=b, G=G, h=h, q=q, chunk=chunk)
         return s.objective, s.status, s.iterations
 
-    if chunk <= 0 or B <= chunk:
-        return jax.jit(batched)
-    nc = -(-B // chunk)
-    pad = nc * chunk - B
-
-    def run(*xs):
-        if pad:
-            xs = tuple(jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) for x in xs)
-        xs = tuple(x.reshape((nc, chunk, *x.shape[1:])) for x in xs)
-        out = jax.lax.map(lambda t: batched(*t), xs)
-        return jax.tree.map(lambda o: o.reshape((nc * chunk, *o.shape[2:]))[:B], out)
-
-    return jax.jit(run)
+    return batched
 
 
 def run_ihm(row: Row, P: RandomGrasp, args, ref):
     B = P.c.shape[0]
     data = tuple(jnp.asarray(getattr(P, k), row.dtype) for k in KEYS)
-    fn = ihm_fn(B, args.chunk, P.q)
+    fn = ihm_fn(None if args.chunk == 0 else args.chunk, P.q)
     out, first, steady = time_calls(
         lambda: jax.block_until_ready(fn(*data)), args.repeats, args.budget
     )
@@ -163,8 +154,8 @@ def run_ihm(row: Row, P: RandomGrasp, args, ref):
     obj, st, its = (np.asarray(o) for o in out)
     row.solved_frac = float((st == SOCPStatus.SOLVED).mean())
     row.iters_median, row.iters_max = float(np.median(its)), int(its.max())
-    if 0 < args.chunk < B:
-        row.note += f"lax.map over chunks of {args.chunk}; "
+    if jax.local_device_count() > 1:
+        row.note += f"batch spread over {jax.local_device_count()} devices; "
     return obj.astype(np.float64)
 
 
@@ -257,12 +248,22 @@ def main(argv=None) -> int:
     ap.add_argument("--subset", type=int, default=2000, help="Clarabel direct loop size")
     ap.add_argument("--cvxpy-subset", type=int, default=200, help="cvxpy loop size")
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"])
-    ap.add_argument("--chunk", type=int, default=100_000)
+    ap.add_argument(
+        "--chunk", type=int, default=-1, help="solve_socp chunk (-1: its default, 0: one vmap)"
+    )
+    ap.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=0,
+        help="CPU backend: JAX devices (ihm_jax.use_cpu_cores) that solve_socp spreads its "
+        "batch over (0: one per usable CPU; 1: JAX's default single device)",
+    )
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--budget", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("results/bench_socp"))
     args = ap.parse_args(argv)
+    use_cpu_cores(args.cpu_devices or None)
     hw = host_info(DISTS)
     doc: dict[str, Any] = {
         "benchmark": "bench_socp",

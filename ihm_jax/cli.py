@@ -140,6 +140,14 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ihm-jax", description=__doc__)
+    p.add_argument(
+        "--cpu-cores",
+        type=int,
+        default=None,
+        metavar="N",
+        help="CPU backend: one JAX device per core, N of them (default: every core this "
+        "process may use), so batched solves run on all cores; 1: JAX's single device",
+    )
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("lp-demo", help="solve a built-in batch of random mechanism-sized LPs")
     d.add_argument("--batch", type=int, default=1000)
@@ -183,6 +191,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        if args.cpu_cores is not None and args.cpu_cores < 1:
+            raise ValueError(f"--cpu-cores must be ≥ 1, got {args.cpu_cores}")
+        from ._devices import use_cpu_cores
+
+        use_cpu_cores(args.cpu_cores, warn=False)  # before the first JAX computation
         return int(args.func(args))
     except (ValueError, OSError) as e:  # boundary errors: one line, non-zero exit
         print(f"ihm-jax {args.command}: error: {e}", file=sys.stderr)

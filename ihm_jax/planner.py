@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from . import _devices
 from .dynamics import mechanism as mech
 from .dynamics.finger import forward_kinematics, inverse_kinematics, joint_rates, link_kinematics
 from .dynamics.objects import body_point_kinematics
@@ -463,14 +464,23 @@ def _n_steps(prim: Primitive, opts: PlanOptions) -> int:
 _plan_jit = jax.jit(_plan_arrays, static_argnames=("opts", "n_steps"))
 
 
-def _plan_chunks(prims: Primitive, opts: PlanOptions, n_steps: int, chunk: int | None) -> Plan:
+def _plan_chunks(
+    leaves, tree, opts: PlanOptions, n_steps: int, chunk: int | None, shards: int
+) -> Plan:
     one = functools.partial(_plan_arrays, opts=opts, n_steps=n_steps)
-    if chunk is None:
-        return jax.vmap(one)(prims)
-    return jax.lax.map(one, prims, batch_size=chunk)
+
+    def block(*ls):
+        prims = jax.tree.unflatten(tree, ls)
+        if chunk is None:
+            return jax.vmap(one)(prims)
+        return jax.lax.map(one, prims, batch_size=chunk)
+
+    return _devices.over_shards(block, leaves, (0,) * len(leaves), shards)
 
 
-_plan_batch_jit = jax.jit(_plan_chunks, static_argnames=("opts", "n_steps", "chunk"))
+_plan_batch_jit = jax.jit(
+    _plan_chunks, static_argnames=("tree", "opts", "n_steps", "chunk", "shards")
+)
 
 # Primitives per vmapped chunk on CPU: a chunk's intermediates stay in cache (measured
 # 2.7× the throughput of one vmap over 4,000 primitives, docs/benchmarks.md); on an
@@ -483,7 +493,12 @@ def plan(prim: Primitive, opts: PlanOptions = PlanOptions()) -> Plan:
     return _plan_jit(prim, opts, _n_steps(prim, opts))
 
 
-def plan_batch(prims: Primitive, opts: PlanOptions = PlanOptions(), chunk: int | None = -1) -> Plan:
+def plan_batch(
+    prims: Primitive,
+    opts: PlanOptions = PlanOptions(),
+    chunk: int | None = -1,
+    devices: int | None = None,
+) -> Plan:
     """Plan a batch of primitives (leading axis on every leaf) in one call.
 
     Primitives of different durations share the grid of the longest (``n_steps``);
@@ -493,9 +508,21 @@ def plan_batch(prims: Primitive, opts: PlanOptions = PlanOptions(), chunk: int |
       chunk: primitives per vmapped chunk (``lax.map`` over chunks; results agree for
         any chunk to rounding); None: one vmap over the whole batch; -1 (default):
         :data:`CPU_CHUNK` on the CPU, None elsewhere.
+      devices: spread the batch over at most this many local devices (None: all;
+        CPU cores count only after :func:`ihm_jax.use_cpu_cores`). Only concrete
+        primitives are spread, at least one chunk per device.
     """
     if chunk == -1:
         chunk = CPU_CHUNK if jax.default_backend() == "cpu" else None
     if chunk is not None and not (isinstance(chunk, int) and chunk >= 1):
         raise ValueError(f"chunk must be None, -1 or an integer ≥ 1, got {chunk!r}")
-    return _plan_batch_jit(prims, opts, _n_steps(prims, opts), chunk)
+    n_steps = _n_steps(prims, opts)
+    leaves, tree = jax.tree.flatten(prims)
+    return _devices.spread(
+        lambda ls, shards: _plan_batch_jit(ls, tree, opts, n_steps, chunk, shards),
+        leaves,
+        (0,) * len(leaves),
+        leaves[0].shape[0],
+        chunk,
+        devices,
+    )

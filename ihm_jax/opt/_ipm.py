@@ -13,10 +13,16 @@ import jax
 import jax.numpy as jnp
 from jax import Array, lax
 
+from .. import _devices
 from ._status import RUNNING
 
 
-def map_batch(fn: Callable, arrays, axes, chunk: int | None):
+def map_batch(fn: Callable, arrays, axes, chunk: int | None, shards: int = 1):
+    """:func:`map_chunks` on each of ``shards`` devices (``_devices.over_shards``)."""
+    return _devices.over_shards(lambda *a: map_chunks(fn, a, axes, chunk), arrays, axes, shards)
+
+
+def map_chunks(fn: Callable, arrays, axes, chunk: int | None):
     """``vmap(fn)`` over the arrays whose axis is 0 (None: shared), in ``lax.map`` chunks.
 
     ``chunk`` elements per vmapped chunk keep a chunk's intermediates in cache on the

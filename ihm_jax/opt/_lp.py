@@ -57,6 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
 
+from .. import _devices
 from . import _ipm, _linalg
 from ._status import RUNNING, LPStatus
 
@@ -768,12 +769,12 @@ def _core_ndim() -> dict[str, int]:
     return {"c": 1, "A_eq": 2, "b_eq": 1, "G": 2, "h": 1, "lb": 1, "ub": 1}
 
 
-@functools.partial(jax.jit, static_argnames=("opts", "axes", "chunk"))
-def _solve_batched(arrays, opts: LPOptions, axes, chunk):
+@functools.partial(jax.jit, static_argnames=("opts", "axes", "chunk", "shards"))
+def _solve_batched(arrays, opts: LPOptions, axes, chunk, shards):
     fn = lambda *a: _solve_single(*a, opts)  # noqa: E731
     # Full-precision products: float32 tolerances do not survive TF32 matrix units.
     with jax.default_matmul_precision("highest"):
-        return _ipm.map_batch(fn, arrays, axes, chunk)
+        return _ipm.map_batch(fn, arrays, axes, chunk, shards)
 
 
 def solve_lp(
@@ -793,6 +794,7 @@ def solve_lp(
     refine: int = 0,
     ruiz_iters: int = 8,
     chunk: int | None = -1,
+    devices: int | None = None,
     validate: bool = False,
 ) -> LPSolution:
     r"""Solve ``min cᵀx s.t. A_eq x = b_eq, G x ≤ h, lb ≤ x ≤ ub`` (batched).
@@ -809,6 +811,10 @@ def solve_lp(
         solver's tolerance for any chunk);
         None: one vmap over the batch; -1 (default): ``CPU_CHUNK`` on CPU, one vmap on
         GPU.
+      devices: spread the batch over at most this many local devices (None: all of
+        the default backend's; CPU cores count only after
+        :func:`ihm_jax.use_cpu_cores`). Only concrete data are spread, each device
+        getting at least one chunk; traced calls stay on one device.
       validate: if True and the data are concrete (not traced), raise
         :class:`LPInputError` naming the first non-finite entry instead of returning
         INVALID_INPUT for it.
@@ -838,7 +844,16 @@ def solve_lp(
         refine=refine,
         ruiz_iters=ruiz_iters,
     )
-    sol = _solve_batched(tuple(arrays), opts, tuple(axes), _ipm.resolve_chunk(chunk, CPU_CHUNK))
+    chunk = _ipm.resolve_chunk(chunk, CPU_CHUNK)
+    B = int(np.prod(batch_shape)) if batch_shape else 0
+    sol = _devices.spread(
+        lambda a, shards: _solve_batched(a, opts, tuple(axes), chunk, shards),
+        arrays,
+        axes,
+        B,
+        chunk,
+        devices,
+    )
     if batch_shape and len(batch_shape) != 1:
         sol = jax.tree.map(lambda a: a.reshape(batch_shape + a.shape[1:]), sol)
     return sol

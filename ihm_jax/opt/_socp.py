@@ -61,6 +61,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
 
+from .. import _devices
 from . import _ipm, _linalg
 from ._status import RUNNING, SOCPStatus
 from ._validate import LPInputError, concrete, first_bad
@@ -877,11 +878,11 @@ def _cone_sizes(l, q, m: int) -> _Cone:
     return _Cone(l, q)
 
 
-@functools.partial(jax.jit, static_argnames=("cone", "opts", "axes", "chunk"))
-def _solve_batched(arrays, max_iter, cone: _Cone, opts: SOCPOptions, axes, chunk):
+@functools.partial(jax.jit, static_argnames=("cone", "opts", "axes", "chunk", "shards"))
+def _solve_batched(arrays, max_iter, cone: _Cone, opts: SOCPOptions, axes, chunk, shards):
     fn = lambda *a: _solve_single(cone, *a, max_iter, opts)  # noqa: E731
     with jax.default_matmul_precision("highest"):  # as solve_lp: no TF32 products
-        return _ipm.map_batch(fn, arrays, axes, chunk)
+        return _ipm.map_batch(fn, arrays, axes, chunk, shards)
 
 
 def solve_socp(
@@ -900,6 +901,7 @@ def solve_socp(
     refine: int = 1,
     ruiz_iters: int = 8,
     chunk: int | None = -1,
+    devices: int | None = None,
     validate: bool = False,
 ) -> SOCPSolution:
     r"""Solve ``min cᵀx s.t. A_eq x = b_eq, h − G x ∈ R₊^l × Q^{q₁} × …`` (batched).
@@ -919,6 +921,8 @@ def solve_socp(
         solver's tolerance for any chunk);
         None: one vmap over the batch; -1 (default): ``CPU_CHUNK`` on CPU, one vmap on
         GPU.
+      devices: spread the batch over at most this many local devices, as in
+        :func:`~ihm_jax.opt.solve_lp`.
       validate: if True and the data are concrete (not traced), raise
         :class:`SOCPInputError` naming the first non-finite entry instead of returning
         INVALID_INPUT for it.
@@ -945,14 +949,15 @@ def solve_socp(
         refine=refine,
         ruiz_iters=ruiz_iters,
     )
-    # The cap is a traced value: changing it does not recompile.
-    sol = _solve_batched(
-        tuple(arrays),
-        jnp.asarray(max_iter, jnp.int32),
-        cone,
-        opts,
-        tuple(axes),
-        _ipm.resolve_chunk(chunk, CPU_CHUNK),
+    chunk = _ipm.resolve_chunk(chunk, CPU_CHUNK)
+    cap = jnp.asarray(max_iter, jnp.int32)  # traced: changing it does not recompile
+    sol = _devices.spread(
+        lambda a, shards: _solve_batched(a, cap, cone, opts, tuple(axes), chunk, shards),
+        arrays,
+        axes,
+        int(np.prod(batch_shape)) if batch_shape else 0,
+        chunk,
+        devices,
     )
     if batch_shape and len(batch_shape) != 1:
         sol = jax.tree.map(lambda a: a.reshape(batch_shape + a.shape[1:]), sol)

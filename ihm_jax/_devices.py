@@ -1,0 +1,135 @@
+"""Spreading one batched call over the local devices (CPU cores or GPUs).
+
+JAX shows a CPU as one device, and XLA runs the small fused operations of a batched
+interior-point solve on one core (measured: CPU time / wall time = 1.1 on 2 cores).
+:func:`use_cpu_cores` exposes one device per core instead; the batched entry points
+(``solve_lp``, ``solve_socp``, ``plan_batch``) then cut their batch into one shard per
+local device and run the shards side by side (``shard_map`` over a 1-D mesh). On a
+host with several GPUs the same path is plain data parallelism.
+
+Only concrete (untraced) data are spread: inside a caller's ``jit``, ``vmap`` or
+``grad`` the call stays on one device, so it composes as before.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+AXIS = "batch"
+
+
+def use_cpu_cores(n: int | None = None, *, warn: bool = True) -> int:
+    """Expose ``n`` CPU devices to JAX (default: the cores this process may run on).
+
+    Call it right after ``import jax``, before the first JAX computation: JAX fixes its
+    devices when its backend starts. An ``XLA_FLAGS`` that already sets
+    ``--xla_force_host_platform_device_count`` wins. Returns the CPU device count in
+    effect; if the backend has already started, nothing changes and the current count
+    is returned (with a warning unless ``warn=False``).
+    """
+    if n is None:
+        try:
+            n = len(os.sched_getaffinity(0))
+        except AttributeError:  # not Linux
+            n = os.cpu_count() or 1
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n must be an integer ≥ 1, got {n!r}")
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        try:
+            jax.config.update("jax_num_cpu_devices", n)
+        except RuntimeError:
+            if not warn:
+                return len(jax.local_devices(backend="cpu"))
+            import warnings
+
+            warnings.warn(
+                "use_cpu_cores: JAX has already started; call it before the first JAX "
+                "computation. The CPU device count is unchanged.",
+                stacklevel=2,
+            )
+    return len(jax.local_devices(backend="cpu"))
+
+
+def shard_count(leaves: Sequence, batch: int, per_shard: int, devices: int | None) -> int:
+    """How many local devices a batch of ``batch`` elements is spread over.
+
+    ``devices``: None, all local devices of the default backend, or at most that
+    many. Traced data (inside a caller's transformation) and batches with fewer than
+    ``per_shard`` elements per device stay on one device.
+    """
+    if devices is not None and (
+        isinstance(devices, bool) or not isinstance(devices, int) or devices < 1
+    ):
+        raise ValueError(f"devices must be None or an integer ≥ 1, got {devices!r}")
+    avail = jax.local_device_count()
+    d = avail if devices is None else min(devices, avail)
+    if d <= 1 or batch <= 0 or any(isinstance(a, jax.core.Tracer) for a in leaves):
+        return 1
+    return max(1, min(d, batch // max(per_shard, 1)))
+
+
+def _mesh(shards: int) -> Mesh:
+    return Mesh(np.asarray(jax.local_devices()[:shards]), (AXIS,))
+
+
+def put_sharded(arrays: Sequence, axes: Sequence, shards: int) -> tuple[list, int]:
+    """Pad the batched arrays (axis 0, ``axes[i] == 0``) to a multiple of ``shards``
+    with copies of element 0 and place them one block per device; shared arrays
+    (``axes[i] is None``) are replicated. Returns (arrays, padded batch size).
+    """
+    mesh = _mesh(shards)
+    B = next(a.shape[0] for a, ax in zip(arrays, axes) if ax == 0)
+    pad = -B % shards
+    out = []
+    for a, ax in zip(arrays, axes):
+        if ax == 0:
+            if pad:
+                a = jnp.concatenate([a, jnp.broadcast_to(a[:1], (pad, *a.shape[1:]))])
+            out.append(jax.device_put(a, NamedSharding(mesh, P(AXIS))))
+        else:
+            out.append(jax.device_put(a, NamedSharding(mesh, P())))
+    return out, B + pad
+
+
+def over_shards(fn: Callable, arrays: Sequence, axes: Sequence, shards: int):
+    """``fn(*arrays)`` with the batched arrays split over ``shards`` devices (in jit).
+
+    ``fn`` maps a batch to outputs with the same leading batch axis; each device runs
+    it on its own block. ``shards == 1`` is ``fn`` itself.
+    """
+    if shards == 1:
+        return fn(*arrays)
+    specs = tuple(P(AXIS) if ax == 0 else P() for ax in axes)
+    return jax.shard_map(
+        fn, mesh=_mesh(shards), in_specs=specs, out_specs=P(AXIS), check_vma=False
+    )(*arrays)
+
+
+def spread(
+    call: Callable,
+    arrays: Sequence,
+    axes: Sequence,
+    batch: int,
+    per_shard: int | None,
+    devices: int | None,
+):
+    """``call(arrays, shards)`` with the batch spread over local devices.
+
+    ``batch``: the flattened batch size of the arrays with ``axes[i] == 0`` (0:
+    unbatched); ``call`` runs :func:`over_shards` inside its jit. Each device gets at
+    least ``per_shard`` elements; the padding added to fill whole shards is cut off
+    the outputs again.
+    """
+    shards = shard_count(arrays, batch, per_shard or 1, devices)
+    if shards == 1:
+        return call(tuple(arrays), 1)
+    arrays, padded = put_sharded(arrays, axes, shards)
+    out = call(tuple(arrays), shards)
+    return out if padded == batch else jax.tree.map(lambda a: a[:batch], out)

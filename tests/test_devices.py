@@ -1,0 +1,113 @@
+"""Batches spread over several local devices (``ihm_jax._devices``).
+
+The test process has one CPU device; the multi-device checks run in a fresh
+interpreter with two (``use_cpu_cores(2)``) and compare every spread result with the
+same call kept on one device.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ihm_jax import _devices, use_cpu_cores
+from ihm_jax.opt import solve_lp
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_one_device_never_spreads():
+    assert jax.local_device_count() == 1
+    assert _devices.shard_count([jnp.zeros(3)], 10_000, 1, None) == 1
+
+
+@pytest.mark.parametrize("bad", [0, -1, True, 1.5, "2"])
+def test_bad_device_counts_are_refused(bad):
+    with pytest.raises(ValueError, match="devices must be"):
+        solve_lp(c=jnp.ones((4, 2)), lb=jnp.zeros(2), devices=bad)
+    with pytest.raises(ValueError, match="n must be"):
+        use_cpu_cores(bad)
+
+
+def test_use_cpu_cores_after_start_warns_and_changes_nothing():
+    jnp.zeros(1).block_until_ready()  # the backend has started
+    with pytest.warns(UserWarning, match="already started"):
+        assert use_cpu_cores(2) == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert use_cpu_cores(2, warn=False) == 1
+
+
+SPREAD = textwrap.dedent(
+    """
+    import jax
+    from ihm_jax import use_cpu_cores
+    assert use_cpu_cores(2) == 2
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp, numpy as np
+    from ihm_jax.opt import LPStatus, solve_lp, solve_socp
+    from ihm_jax.opt.problems import random_feasible_lp
+
+    def same(a, b, tol):
+        sa, sb = np.asarray(a.status), np.asarray(b.status)
+        assert (sa == sb).all(), (sa != sb).sum()
+        ok = sa == 0
+        for f in ("x", "objective"):
+            d = np.abs(np.asarray(getattr(a, f)) - np.asarray(getattr(b, f)))[ok]
+            assert d.max() <= tol, (f, d.max())
+
+    # LPs: 301 = 2 shards of ≥ 128 with one padded element.
+    P = random_feasible_lp(301, n=4, p=2, m=3, seed=3)
+    kw = {k: jnp.asarray(v) for k, v in P.kwargs().items()}
+    kw["c"] = kw["c"].at[5, 0].set(jnp.nan)  # a poisoned element stays local to itself
+    one, two = solve_lp(**kw, devices=1), solve_lp(**kw)
+    assert len(two.x.sharding.device_set) == 2  # really spread
+    assert int(two.status[5]) == LPStatus.INVALID_INPUT and two.x.shape == (301, 4)
+    assert (np.asarray(two.status) == 0).sum() == 300
+    same(one, two, 1e-8)
+    # A 2-D batch shape, data committed to one device, and a traced call (one device).
+    grid = solve_lp(**{k: v.reshape(7, 43, *v.shape[1:]) for k, v in kw.items()})
+    same(one, type(grid)(*(f.reshape(301, *f.shape[2:]) for f in grid)), 1e-8)
+    c0 = jax.device_put(kw["c"], jax.devices()[0])
+    same(one, solve_lp(**{**kw, "c": c0}), 1e-8)
+    traced = jax.jit(lambda c: solve_lp(**{**kw, "c": c}).objective)(kw["c"])
+    ok = np.asarray(one.status) == 0
+    assert np.abs(np.asarray(traced) - np.asarray(one.objective))[ok].max() <= 1e-8
+
+    # SOCPs, 2 shards of 64: min cᵀx s.t. ‖x‖ ≤ 1, optimum −‖c‖.
+    c = np.random.default_rng(1).standard_normal((130, 2))
+    G = np.array([[0.0, 0.0], [-1.0, 0.0], [0.0, -1.0]])
+    sa = solve_socp(c=c, G=G, h=np.array([1.0, 0.0, 0.0]), q=(3,), chunk=64, devices=1)
+    sb = solve_socp(c=c, G=G, h=np.array([1.0, 0.0, 0.0]), q=(3,), chunk=64)
+    assert len(sb.x.sharding.device_set) == 2
+    same(sa, sb, 1e-8)
+    assert np.abs(np.asarray(sb.objective) + np.linalg.norm(c, axis=1)).max() <= 1e-7
+
+    # Plans: 3 primitives in chunks of 1 = 2 shards, one padded.
+    from ihm_jax.planner import plan_batch
+    from ihm_jax.presets import randomized
+    prims, opts = randomized("sliding", 3, seed=2)
+    pa, pb = plan_batch(prims, opts, chunk=1, devices=1), plan_batch(prims, opts, chunk=1)
+    assert pb.tau.shape == pa.tau.shape
+    for a, b in zip(pa, pb):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-12)
+    print("OK")
+    """
+)
+
+
+def test_two_cpu_devices_agree_with_one():
+    env = dict(os.environ)
+    env.pop("XLA_FLAGS", None)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    r = subprocess.run(
+        [sys.executable, "-c", SPREAD], env=env, capture_output=True, text=True, timeout=900
+    )
+    assert r.returncode == 0 and r.stdout.strip().endswith("OK"), r.stderr[-3000:]
