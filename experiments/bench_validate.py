@@ -5,7 +5,8 @@
 
 Plans: ``ihm_jax.variants.randomize`` of the sliding preset (waypoint excursions ×U(0.7, 1.3)),
 planned with ``plan_batch``, first ``--steps`` plan steps (dt = 10 ms, 20 physics steps
-each). MJX runs them in one jitted, vmapped call; the C engine runs a subset
+each). MJX runs them in one jitted, vmapped call (split over the CPU cores or GPUs,
+``--cpu-devices``); the C engine runs a subset
 (``--c-subset``) in a Python loop with the *same* solver settings and its rate is
 extrapolated to N (said so in the output). The C loop uses the same model (same
 ``--cone``) with the reference solver settings (Newton, 50 iterations, tolerance 1e-10),
@@ -44,12 +45,22 @@ def main(argv=None) -> int:
     ap.add_argument("--ls-iterations", type=int, default=8)
     ap.add_argument("--cone", choices=("elliptic", "pyramidal"), default="elliptic")
     ap.add_argument("--float64", action="store_true", help="default: float32 (GPU practice)")
+    ap.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=0,
+        help="CPU backend: JAX devices the worlds are split over (0: one per usable CPU; "
+        "1: JAX's single device). The C loop is one core either way.",
+    )
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     if a.quick:
         a.n, a.steps, a.c_subset = 32, 10, 8
     import jax
 
+    from ihm_jax import use_cpu_cores
+
+    use_cpu_cores(a.cpu_devices or None)
     jax.config.update("jax_enable_x64", True)  # plans in float64; MJX cast below
     import numpy as np
     from mujoco import mjx
@@ -82,21 +93,22 @@ def main(argv=None) -> int:
         jax.config.update("jax_enable_x64", False)
     mx = mjx.put_model(sm.model)
     fn = make_batch_rollout(sm, mx, sub)
-    args = (tau.astype(dtype), pose.astype(dtype), ok)
+    args, shards = fn.place((tau.astype(dtype), pose.astype(dtype), ok))
     t0 = time.perf_counter()
-    fn = fn.lower(*args).compile()  # ahead of time: the compile alone
+    fn = fn.jitted.lower(args, shards).compile()  # ahead of time: the compile alone
     t_compile = time.perf_counter() - t0
-    jax.block_until_ready(fn(*args))  # warm-up
+    jax.block_until_ready(fn(args))  # warm-up
     t0 = time.perf_counter()
-    res = jax.block_until_ready(fn(*args))
+    res = jax.block_until_ready(fn(args))
     t_mjx = time.perf_counter() - t0
     phys = a.n * a.steps * sub
     # C engine, same settings, a subset, then extrapolated.
     k = min(a.c_subset, a.n)
+    host = {f: np.asarray(getattr(p, f))[:k] for f in p._fields}  # off the devices, untimed
     t0 = time.perf_counter()
     diffs = []
     for b in range(k):
-        pb = p._replace(**{f: np.asarray(getattr(p, f))[b, : a.steps + 1] for f in p._fields})
+        pb = p._replace(**{f: v[b, : a.steps + 1] for f, v in host.items()})
         r = open_loop(sm_ref, pb, record_every=sub)  # record per plan step, as MJX
         idx = np.searchsorted(r.t, np.asarray(pb.t) + 1e-9, side="right") - 1
         diffs.append(np.abs(np.asarray(res.object_pose[b], float) - r.object_pose[idx]).max(0))
@@ -109,6 +121,7 @@ def main(argv=None) -> int:
         "backend": jax.default_backend(),
         "python": sys.version.split()[0],
         "jax": jax.__version__,
+        "devices": shards,
         "n_plans": a.n,
         "plan_steps": a.steps,
         "physics_steps_per_plan": a.steps * sub,
@@ -139,7 +152,7 @@ def main(argv=None) -> int:
         "| engine | plans | physics steps/s | seconds | note |",
         "|---|---|---|---|---|",
         f"| MJX ({summary['backend']}, {summary['dtype']}) | {a.n} | {mjx_rate:.3g} | "
-        f"{t_mjx:.3g} | compile {t_compile:.1f} s |",
+        f"{t_mjx:.3g} | compile {t_compile:.1f} s; {shards} device(s) |",
         f"| MuJoCo C loop | {k} of {a.n} | {c_rate:.3g} | {t_c:.3g} | rate extrapolated |",
         "",
         f"ratio MJX/C = {mjx_rate / c_rate:.3g}; agreement over the C subset: max position "

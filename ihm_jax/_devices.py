@@ -14,6 +14,8 @@ Only concrete (untraced) data are spread: inside a caller's ``jit``, ``vmap`` or
 from __future__ import annotations
 
 import os
+import re
+import warnings
 from collections.abc import Callable, Sequence
 
 import jax
@@ -31,8 +33,9 @@ def use_cpu_cores(n: int | None = None, *, warn: bool = True) -> int:
     Call it right after ``import jax``, before the first JAX computation: JAX fixes its
     devices when its backend starts. An ``XLA_FLAGS`` that already sets
     ``--xla_force_host_platform_device_count`` wins. Returns the CPU device count in
-    effect; if the backend has already started, nothing changes and the current count
-    is returned (with a warning unless ``warn=False``).
+    effect, without starting the backend (``jax.distributed.initialize`` may follow);
+    if the backend has already started, nothing changes and the current count is
+    returned (with a warning unless ``warn=False``).
     """
     if n is None:
         try:
@@ -41,20 +44,22 @@ def use_cpu_cores(n: int | None = None, *, warn: bool = True) -> int:
             n = os.cpu_count() or 1
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"n must be an integer ≥ 1, got {n!r}")
-    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-        try:
-            jax.config.update("jax_num_cpu_devices", n)
-        except RuntimeError:
-            if not warn:
-                return len(jax.local_devices(backend="cpu"))
-            import warnings
-
+    forced = re.search(
+        r"xla_force_host_platform_device_count=(\d+)", os.environ.get("XLA_FLAGS", "")
+    )
+    if forced:
+        return int(forced.group(1))
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:  # the backend has started; asking it now starts nothing new
+        if warn:
             warnings.warn(
                 "use_cpu_cores: JAX has already started; call it before the first JAX "
                 "computation. The CPU device count is unchanged.",
                 stacklevel=2,
             )
-    return len(jax.local_devices(backend="cpu"))
+        return len(jax.local_devices(backend="cpu"))
+    return n  # the backend is not started here (jax.distributed may still initialise)
 
 
 def shard_count(leaves: Sequence, batch: int, per_shard: int, devices: int | None) -> int:

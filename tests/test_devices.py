@@ -44,6 +44,11 @@ def test_use_cpu_cores_after_start_warns_and_changes_nothing():
         assert use_cpu_cores(2, warn=False) == 1
 
 
+def test_use_cpu_cores_defers_to_xla_flags(monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=3")
+    assert use_cpu_cores() == 3  # the flag decides; nothing is changed
+
+
 SPREAD = textwrap.dedent(
     """
     import jax

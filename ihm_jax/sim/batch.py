@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from .. import _devices
 from ..planner import Plan, PlanOptions, Primitive, StepStatus
 from .control import ClosedLoopOptions, at_goal, control_step, initial_control_state
 from .model import SimModel
@@ -120,8 +121,14 @@ def make_batch_rollout(
     thresholds: Thresholds = Thresholds(),
     closed_loop: tuple[Primitive, PlanOptions, ClosedLoopOptions, int] | None = None,
     stop_at_goal: bool = True,
+    devices: int | None = None,
 ):
-    """A jitted function ``(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,)) → BatchResult``.
+    """A function ``(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,)) → BatchResult``.
+
+    The worlds are split over at most ``devices`` local devices (None: all; CPU cores
+    count after :func:`ihm_jax.use_cpu_cores`), one jitted, vmapped block per device.
+    ``fn.jitted(arrays, shards)`` is the compiled program itself, for ahead-of-time
+    compilation (``fn.place(arrays)`` gives the placed arrays and the shard count).
 
     Args:
       sm: the compiled C model (for ids and the initial state).
@@ -283,7 +290,26 @@ def make_batch_rollout(
             verdict=verdict,
         )
 
-    return jax.jit(jax.vmap(one))
+    batched = jax.vmap(one)
+    jitted = jax.jit(
+        lambda arrays, shards: _devices.over_shards(batched, arrays, (0, 0, 0), shards),
+        static_argnums=1,
+    )
+
+    def place(arrays):
+        B = np.shape(arrays[0])[0]
+        shards = _devices.shard_count(arrays, B, 1, devices)
+        if shards == 1:
+            return tuple(arrays), 1
+        return tuple(_devices.put_sharded(arrays, (0, 0, 0), shards)[0]), shards
+
+    def run(tau, pose_ref, plan_ok) -> BatchResult:
+        arrays = (tau, pose_ref, plan_ok)
+        B = np.shape(tau)[0]
+        return _devices.spread(jitted, arrays, (0, 0, 0), B, 1, devices)
+
+    run.jitted, run.place = jitted, place
+    return run
 
 
 def plan_inputs(p: Plan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
