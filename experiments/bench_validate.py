@@ -101,6 +101,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     res = jax.block_until_ready(fn(args))
     t_mjx = time.perf_counter() - t0
+    res = jax.tree.map(lambda x: x[: a.n], res)  # padding to whole shards, if any
     phys = a.n * a.steps * sub
     # C engine, same settings, a subset, then extrapolated.
     k = min(a.c_subset, a.n)

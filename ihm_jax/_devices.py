@@ -117,6 +117,14 @@ def over_shards(fn: Callable, arrays: Sequence, axes: Sequence, shards: int):
     )(*arrays)
 
 
+def place(arrays: Sequence, axes: Sequence, batch: int, per_shard: int | None, devices):
+    """(arrays, shards): the arrays placed for :func:`over_shards` (see :func:`spread`)."""
+    shards = shard_count(arrays, batch, per_shard or 1, devices)
+    if shards == 1:
+        return tuple(arrays), 1
+    return tuple(put_sharded(arrays, axes, shards)[0]), shards
+
+
 def spread(
     call: Callable,
     arrays: Sequence,
@@ -132,9 +140,8 @@ def spread(
     least ``per_shard`` elements; the padding added to fill whole shards is cut off
     the outputs again.
     """
-    shards = shard_count(arrays, batch, per_shard or 1, devices)
-    if shards == 1:
-        return call(tuple(arrays), 1)
-    arrays, padded = put_sharded(arrays, axes, shards)
-    out = call(tuple(arrays), shards)
-    return out if padded == batch else jax.tree.map(lambda a: a[:batch], out)
+    arrays, shards = place(arrays, axes, batch, per_shard, devices)
+    out = call(arrays, shards)
+    if shards == 1 or -batch % shards == 0:
+        return out
+    return jax.tree.map(lambda a: a[:batch], out)

@@ -297,16 +297,10 @@ def make_batch_rollout(
     )
 
     def place(arrays):
-        B = np.shape(arrays[0])[0]
-        shards = _devices.shard_count(arrays, B, 1, devices)
-        if shards == 1:
-            return tuple(arrays), 1
-        return tuple(_devices.put_sharded(arrays, (0, 0, 0), shards)[0]), shards
+        return _devices.place(arrays, (0, 0, 0), np.shape(arrays[0])[0], 1, devices)
 
     def run(tau, pose_ref, plan_ok) -> BatchResult:
-        arrays = (tau, pose_ref, plan_ok)
-        B = np.shape(tau)[0]
-        return _devices.spread(jitted, arrays, (0, 0, 0), B, 1, devices)
+        return _devices.spread(jitted, (tau, pose_ref, plan_ok), (0, 0, 0), len(tau), 1, devices)
 
     run.jitted, run.place = jitted, place
     return run
