@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -40,7 +41,14 @@ from ..planner import Plan, PlanOptions, Primitive, StepStatus
 from .control import ClosedLoopOptions, at_goal, control_step, initial_control_state
 from .model import SimModel
 
-__all__ = ["BatchResult", "Thresholds", "Verdict", "make_batch_rollout", "verdict_counts"]
+__all__ = [
+    "BatchResult",
+    "BatchRollout",
+    "Thresholds",
+    "Verdict",
+    "make_batch_rollout",
+    "verdict_counts",
+]
 
 
 class Verdict(enum.IntEnum):
@@ -123,12 +131,11 @@ def make_batch_rollout(
     stop_at_goal: bool = True,
     devices: int | None = None,
 ):
-    """A function ``(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,)) → BatchResult``.
+    """A :class:`BatchRollout`: ``(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,)) →
+    BatchResult``.
 
     The worlds are split over at most ``devices`` local devices (None: all; CPU cores
     count after :func:`ihm_jax.use_cpu_cores`), one jitted, vmapped block per device.
-    ``fn.jitted(arrays, shards)`` is the compiled program itself, for ahead-of-time
-    compilation (``fn.place(arrays)`` gives the placed arrays and the shard count).
 
     Args:
       sm: the compiled C model (for ids and the initial state).
@@ -295,15 +302,26 @@ def make_batch_rollout(
         lambda arrays, shards: _devices.over_shards(batched, arrays, (0, 0, 0), shards),
         static_argnums=1,
     )
+    return BatchRollout(jitted, devices)
 
-    def place(arrays):
-        return _devices.place(arrays, (0, 0, 0), np.shape(arrays[0])[0], 1, devices)
 
-    def run(tau, pose_ref, plan_ok) -> BatchResult:
-        return _devices.spread(jitted, (tau, pose_ref, plan_ok), (0, 0, 0), len(tau), 1, devices)
+@dataclasses.dataclass(frozen=True)
+class BatchRollout:
+    """``fn(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,)) → BatchResult``.
 
-    run.jitted, run.place = jitted, place
-    return run
+    ``jitted(arrays, shards)`` is the compiled program (for ``.lower`` ahead of time),
+    fed by ``place(arrays) → (arrays, shards)``.
+    """
+
+    jitted: Callable
+    devices: int | None
+
+    def place(self, arrays) -> tuple[tuple, int]:
+        return _devices.place(arrays, (0, 0, 0), len(arrays[0]), 1, self.devices)
+
+    def __call__(self, tau, pose_ref, plan_ok) -> BatchResult:
+        arrays = (tau, pose_ref, plan_ok)
+        return _devices.spread(self.jitted, arrays, (0, 0, 0), len(tau), 1, self.devices)
 
 
 def plan_inputs(p: Plan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
