@@ -326,9 +326,6 @@ def run_jax_peer(row: Row, spec, data: tuple, args, ref, planted) -> None:
     row.timed_lps = B
     if getattr(batched, "eager", False):
         fn = batched
-        row.settings["devices"] = jax.local_device_count()
-        if jax.local_device_count() > 1:
-            row.note += f"batch spread over {jax.local_device_count()} devices; "
     else:
         fn = chunked(batched, B, args.chunk)
         if 0 < args.chunk < B:
@@ -344,6 +341,11 @@ def run_jax_peer(row: Row, spec, data: tuple, args, ref, planted) -> None:
     if first < row.steady_s:
         row.note += "compile time below the timing noise; "
     row.lps_per_s = B / row.steady_s
+    if getattr(batched, "eager", False):
+        used = len(out[0].sharding.device_set)  # the devices solve_lp really spread over
+        row.settings["devices"] = used
+        if used > 1:
+            row.note += f"batch spread over {used} devices; "
     obj, code, iters = (np.asarray(o) for o in out)
     _fill_accuracy(row, obj, code, iters, solved_codes, names, ref, planted)
 
@@ -724,7 +726,8 @@ def parse_args(argv=None):
         "--chunk",
         type=int,
         default=100_000,
-        help="JAX batches above this run as lax.map over chunks (0: never)",
+        help="JAX peers: batches above this run as lax.map over chunks (0: never); "
+        "solve_lp chunks and spreads its batch itself",
     )
     ap.add_argument(
         "--peer-max-batch",

@@ -154,8 +154,9 @@ def run_ihm(row: Row, P: RandomGrasp, args, ref):
     obj, st, its = (np.asarray(o) for o in out)
     row.solved_frac = float((st == SOCPStatus.SOLVED).mean())
     row.iters_median, row.iters_max = float(np.median(its)), int(its.max())
-    if jax.local_device_count() > 1:
-        row.note += f"batch spread over {jax.local_device_count()} devices; "
+    used = len(out[0].sharding.device_set)  # the devices solve_socp really spread over
+    if used > 1:
+        row.note += f"batch spread over {used} devices; "
     return obj.astype(np.float64)
 
 

@@ -3,12 +3,14 @@
 JAX shows a CPU as one device, and XLA runs the small fused operations of a batched
 interior-point solve on one core (measured: CPU time / wall time = 1.1 on 2 cores).
 :func:`use_cpu_cores` exposes one device per core instead; the batched entry points
-(``solve_lp``, ``solve_socp``, ``plan_batch``) then cut their batch into one shard per
-local device and run the shards side by side (``shard_map`` over a 1-D mesh). On a
+(``solve_lp``, ``solve_socp``, ``plan_batch``, the MJX rollouts of
+``make_batch_rollout``) then cut their batch into one shard per local device, at least
+one chunk each, and run the shards side by side (``shard_map`` over a 1-D mesh). On a
 host with several GPUs the same path is plain data parallelism.
 
-Only concrete (untraced) data are spread: inside a caller's ``jit``, ``vmap`` or
-``grad`` the call stays on one device, so it composes as before.
+Only top-level calls on uncommitted data are spread: inside a caller's ``jit``,
+``vmap``, ``grad`` or ``shard_map`` (captured constants included), and for data the
+caller committed to a device, the call stays on one device, so it composes as before.
 """
 
 from __future__ import annotations
@@ -66,8 +68,8 @@ def shard_count(leaves: Sequence, batch: int, per_shard: int, devices: int | Non
     """How many local devices a batch of ``batch`` elements is spread over.
 
     ``devices``: None, all local devices of the default backend, or at most that
-    many. Traced data (inside a caller's transformation) and batches with fewer than
-    ``per_shard`` elements per device stay on one device.
+    many. Calls inside a caller's transformation, data committed to a device, and
+    batches with fewer than ``per_shard`` elements per device stay on one device.
     """
     if devices is not None and (
         isinstance(devices, bool) or not isinstance(devices, int) or devices < 1
@@ -75,9 +77,26 @@ def shard_count(leaves: Sequence, batch: int, per_shard: int, devices: int | Non
         raise ValueError(f"devices must be None or an integer ≥ 1, got {devices!r}")
     avail = jax.local_device_count()
     d = avail if devices is None else min(devices, avail)
-    if d <= 1 or batch <= 0 or any(isinstance(a, jax.core.Tracer) for a in leaves):
+    if d <= 1 or batch <= 0 or _tracing(leaves) or _committed(leaves):
         return 1
     return max(1, min(d, batch // max(per_shard, 1)))
+
+
+def _tracing(leaves: Sequence) -> bool:
+    """Inside a caller's transformation (also when the data are captured constants)."""
+    if any(isinstance(a, jax.core.Tracer) for a in leaves):
+        return True
+    try:
+        from jax._src import core  # no public test for an active trace
+
+        return not core.trace_state_clean()
+    except (ImportError, AttributeError):
+        return False
+
+
+def _committed(leaves: Sequence) -> bool:
+    """Data the caller placed on a device (``jax.device_put(x, device)``) stay there."""
+    return any(isinstance(a, jax.Array) and a.committed for a in leaves)
 
 
 def _mesh(shards: int) -> Mesh:

@@ -79,11 +79,19 @@ SPREAD = textwrap.dedent(
     # A 2-D batch shape, data committed to one device, and a traced call (one device).
     grid = solve_lp(**{k: v.reshape(7, 43, *v.shape[1:]) for k, v in kw.items()})
     same(one, type(grid)(*(f.reshape(301, *f.shape[2:]) for f in grid)), 1e-8)
-    c0 = jax.device_put(kw["c"], jax.devices()[0])
-    same(one, solve_lp(**{**kw, "c": c0}), 1e-8)
+    # Data committed to a device stay there; calls inside a caller's jit (traced data or
+    # captured constants) stay on one device.
+    d1 = jax.devices()[1]
+    on1 = solve_lp(**{k: jax.device_put(v, d1) for k, v in kw.items()})
+    assert on1.x.devices() == {d1}
+    same(one, on1, 1e-8)
     traced = jax.jit(lambda c: solve_lp(**{**kw, "c": c}).objective)(kw["c"])
     ok = np.asarray(one.status) == 0
     assert np.abs(np.asarray(traced) - np.asarray(one.objective))[ok].max() <= 1e-8
+    y1 = jax.device_put(jnp.ones(301), d1)
+    captured = jax.jit(lambda y: solve_lp(**kw).objective + y)(y1)
+    assert captured.devices() == {d1}
+    assert np.abs(np.asarray(captured) - 1 - np.asarray(one.objective))[ok].max() <= 1e-8
 
     # SOCPs, 2 shards of 64: min cᵀx s.t. ‖x‖ ≤ 1, optimum −‖c‖.
     c = np.random.default_rng(1).standard_normal((130, 2))

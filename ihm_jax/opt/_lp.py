@@ -26,14 +26,14 @@ Mehrotra predictor–corrector step. The Newton system reduces to
     \begin{bmatrix} \hat G^\top W^{-2} \hat G & A^\top\\ A & 0\end{bmatrix}
     \begin{bmatrix}\Delta x\\ \Delta y\end{bmatrix} = r, \qquad W^2 = \mathrm{diag}(s/z).
 
-``kkt="nullspace"`` (default): A is fixed for the whole solve, so a pivoted QR
+``kkt="nullspace"`` (the CPU default): A is fixed for the whole solve, so a pivoted QR
 :math:`A^\top\Pi = Q[T; 0]` is taken once (unrolled Householder, no LAPACK); in the
 basis Q the equality rows fix the range part of Δx by a triangular solve and only the
 SPD block on null(A), :math:`Q_n^\top(\hat G^\top W^{-2}\hat G + \delta I)Q_n`, is
 factorised (unrolled Cholesky, batch-friendly); Δy follows from
 :math:`\Pi T^{-1} Q_r^\top(\cdot)`. Redundant rows are handled by the numerical rank;
-inconsistent ones give an exact Farkas certificate from a QR of A. ``kkt="lu"``: the
-quasi-definite matrix with ±δ regularisation by pivoted
+inconsistent ones give an exact Farkas certificate from a QR of A. ``kkt="lu"`` (the
+GPU default): the quasi-definite matrix with ±δ regularisation by pivoted
 LU. Either is refined against the unregularised operator.
 Data are Ruiz-equilibrated first; every claimed optimum is re-checked on the original
 data and downgraded to NUMERICAL_ERROR if the re-check fails.
@@ -74,8 +74,11 @@ class LPOptions:
       tol_feas: relative primal and dual residual tolerance (1e-9 float64, 3e-5 float32).
       tol_gap: relative duality-gap tolerance (same defaults).
       tol_infeas: relative tolerance of infeasibility certificates (1e-9 / 1e-6).
-      kkt: ``"ldl"`` (unrolled quasi-definite LDLᵀ), ``"lu"`` (LAPACK/cuSOLVER LU on the
-        same reduced system) or ``"auto"`` (ldl for n + p ≤ 24, else lu).
+      kkt: ``"nullspace"`` (unrolled: the equalities eliminated by one QR, a Cholesky
+        per iteration; no LAPACK), ``"lu"`` (LAPACK/cuSOLVER LU of the quasi-definite
+        system) or ``"auto"``: nullspace on the CPU, lu elsewhere (on an H100 the
+        unrolled program had not compiled after 228 s, lu compiles in 6 s;
+        docs/benchmarks.md).
       refine: iterative-refinement passes per KKT solve (0: the null-space Cholesky is
         backward stable and refinement did not change any test result; see benchmarks).
       ruiz_iters: Ruiz equilibration passes over [A; G].
@@ -525,10 +528,14 @@ def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions):
     return P, valid, orig, eb.consistent, eb.b_perp
 
 
+def _auto_kkt() -> str:
+    return "nullspace" if jax.default_backend() == "cpu" else "lu"
+
+
 def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
     n, p, _m = c.shape[0], A.shape[0], G.shape[0]
     t = opts.resolved(c.dtype)
-    kind = opts.kkt if opts.kkt != "auto" else "nullspace"
+    kind = opts.kkt if opts.kkt != "auto" else _auto_kkt()
     P, valid, orig, consistent, b_perp = _canonicalise(c, A, b, G, h, lb, ub, opts)
     oc, _oA, ob, _oG, oh, olb, oub, g_on, _has_lb, _has_ub = orig
     bnorm = jnp.max(jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, jnp.zeros(1, c.dtype)])))
