@@ -509,8 +509,8 @@ def plan_batch(
         any chunk to rounding); None: one vmap over the whole batch; -1 (default):
         :data:`CPU_CHUNK` on the CPU, None elsewhere.
       devices: spread the batch over at most this many local devices (None: all;
-        CPU cores count only after :func:`ihm_jax.use_cpu_cores`). Only concrete
-        primitives are spread, at least one chunk per device.
+        CPU cores count only after :func:`ihm_jax.use_cpu_cores`), at least one chunk
+        per device, as :func:`ihm_jax.opt.solve_lp` does.
     """
     if chunk == -1:
         chunk = CPU_CHUNK if jax.default_backend() == "cpu" else None

@@ -820,8 +820,9 @@ def solve_lp(
         GPU.
       devices: spread the batch over at most this many local devices (None: all of
         the default backend's; CPU cores count only after
-        :func:`ihm_jax.use_cpu_cores`). Only concrete data are spread, each device
-        getting at least one chunk; traced calls stay on one device.
+        :func:`ihm_jax.use_cpu_cores`), each device getting at least one chunk. Only
+        top-level calls on uncommitted data are spread; inside a caller's
+        transformation, or on data committed to a device, the call stays on one.
       validate: if True and the data are concrete (not traced), raise
         :class:`LPInputError` naming the first non-finite entry instead of returning
         INVALID_INPUT for it.
