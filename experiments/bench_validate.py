@@ -46,6 +46,13 @@ def main(argv=None) -> int:
     ap.add_argument("--cone", choices=("elliptic", "pyramidal"), default="elliptic")
     ap.add_argument("--float64", action="store_true", help="default: float32 (GPU practice)")
     ap.add_argument(
+        "--matmul-precision",
+        choices=("default", "highest"),
+        default="default",
+        help="matrix products inside MJX: the platform's default (TF32 for float32 on "
+        "recent NVIDIA cards) or full precision",
+    )
+    ap.add_argument(
         "--cpu-devices",
         type=int,
         default=0,
@@ -95,7 +102,8 @@ def main(argv=None) -> int:
     fn = make_batch_rollout(sm, mx, sub)
     args, shards = fn.place((tau.astype(dtype), pose.astype(dtype), ok))
     t0 = time.perf_counter()
-    fn = fn.jitted.lower(args, shards).compile()  # ahead of time: the compile alone
+    with jax.default_matmul_precision(None if a.matmul_precision == "default" else "highest"):
+        fn = fn.jitted.lower(args, shards).compile()  # ahead of time: the compile alone
     t_compile = time.perf_counter() - t0
     jax.block_until_ready(fn(args))  # warm-up
     t0 = time.perf_counter()
@@ -132,6 +140,7 @@ def main(argv=None) -> int:
             "iterations": a.iterations,
             "ls_iterations": a.ls_iterations,
             "cone": a.cone,
+            "matmul_precision": a.matmul_precision,
             "contact_pairs": 2,
             "timestep": sopts.timestep,
         },
