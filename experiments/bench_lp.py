@@ -324,7 +324,8 @@ def run_jax_peer(row: Row, spec, data: tuple, args, ref, planted) -> None:
     B = data[0].shape[0]
     row.settings.update(settings)
     row.timed_lps = B
-    if getattr(batched, "eager", False):
+    eager = getattr(batched, "eager", False)
+    if eager:
         fn = batched
     else:
         fn = chunked(batched, B, args.chunk)
@@ -341,7 +342,7 @@ def run_jax_peer(row: Row, spec, data: tuple, args, ref, planted) -> None:
     if first < row.steady_s:
         row.note += "compile time below the timing noise; "
     row.lps_per_s = B / row.steady_s
-    if getattr(batched, "eager", False):
+    if eager:
         used = len(out[0].sharding.device_set)  # the devices solve_lp really spread over
         row.settings["devices"] = used
         if used > 1:

@@ -44,7 +44,7 @@ def use_cpu_cores(n: int | None = None, *, warn: bool = True) -> int:
             n = len(os.sched_getaffinity(0))
         except AttributeError:  # not Linux
             n = os.cpu_count() or 1
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+    if not _is_count(n):
         raise ValueError(f"n must be an integer ≥ 1, got {n!r}")
     forced = re.search(
         r"xla_force_host_platform_device_count=(\d+)", os.environ.get("XLA_FLAGS", "")
@@ -64,6 +64,20 @@ def use_cpu_cores(n: int | None = None, *, warn: bool = True) -> int:
     return n  # the backend is not started here (jax.distributed may still initialise)
 
 
+def _is_count(v) -> bool:
+    """An integer ≥ 1 (bool excluded)."""
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+
+
+def resolve_chunk(chunk: int | None, cpu_default: int) -> int | None:
+    """``-1``: the backend's default (CPU: ``cpu_default`` per chunk; GPU: one vmap)."""
+    if chunk == -1:
+        return cpu_default if jax.default_backend() == "cpu" else None
+    if chunk is not None and not _is_count(chunk):
+        raise ValueError(f"chunk must be None, -1 or an integer ≥ 1, got {chunk!r}")
+    return chunk
+
+
 def shard_count(leaves: Sequence, batch: int, per_shard: int, devices: int | None) -> int:
     """How many local devices a batch of ``batch`` elements is spread over.
 
@@ -71,9 +85,7 @@ def shard_count(leaves: Sequence, batch: int, per_shard: int, devices: int | Non
     many. Calls inside a caller's transformation, data committed to a device, and
     batches with fewer than ``per_shard`` elements per device stay on one device.
     """
-    if devices is not None and (
-        isinstance(devices, bool) or not isinstance(devices, int) or devices < 1
-    ):
+    if devices is not None and not _is_count(devices):
         raise ValueError(f"devices must be None or an integer ≥ 1, got {devices!r}")
     avail = jax.local_device_count()
     d = avail if devices is None else min(devices, avail)

@@ -512,10 +512,7 @@ def plan_batch(
         CPU cores count only after :func:`ihm_jax.use_cpu_cores`), at least one chunk
         per device, as :func:`ihm_jax.opt.solve_lp` does.
     """
-    if chunk == -1:
-        chunk = CPU_CHUNK if jax.default_backend() == "cpu" else None
-    if chunk is not None and not (isinstance(chunk, int) and chunk >= 1):
-        raise ValueError(f"chunk must be None, -1 or an integer ≥ 1, got {chunk!r}")
+    chunk = _devices.resolve_chunk(chunk, CPU_CHUNK)
     n_steps = _n_steps(prims, opts)
     leaves, tree = jax.tree.flatten(prims)
     return _devices.spread(

@@ -57,15 +57,6 @@ def map_chunks(fn: Callable, arrays, axes, chunk: int | None):
     return jax.tree.map(lambda o: o.reshape(nc * chunk, *o.shape[2:])[:B], out)
 
 
-def resolve_chunk(chunk: int | None, cpu_default: int) -> int | None:
-    """``-1``: the backend's default (CPU: ``cpu_default`` per chunk; GPU: one vmap)."""
-    if chunk == -1:
-        return cpu_default if jax.default_backend() == "cpu" else None
-    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
-        raise ValueError(f"chunk must be None, -1 or an integer ≥ 1, got {chunk!r}")
-    return chunk
-
-
 def certificate_distance(t, aty_max, byhz, axs_max, ctx) -> Array:
     """How far the better infeasibility certificate is from holding (≤ 1: it holds).
 

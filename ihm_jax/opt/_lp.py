@@ -852,7 +852,7 @@ def solve_lp(
         refine=refine,
         ruiz_iters=ruiz_iters,
     )
-    chunk = _ipm.resolve_chunk(chunk, CPU_CHUNK)
+    chunk = _devices.resolve_chunk(chunk, CPU_CHUNK)
     B = int(np.prod(batch_shape)) if batch_shape else 0
     sol = _devices.spread(
         lambda a, shards: _solve_batched(a, opts, tuple(axes), chunk, shards),

@@ -949,7 +949,7 @@ def solve_socp(
         refine=refine,
         ruiz_iters=ruiz_iters,
     )
-    chunk = _ipm.resolve_chunk(chunk, CPU_CHUNK)
+    chunk = _devices.resolve_chunk(chunk, CPU_CHUNK)
     cap = jnp.asarray(max_iter, jnp.int32)  # traced: changing it does not recompile
     sol = _devices.spread(
         lambda a, shards: _solve_batched(a, cap, cone, opts, tuple(axes), chunk, shards),
