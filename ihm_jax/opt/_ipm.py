@@ -7,7 +7,9 @@ and keeps the most nearly optimal iterate as a fallback for the precision floor.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -22,8 +24,24 @@ def map_batch(fn: Callable, arrays, axes, chunk: int | None, shards: int = 1):
     return _devices.over_shards(lambda *a: map_chunks(fn, a, axes, chunk), arrays, axes, shards)
 
 
+def solve_batch(single: Callable, phased: Callable, finish: Callable, arrays, axes, chunk, shards):
+    """A solver over a batch, on each of ``shards`` devices.
+
+    A batch of more than one chunk runs ``phased(arrays) → raw`` (:func:`map_phased`
+    under the solver's own VJP), then ``finish(raw_i, *data_i)`` per element; a
+    smaller one (or an unbatched call) runs ``single(*data_i)`` per element.
+    """
+
+    def run(*a):
+        if chunk is None or all(ax is None for ax in axes) or batch_size(a, axes) <= chunk:
+            return map_chunks(single, a, axes, chunk)
+        return map_chunks(finish, (phased(a), *a), (0, *axes), chunk)
+
+    return _devices.over_shards(run, arrays, axes, shards)
+
+
 def map_chunks(fn: Callable, arrays, axes, chunk: int | None):
-    """``vmap(fn)`` over the arrays whose axis is 0 (None: shared), in ``lax.map`` chunks.
+    """``vmap(fn)`` over the arguments whose axis is 0 (None: shared), in ``lax.map`` chunks.
 
     ``chunk`` elements per vmapped chunk keep a chunk's intermediates in cache on the
     CPU, and each chunk's while loop stops with its own slowest element. The batch is
@@ -34,17 +52,10 @@ def map_chunks(fn: Callable, arrays, axes, chunk: int | None):
     """
     if all(ax is None for ax in axes):
         return fn(*arrays)
-    B = next(a.shape[0] for a, ax in zip(arrays, axes) if ax == 0)
+    B = batch_size(arrays, axes)
     if chunk is None or B <= chunk:
         return jax.vmap(fn, in_axes=axes)(*arrays)
     nc = -(-B // chunk)
-    pad = nc * chunk - B
-
-    def split(a):
-        if pad:
-            a = jnp.concatenate([a, jnp.broadcast_to(a[:1], (pad, *a.shape[1:]))])
-        return a.reshape(nc, chunk, *a.shape[1:])
-
     batched = [i for i, ax in enumerate(axes) if ax == 0]
 
     def one_chunk(xs):
@@ -53,8 +64,107 @@ def map_chunks(fn: Callable, arrays, axes, chunk: int | None):
             full[i] = x
         return jax.vmap(fn, in_axes=axes)(*full)
 
-    out = lax.map(one_chunk, tuple(split(arrays[i]) for i in batched))
-    return jax.tree.map(lambda o: o.reshape(nc * chunk, *o.shape[2:])[:B], out)
+    xs = tuple(_pad(arrays[i], nc * chunk) for i in batched)
+    return _unpad(_over_chunks(one_chunk, xs, chunk), B)
+
+
+def batch_size(arrays, axes) -> int:
+    """Length of axis 0 of the first batched argument (a pytree)."""
+    a = next(a for a, ax in zip(arrays, axes) if ax == 0)
+    return jax.tree.leaves(a)[0].shape[0]
+
+
+def _pad(tree, size: int):
+    """Pad every leaf's axis 0 to ``size`` with copies of its first element."""
+
+    def one(a):
+        pad = size - a.shape[0]
+        if not pad:
+            return a
+        return jnp.concatenate([a, jnp.broadcast_to(a[:1], (pad, *a.shape[1:]))])
+
+    return jax.tree.map(one, tree)
+
+
+def _unpad(tree, size: int):
+    return jax.tree.map(lambda a: a[:size], tree)
+
+
+def _over_chunks(fn: Callable, tree, chunk: int):
+    """``lax.map(fn)`` over consecutive ``chunk``-element blocks of axis 0 (a whole number)."""
+    nc = jax.tree.leaves(tree)[0].shape[0] // chunk
+    split = jax.tree.map(lambda a: a.reshape(nc, chunk, *a.shape[1:]), tree)
+    out = lax.map(fn, split)
+    return jax.tree.map(lambda o: o.reshape(nc * chunk, *o.shape[2:]), out)
+
+
+class Stages(NamedTuple):
+    """One interior-point solve cut where its iterations can be paused.
+
+    Attributes:
+      begin: ``(*data) → (problem, carry, aux)``: canonical problem, loop state, and
+        whatever ``end`` needs.
+      advance: ``(problem, carry, cap) → carry``: iterate until decided or
+        ``iteration ≥ cap``.
+      running: ``carry → bool``: still undecided.
+      end: ``(problem, carry, aux) → output``.
+    """
+
+    begin: Callable
+    advance: Callable
+    running: Callable
+    end: Callable
+
+
+def map_phased(stages: Stages, arrays, axes, chunk: int, caps):
+    r"""``vmap`` of the whole solve over a batch, in ``chunk``-element chunks, in phases.
+
+    A chunk's while loop runs until its slowest element is decided, so one slow
+    element keeps ``chunk − 1`` finished ones iterating (masked). Here the batch runs
+    to ``caps[0]`` iterations, the still-running elements are sorted to the front, the
+    batch runs on to ``caps[1]``, and so on (the last cap is the iteration limit).
+    Chunks whose elements are all decided stop at once, so the late phases cost
+    about the slow elements only. Every element takes exactly the
+    iterations it would alone (the same steps, in another lane): results match
+    :func:`map_chunks` of the whole solve.
+
+    Args:
+      stages: the cut solve.
+      arrays, axes: as :func:`map_chunks`; at least one argument batched.
+      chunk: elements per chunk.
+      caps: increasing iteration counts (ints or traced scalars) ending the phases,
+        none above the iteration limit, which is the last.
+    """
+    B = batch_size(arrays, axes)
+    size = -(-B // chunk) * chunk
+    batched = [i for i, ax in enumerate(axes) if ax == 0]
+
+    def begin(xs):
+        full = list(arrays)
+        for i, x in zip(batched, xs):
+            full[i] = x
+        return jax.vmap(stages.begin, in_axes=axes)(*full)
+
+    problem, carry, aux = _over_chunks(begin, tuple(_pad(arrays[i], size) for i in batched), chunk)
+    order = jnp.arange(size)
+    for k, cap in enumerate(caps):
+        if k:  # still-running elements first (stable: the rest keep their order)
+            perm = jnp.argsort(~jax.vmap(stages.running)(carry), stable=True)
+            problem, carry = _take((problem, carry), perm)
+            order = order[perm]
+        step = functools.partial(_advance_chunk, stages.advance, cap)
+        carry = _over_chunks(step, (problem, carry), chunk)
+    problem, carry = _take((problem, carry), jnp.argsort(order))
+    out = _over_chunks(lambda pca: jax.vmap(stages.end)(*pca), (problem, carry, aux), chunk)
+    return _unpad(out, B)
+
+
+def _take(tree, idx):
+    return jax.tree.map(lambda a: a[idx], tree)
+
+
+def _advance_chunk(advance: Callable, cap, problem_carry):
+    return jax.vmap(advance, in_axes=(0, 0, None))(*problem_carry, cap)
 
 
 def certificate_distance(t, aty_max, byhz, axs_max, ctx) -> Array:
@@ -98,16 +208,45 @@ def iterate(
     they grow; progress counts the certificates too.
     """
 
+    carry = start(metrics, st0, t)
+    return advance(step, metrics, classify, carry, max_iter, t, solved, numerical_error)[0]
+
+
+def _merits(metrics: Callable, t, st):
+    mt = metrics(st)
+    optimality = jnp.maximum(jnp.maximum(mt.pres, mt.dres) / t.feas, mt.gap / t.gap)
+    optimality = jnp.where(jnp.isfinite(optimality), optimality, jnp.inf)
+    progress = jnp.minimum(optimality, jnp.where(jnp.isfinite(mt.cert), mt.cert, jnp.inf))
+    return optimality, progress
+
+
+def start(metrics: Callable, st0, t):
+    """Loop state of :func:`advance`: (state, best state, its merits)."""
+    return (st0, st0, *_merits(metrics, t, st0))
+
+
+def running(carry) -> Array:
+    return carry[0].status == RUNNING
+
+
+def advance(
+    step: Callable,
+    metrics: Callable,
+    classify: Callable,
+    carry,
+    cap,
+    t,
+    solved: int,
+    numerical_error: int,
+):
+    """:func:`iterate`'s loop from ``carry`` until decided or ``iteration ≥ cap``."""
+
     def merits(st):
-        mt = metrics(st)
-        optimality = jnp.maximum(jnp.maximum(mt.pres, mt.dres) / t.feas, mt.gap / t.gap)
-        optimality = jnp.where(jnp.isfinite(optimality), optimality, jnp.inf)
-        progress = jnp.minimum(optimality, jnp.where(jnp.isfinite(mt.cert), mt.cert, jnp.inf))
-        return optimality, progress
+        return _merits(metrics, t, st)
 
     def cond(carry):
         st = carry[0]
-        return (st.status == RUNNING) & (st.iteration < max_iter)
+        return (st.status == RUNNING) & (st.iteration < cap)
 
     def body(carry):
         st, best, best_opt, best_prog = carry
@@ -129,4 +268,4 @@ def iterate(
             best_prog,
         )
 
-    return lax.while_loop(cond, body, (st0, st0, *merits(st0)))[0]
+    return lax.while_loop(cond, body, carry)

@@ -221,7 +221,7 @@ def _ruiz(A: Array, G: Array, iters: int) -> tuple[Array, Array, Array]:
         return dr, dc
 
     if M.shape[0] and n:
-        dr, dc = lax.fori_loop(0, iters, one, (dr, dc))
+        dr, dc = lax.fori_loop(0, iters, one, (dr, dc), unroll=True)
     return dr[:p], dr[p:], dc
 
 
@@ -532,8 +532,8 @@ def _auto_kkt() -> str:
     return "nullspace" if jax.default_backend() == "cpu" else "lu"
 
 
-def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
-    n, p, _m = c.shape[0], A.shape[0], G.shape[0]
+def _begin(c, A, b, G, h, lb, ub, opts: LPOptions):
+    """Canonical problem, IPM loop state and the original data of one LP."""
     t = opts.resolved(c.dtype)
     kind = opts.kkt if opts.kkt != "auto" else _auto_kkt()
     P, valid, orig, consistent, b_perp = _canonicalise(c, A, b, G, h, lb, ub, opts)
@@ -556,17 +556,40 @@ def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
         z=jnp.where(valid & ~consistent, 0.0, st0.z),
         status=status0,
     )
+    return (P, norms), _ipm.start(lambda st: _metrics(P, st, t, norms), st0, t), orig
 
-    st = _ipm.iterate(
+
+def _advance(problem, carry, cap, opts: LPOptions):
+    """IPM steps from ``carry`` until the LP is decided or ``iteration ≥ cap``."""
+    P, norms = problem
+    t = opts.resolved(P.c.dtype)
+    kind = opts.kkt if opts.kkt != "auto" else _auto_kkt()
+    return _ipm.advance(
         lambda st: _ipm_step(P, st, kind, t, opts),
         lambda st: _metrics(P, st, t, norms),
         lambda mt, st: _classify(mt, st, t),
-        st0,
-        opts.max_iter,
+        carry,
+        cap,
         t,
         LPStatus.SOLVED,
         LPStatus.NUMERICAL_ERROR,
     )
+
+
+def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
+    problem, carry, orig = _begin(c, A, b, G, h, lb, ub, opts)
+    carry = _advance(problem, carry, opts.max_iter, opts)
+    return _end(problem, carry, orig, opts)
+
+
+def _end(problem, carry, orig, opts: LPOptions) -> tuple[_Raw, tuple]:
+    """The raw result in original units (or the normalised certificate), and ``orig``."""
+    P, _norms = problem
+    st = carry[0]
+    n, p = P.c.shape[0], P.A.shape[0]
+    c = P.c
+    t = opts.resolved(c.dtype)
+    oc, _oA, ob, _oG, oh, olb, oub, g_on, _has_lb, _has_ub = orig
     status = jnp.where(st.status == RUNNING, LPStatus.MAX_ITERATIONS, st.status).astype(jnp.int32)
 
     # Back to original units.
@@ -776,12 +799,54 @@ def _core_ndim() -> dict[str, int]:
     return {"c": 1, "A_eq": 2, "b_eq": 1, "G": 2, "h": 1, "lb": 1, "ub": 1}
 
 
+# Iteration counts after which a chunked batch regroups its still-running LPs
+# (_ipm.map_phased): most LPs of mechanism size finish in 5–7 iterations.
+_PHASES = (7, 10)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2, 3))
+def _solve_phased(arrays, opts: LPOptions, axes, chunk) -> _Raw:
+    return _solve_phased_fwd(arrays, opts, axes, chunk)[0]
+
+
+def _solve_phased_fwd(arrays, opts: LPOptions, axes, chunk):
+    stages = _ipm.Stages(
+        begin=functools.partial(_begin, opts=opts),
+        advance=lambda problem, carry, cap: _advance(problem, carry, cap, opts),
+        running=_ipm.running,
+        end=lambda problem, carry, orig: _end(problem, carry, orig, opts),
+    )
+    caps = (*(k for k in _PHASES if k < opts.max_iter), opts.max_iter)
+    raw, orig = _ipm.map_phased(stages, arrays, axes, chunk, caps)
+    return raw, (raw, orig)
+
+
+def _solve_phased_bwd(opts: LPOptions, axes, chunk, res, g):
+    """The per-LP VJP (:func:`_solve_diff_bwd`) of every element; shared data sum."""
+    raw, orig = res
+    g = g._replace(status=None, iterations=None)  # integer outputs: no cotangent
+    grads = _ipm.map_chunks(
+        lambda r, o, gi: _solve_diff_bwd(opts, (r, o), gi), (raw, orig, g), (0, 0, 0), chunk
+    )
+    return (tuple(gr if ax == 0 else jnp.sum(gr, axis=0) for gr, ax in zip(grads, axes)),)
+
+
+_solve_phased.defvjp(_solve_phased_fwd, _solve_phased_bwd)
+
+
 @functools.partial(jax.jit, static_argnames=("opts", "axes", "chunk", "shards"))
 def _solve_batched(arrays, opts: LPOptions, axes, chunk, shards):
-    fn = lambda *a: _solve_single(*a, opts)  # noqa: E731
     # Full-precision products: float32 tolerances do not survive TF32 matrix units.
     with jax.default_matmul_precision("highest"):
-        return _ipm.map_batch(fn, arrays, axes, chunk, shards)
+        return _ipm.solve_batch(
+            functools.partial(_solve_single, opts=opts),
+            lambda a: _solve_phased(tuple(a), opts, axes, chunk),
+            lambda raw, *a: _finish(raw, _orig_from_data(*a)[0], opts),
+            arrays,
+            axes,
+            chunk,
+            shards,
+        )
 
 
 def solve_lp(
@@ -916,7 +981,8 @@ def _prepare(c, A_eq, b_eq, G, h, lb, ub):
         raise ValueError(f"batch axes do not broadcast: {leads}") from e
     batch_shape = tuple(batch_shape)
     B = int(np.prod(batch_shape)) if batch_shape else 0
-    arrays, axes = [], []
+    arrays: list = []
+    axes: list[int | None] = []
     for k, a in named.items():
         if not leads[k]:
             arrays.append(a)

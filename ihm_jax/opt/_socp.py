@@ -399,7 +399,7 @@ def _ruiz(K: _Cone, A: Array, G: Array, iters: int):
         return dr, dc
 
     if M.shape[0] and n:
-        dr, dc = lax.fori_loop(0, iters, one, (dr, dc))
+        dr, dc = lax.fori_loop(0, iters, one, (dr, dc), unroll=True)
     return dr[:p], dr[p:], dc
 
 
@@ -658,8 +658,8 @@ def _canonicalise(K: _Cone, c, A, b, G, h, opts: SOCPOptions):
     return P, valid, orig, consistent, b_perp
 
 
-def _solve_one(K: _Cone, c, A, b, G, h, max_iter, opts: SOCPOptions) -> tuple[_Raw, tuple]:
-    n, p, m = c.shape[0], A.shape[0], G.shape[0]
+def _begin(K: _Cone, c, A, b, G, h, opts: SOCPOptions):
+    """Canonical problem, IPM loop state and the original data of one SOCP."""
     dt = c.dtype
     t = opts.resolved(dt)
     P, valid, orig, consistent, b_perp = _canonicalise(K, c, A, b, G, h, opts)
@@ -683,17 +683,40 @@ def _solve_one(K: _Cone, c, A, b, G, h, max_iter, opts: SOCPOptions) -> tuple[_R
         z=jnp.where(cert, t.tiny * _identity(K, dt), st0.z),
         status=status0,
     )
+    return (P, norms), _ipm.start(lambda st: _metrics(P, st, t, norms), st0, t), orig
 
-    st = _ipm.iterate(
+
+def _advance(K: _Cone, problem, carry, cap, opts: SOCPOptions):
+    """IPM steps from ``carry`` until the SOCP is decided or ``iteration ≥ cap``."""
+    P, norms = problem
+    t = opts.resolved(P.c.dtype)
+    return _ipm.advance(
         lambda st: _ipm_step(K, P, st, t, opts),
         lambda st: _metrics(P, st, t, norms),
         lambda mt, st: _classify(mt, st, t),
-        st0,
-        max_iter,
+        carry,
+        cap,
         t,
         SOCPStatus.SOLVED,
         SOCPStatus.NUMERICAL_ERROR,
     )
+
+
+def _solve_one(K: _Cone, c, A, b, G, h, max_iter, opts: SOCPOptions) -> tuple[_Raw, tuple]:
+    problem, carry, orig = _begin(K, c, A, b, G, h, opts)
+    carry = _advance(K, problem, carry, max_iter, opts)
+    return _end(problem, carry, orig, opts)
+
+
+def _end(problem, carry, orig, opts: SOCPOptions) -> tuple[_Raw, tuple]:
+    """The raw result in original units (or the normalised certificate), and what the
+    VJP needs: ``(orig, P, final state)``."""
+    P, _norms = problem
+    st = carry[0]
+    n, p, m = P.c.shape[0], P.A.shape[0], P.G.shape[0]
+    dt = P.c.dtype
+    t = opts.resolved(dt)
+    oc, _oA, ob, _oG, oh = orig
     status = jnp.where(st.status == RUNNING, SOCPStatus.MAX_ITERATIONS, st.status)
     status = status.astype(jnp.int32)
 
@@ -878,11 +901,53 @@ def _cone_sizes(l, q, m: int) -> _Cone:
     return _Cone(l, q)
 
 
+# Iteration counts after which a chunked batch regroups its still-running SOCPs
+# (_ipm.map_phased): grasp SOCPs take 6–22 iterations, a third more than 9.
+_PHASES = (8, 10, 12, 15)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3, 4, 5))
+def _solve_phased(arrays, max_iter, K: _Cone, opts: SOCPOptions, axes, chunk) -> _Raw:
+    return _solve_phased_fwd(arrays, max_iter, K, opts, axes, chunk)[0]
+
+
+def _solve_phased_fwd(arrays, max_iter, K: _Cone, opts: SOCPOptions, axes, chunk):
+    stages = _ipm.Stages(
+        begin=functools.partial(_begin, K, opts=opts),
+        advance=lambda problem, carry, cap: _advance(K, problem, carry, cap, opts),
+        running=_ipm.running,
+        end=lambda problem, carry, orig: _end(problem, carry, orig, opts),
+    )
+    caps = (*(jnp.minimum(k, max_iter) for k in _PHASES), max_iter)
+    raw, res = _ipm.map_phased(stages, arrays, axes, chunk, caps)
+    return raw, (raw, *res)
+
+
+def _solve_phased_bwd(K: _Cone, opts: SOCPOptions, axes, chunk, res, g):
+    """The per-SOCP VJP (:func:`_solve_diff_bwd`) of every element; shared data sum."""
+    g = g._replace(status=None, iterations=None)  # integer outputs: no cotangent
+    grads = _ipm.map_chunks(
+        lambda r, gi: _solve_diff_bwd(K, opts, r, gi)[:5], (res, g), (0, 0), chunk
+    )
+    grads = tuple(gr if ax == 0 else jnp.sum(gr, axis=0) for gr, ax in zip(grads, axes))
+    return grads, None
+
+
+_solve_phased.defvjp(_solve_phased_fwd, _solve_phased_bwd)
+
+
 @functools.partial(jax.jit, static_argnames=("cone", "opts", "axes", "chunk", "shards"))
 def _solve_batched(arrays, max_iter, cone: _Cone, opts: SOCPOptions, axes, chunk, shards):
-    fn = lambda *a: _solve_single(cone, *a, max_iter, opts)  # noqa: E731
     with jax.default_matmul_precision("highest"):  # as solve_lp: no TF32 products
-        return _ipm.map_batch(fn, arrays, axes, chunk, shards)
+        return _ipm.solve_batch(
+            functools.partial(_solve_single, cone, max_iter=max_iter, opts=opts),
+            lambda a: _solve_phased(tuple(a), max_iter, cone, opts, axes, chunk),
+            lambda raw, *a: _finish(cone, raw, _orig_from_data(*a)[0], opts),
+            arrays,
+            axes,
+            chunk,
+            shards,
+        )
 
 
 def solve_socp(
@@ -1000,7 +1065,8 @@ def _prepare(c, A_eq, b_eq, G, h):
     except ValueError as e:
         raise ValueError(f"batch axes do not broadcast: {leads}") from e
     B = int(np.prod(batch_shape)) if batch_shape else 0
-    arrays, axes = [], []
+    arrays: list = []
+    axes: list[int | None] = []
     for k, a in named.items():
         if not leads[k]:
             arrays.append(a)
