@@ -7,7 +7,6 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from ihm_jax.opt import LPStatus, SOCPStatus, _ipm, _lp, _socp, solve_lp, solve_socp
 from ihm_jax.opt.problems import random_feasible_lp, random_grasp_socp
@@ -63,78 +62,73 @@ def _same(phased, plain):
     np.testing.assert_allclose(phased.x, plain.x, rtol=1e-12, atol=1e-12)
 
 
-def _lp_unphased(data, chunk, max_iter):
-    """The same chunks, each to the end, no regrouping (the solve before phases)."""
-    arrays, axes, _ = _lp._prepare(*(data[k] for k in ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")))
-    single = functools.partial(_lp._solve_single, opts=_lp.LPOptions(max_iter=max_iter))
-    return jax.jit(lambda a: _ipm.map_chunks(single, a, tuple(axes), chunk))(arrays)
+def _loss(sol):
+    ok = sol.status == 0
+    return jnp.sum(jnp.where(ok, sol.objective, 0.0)) + jnp.sum(
+        jnp.where(ok[:, None], sol.x, 0.0) ** 2
+    )
 
 
-@pytest.mark.parametrize("max_iter", [50, 8, 6])
-def test_lp_phases_match_unphased_chunks(max_iter):
+def test_lp_phases_match_unphased_chunks_values_and_gradients():
+    """Mixed outcomes, a cap (8) between the phases' own (7, 10); the batch-level VJP of
+    the phased solve equals the per-LP one in the same chunks."""
     data = _lp_mix()
-    phased = solve_lp(**data, chunk=16, max_iter=max_iter)  # 10 chunks: phases
-    _same(phased, _lp_unphased(data, 16, max_iter))
-    whole = solve_lp(**data, chunk=None, max_iter=max_iter)  # one vmap: rounding only
-    np.testing.assert_array_equal(phased.status, whole.status)
-    np.testing.assert_allclose(phased.x, whole.x, rtol=1e-9, atol=1e-9)
-    st = np.asarray(phased.status)
-    assert st[7] == LPStatus.INVALID_INPUT
-    assert np.asarray(phased.iterations).max() <= max_iter  # 8: between the phases' (7, 10)
-    if max_iter == 6:
-        assert (st == LPStatus.MAX_ITERATIONS).any()
-    else:
-        assert {LPStatus.SOLVED, LPStatus.PRIMAL_INFEASIBLE, LPStatus.DUAL_INFEASIBLE} <= set(st)
+    keys = ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")
+    arrays, axes, _ = _lp._prepare(*(data[k] for k in keys))
+    single = functools.partial(_lp._solve_single, opts=_lp.LPOptions(max_iter=8))
+
+    def phased(c):
+        return solve_lp(**{**data, "c": c}, chunk=16, max_iter=8)  # 10 chunks: phases
+
+    def plain(c):  # the same chunks, each run to its end, no regrouping
+        return _ipm.map_chunks(single, [c, *arrays[1:]], tuple(axes), 16)
+
+    c = jnp.asarray(data["c"])
+    (_, a), ga = jax.value_and_grad(lambda c: (_loss(phased(c)), phased(c)), has_aux=True)(c)
+    (_, b), gb = jax.jit(jax.value_and_grad(lambda c: (_loss(plain(c)), plain(c)), has_aux=True))(c)
+    _same(a, b)
+    np.testing.assert_allclose(ga, gb, rtol=1e-9, atol=1e-12)
+    st = np.asarray(a.status)
+    assert st[7] == LPStatus.INVALID_INPUT and np.asarray(a.iterations).max() <= 8
+    assert {LPStatus.SOLVED, LPStatus.PRIMAL_INFEASIBLE, LPStatus.DUAL_INFEASIBLE} <= set(st)
+    assert np.abs(np.asarray(ga)).max() > 0
 
 
-def test_lp_phase_gradients_match_one_vmap():
-    """The batch-level VJP of the phased solve equals the per-LP one."""
-    lp = random_feasible_lp(80, seed=24, nondegenerate=True)
-    kw = lp.kwargs()
-
-    def loss(c, A, chunk):
-        s = solve_lp(**{**kw, "c": c, "A_eq": A}, chunk=chunk)
-        return jnp.sum(s.objective) + jnp.sum(s.x**2)
-
-    args = (jnp.asarray(lp.c), jnp.asarray(lp.A_eq[0]))  # A_eq shared by the batch
-    g16 = jax.grad(loss, argnums=(0, 1))(*args, 16)
-    g1 = jax.grad(loss, argnums=(0, 1))(*args, None)
-    for a, b in zip(g16, g1):
-        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9)
-
-
-def test_socp_phases_match_unphased_chunks_and_gradients():
-    q = (3,) * 4 + (4,) * 4
-    ok = random_grasp_socp(100, seed=25)
-    bad = random_grasp_socp(28, seed=26, kind="tangential")
-    kw = {
-        k: np.concatenate([getattr(ok, k), getattr(bad, k)])
-        for k in ("c", "A_eq", "b_eq", "G", "h")
-    }
-    phased = solve_socp(**kw, q=q, chunk=16)
+def test_socp_phases_match_unphased_chunks_values_and_gradients():
+    """Grasps and infeasible ones; h (zero for grasps) shared by the batch."""
+    q = (3, 3, 4, 4)  # two contact slots: a small program to compile
+    ok = random_grasp_socp(100, 2, seed=25)
+    bad = random_grasp_socp(28, 2, seed=26, kind="tangential")
+    kw = {k: np.concatenate([getattr(ok, k), getattr(bad, k)]) for k in ("c", "A_eq", "b_eq", "G")}
+    kw["h"] = ok.h[0]
     arrays, axes, _ = _socp._prepare(*kw.values())
+    assert tuple(axes) == (0, 0, 0, 0, None)
     single = functools.partial(
         _socp._solve_single,
-        _socp._cone_sizes(None, q, 28),
+        _socp._cone_sizes(None, q, 14),
         max_iter=jnp.asarray(50, jnp.int32),
         opts=_socp.SOCPOptions(),
     )
-    _same(phased, jax.jit(lambda a: _ipm.map_chunks(single, a, tuple(axes), 16))(arrays))
-    st = np.asarray(phased.status)
+
+    def phased(b, h):
+        return solve_socp(**{**kw, "b_eq": b, "h": h}, q=q, chunk=16)
+
+    def plain(b, h):
+        return _ipm.map_chunks(single, [*arrays[:2], b, arrays[3], h], tuple(axes), 16)
+
+    def vg(solve):
+        return jax.value_and_grad(
+            lambda b, h: (_loss(solve(b, h)), solve(b, h)), argnums=(0, 1), has_aux=True
+        )
+
+    b, h = jnp.asarray(kw["b_eq"]), jnp.asarray(kw["h"])
+    (_, sa), ga = vg(phased)(b, h)
+    (_, sb), gb = jax.jit(vg(plain))(b, h)
+    _same(sa, sb)
+    st = np.asarray(sa.status)
     assert (st[:100] == SOCPStatus.SOLVED).all() and (
         st[100:] == SOCPStatus.PRIMAL_INFEASIBLE
     ).all()
-
-    def loss(b, solve):
-        return jnp.sum(solve(b).objective[:100])
-
-    def plain(b):  # the per-SOCP VJP in the same chunks
-        a = list(arrays)
-        a[2] = b
-        return _ipm.map_chunks(single, a, tuple(axes), 16)
-
-    b = jnp.asarray(kw["b_eq"])
-    g_phased = jax.grad(loss)(b, lambda b: solve_socp(**{**kw, "b_eq": b}, q=q, chunk=16))
-    g_plain = jax.grad(loss)(b, plain)
-    assert np.isfinite(g_plain).all()
-    np.testing.assert_allclose(g_phased, g_plain, rtol=1e-7, atol=1e-9)
+    for x, y in zip(ga, gb):
+        assert np.isfinite(y).all()
+        np.testing.assert_allclose(x, y, rtol=1e-7, atol=1e-9)

@@ -146,14 +146,18 @@ def map_phased(stages: Stages, arrays, axes, chunk: int, caps):
         return jax.vmap(stages.begin, in_axes=axes)(*full)
 
     problem, carry, aux = _over_chunks(begin, tuple(_pad(arrays[i], size) for i in batched), chunk)
-    order = jnp.arange(size)
-    for k, cap in enumerate(caps):
-        if k:  # still-running elements first (stable: the rest keep their order)
-            perm = jnp.argsort(~jax.vmap(stages.running)(carry), stable=True)
-            problem, carry = _take((problem, carry), perm)
-            order = order[perm]
+
+    def phase(state, cap):
+        problem, carry, order = state
+        # Still-running elements first (stable: the rest keep their order).
+        perm = jnp.argsort(~jax.vmap(stages.running)(carry), stable=True)
+        problem, carry = _take((problem, carry), perm)
         step = functools.partial(_advance_chunk, stages.advance, cap)
-        carry = _over_chunks(step, (problem, carry), chunk)
+        return (problem, _over_chunks(step, (problem, carry), chunk), order[perm]), None
+
+    # One traced loop body for every phase (a Python loop would compile one per cap).
+    caps = jnp.stack([jnp.asarray(c, jnp.int32) for c in caps])
+    (problem, carry, order), _ = lax.scan(phase, (problem, carry, jnp.arange(size)), caps)
     problem, carry = _take((problem, carry), jnp.argsort(order))
     out = _over_chunks(lambda pca: jax.vmap(stages.end)(*pca), (problem, carry, aux), chunk)
     return _unpad(out, B)
