@@ -410,9 +410,8 @@ def run_jax_spec(spec: dict[str, str], P: RandomLP, args, ref: np.ndarray, cache
                     ("max_iter", args.max_iter),
                     ("refine", args.refine),
                     ("ruiz_iters", args.ruiz_iters),
-                    ("chunk", None if args.solver_chunk == 0 else args.solver_chunk),
                 )
-                if v != -1 and (v is not None or k == "chunk")
+                if v is not None
             }
             solver = ihm_solver(spec["kkt"], opts)
         elif spec["key"] == "jaxopt":
@@ -730,13 +729,6 @@ def parse_args(argv=None):
         default=100_000,
         help="JAX peers: batches above this run as lax.map over chunks (0: never); "
         "solve_lp chunks and spreads its batch itself",
-    )
-    ap.add_argument(
-        "--solver-chunk",
-        type=int,
-        default=-1,
-        help="solve_lp chunk (-1: its default, 0: one vmap); a batch of several chunks "
-        "runs in phases that regroup the slow LPs",
     )
     ap.add_argument(
         "--peer-max-batch",

@@ -8,10 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ihm_jax.opt import LPStatus, SOCPStatus, _ipm, _lp, _socp, solve_lp, solve_socp
-from ihm_jax.opt.problems import random_feasible_lp, random_grasp_socp
-
-from .test_lp import _dual_infeasible, _primal_infeasible
+from ihm_jax.opt import SOCPStatus, _ipm, _socp, solve_socp
+from ihm_jax.opt.problems import random_grasp_socp
 
 
 def _counting_stages():
@@ -45,14 +43,29 @@ def test_map_phased_restores_order_and_stops_at_each_cap():
     np.testing.assert_allclose(acc, 0.5 * np.minimum(need, 20))
 
 
-def _lp_mix():
-    ok = random_feasible_lp(120, seed=21).kwargs()
-    pinf, dinf = _primal_infeasible(20, seed=22), _dual_infeasible(20, seed=23)
-    data = {k: np.concatenate([ok[k], pinf[k], dinf[k]]) for k in ok}
-    perm = np.random.default_rng(1).permutation(160)
-    data = {k: v[perm] for k, v in data.items()}
-    data["c"][7, 3] = np.nan  # one poisoned element
-    return data
+def test_solve_batch_runs_blocks_of_phases():
+    """300 elements in chunks of 2: blocks of at most 64 chunks, 3 blocks of 100."""
+    need = jnp.asarray(np.random.default_rng(1).integers(0, 30, 300), jnp.int32)
+    stages = _counting_stages()._replace(running=lambda c: c[0] < 20)
+    axes = (0, None)
+
+    def single(n, scale):  # the unphased path (batches of one chunk)
+        problem, carry, aux = stages.begin(n, scale)
+        return stages.end(problem, stages.advance(problem, carry, 20), aux)
+
+    out = jax.jit(
+        lambda n: _ipm.solve_batch(
+            single,
+            lambda a: _ipm.map_phased(stages, a, axes, 2, (5, 20)),
+            lambda raw, n, scale: raw,
+            (n, jnp.asarray(1.0)),
+            axes,
+            2,
+            1,
+        )
+    )(need)
+    np.testing.assert_array_equal(out[0], np.minimum(need, 20))
+    np.testing.assert_array_equal(out[2], need)
 
 
 def _same(phased, plain):
@@ -67,31 +80,6 @@ def _loss(sol):
     return jnp.sum(jnp.where(ok, sol.objective, 0.0)) + jnp.sum(
         jnp.where(ok[:, None], sol.x, 0.0) ** 2
     )
-
-
-def test_lp_phases_match_unphased_chunks_values_and_gradients():
-    """Mixed outcomes, a cap (8) between the phases' own (7, 10); the batch-level VJP of
-    the phased solve equals the per-LP one in the same chunks."""
-    data = _lp_mix()
-    keys = ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")
-    arrays, axes, _ = _lp._prepare(*(data[k] for k in keys))
-    single = functools.partial(_lp._solve_single, opts=_lp.LPOptions(max_iter=8))
-
-    def phased(c):
-        return solve_lp(**{**data, "c": c}, chunk=16, max_iter=8)  # 10 chunks: phases
-
-    def plain(c):  # the same chunks, each run to its end, no regrouping
-        return _ipm.map_chunks(single, [c, *arrays[1:]], tuple(axes), 16)
-
-    c = jnp.asarray(data["c"])
-    (_, a), ga = jax.value_and_grad(lambda c: (_loss(phased(c)), phased(c)), has_aux=True)(c)
-    (_, b), gb = jax.jit(jax.value_and_grad(lambda c: (_loss(plain(c)), plain(c)), has_aux=True))(c)
-    _same(a, b)
-    np.testing.assert_allclose(ga, gb, rtol=1e-9, atol=1e-12)
-    st = np.asarray(a.status)
-    assert st[7] == LPStatus.INVALID_INPUT and np.asarray(a.iterations).max() <= 8
-    assert {LPStatus.SOLVED, LPStatus.PRIMAL_INFEASIBLE, LPStatus.DUAL_INFEASIBLE} <= set(st)
-    assert np.abs(np.asarray(ga)).max() > 0
 
 
 def test_socp_phases_match_unphased_chunks_values_and_gradients():

@@ -28,14 +28,34 @@ def solve_batch(single: Callable, phased: Callable, finish: Callable, arrays, ax
     """A solver over a batch, on each of ``shards`` devices.
 
     A batch of more than one chunk runs ``phased(arrays) → raw`` (:func:`map_phased`
-    under the solver's own VJP), then ``finish(raw_i, *data_i)`` per element; a
-    smaller one (or an unbatched call) runs ``single(*data_i)`` per element.
+    under the solver's own VJP) block by block, then ``finish(raw_i, *data_i)`` per
+    element; a smaller one (or an unbatched call) runs ``single(*data_i)`` per element.
     """
 
     def run(*a):
         if chunk is None or all(ax is None for ax in axes) or batch_size(a, axes) <= chunk:
             return map_chunks(single, a, axes, chunk)
-        return map_chunks(finish, (phased(a), *a), (0, *axes), chunk)
+        B = batch_size(a, axes)
+        # Phases hold a block's problems and iterates at once: blocks of whole chunks,
+        # at most 64 chunks and 2¹⁶ elements each, in a lax.map over the blocks.
+        nb = -(-B // (chunk * max(1, min(64, 2**16 // chunk))))
+        block = -(-B // (nb * chunk)) * chunk
+        if nb == 1:
+            raw = phased(a)
+        else:
+            batched = [i for i, ax in enumerate(axes) if ax == 0]
+            size = nb * block
+
+            def one_block(xs):
+                full = list(a)
+                for i, x in zip(batched, xs):
+                    full[i] = x
+                return phased(tuple(full))
+
+            raw = _unpad(
+                _over_chunks(one_block, tuple(_pad(a[i], size) for i in batched), block), B
+            )
+        return map_chunks(finish, (raw, *a), (0, *axes), chunk)
 
     return _devices.over_shards(run, arrays, axes, shards)
 

@@ -799,53 +799,15 @@ def _core_ndim() -> dict[str, int]:
     return {"c": 1, "A_eq": 2, "b_eq": 1, "G": 2, "h": 1, "lb": 1, "ub": 1}
 
 
-# Iteration counts after which a chunked batch regroups its still-running LPs
-# (_ipm.map_phased): most LPs of mechanism size finish in 5–7 iterations.
-_PHASES = (7, 10)
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2, 3))
-def _solve_phased(arrays, opts: LPOptions, axes, chunk) -> _Raw:
-    return _solve_phased_fwd(arrays, opts, axes, chunk)[0]
-
-
-def _solve_phased_fwd(arrays, opts: LPOptions, axes, chunk):
-    stages = _ipm.Stages(
-        begin=functools.partial(_begin, opts=opts),
-        advance=lambda problem, carry, cap: _advance(problem, carry, cap, opts),
-        running=_ipm.running,
-        end=lambda problem, carry, orig: _end(problem, carry, orig, opts),
-    )
-    caps = (*(k for k in _PHASES if k < opts.max_iter), opts.max_iter)
-    raw, orig = _ipm.map_phased(stages, arrays, axes, chunk, caps)
-    return raw, (raw, orig)
-
-
-def _solve_phased_bwd(opts: LPOptions, axes, chunk, res, g):
-    """The per-LP VJP (:func:`_solve_diff_bwd`) of every element; shared data sum."""
-    raw, orig = res
-    g = g._replace(status=None, iterations=None)  # integer outputs: no cotangent
-    grads = _ipm.map_chunks(
-        lambda r, o, gi: _solve_diff_bwd(opts, (r, o), gi), (raw, orig, g), (0, 0, 0), chunk
-    )
-    return (tuple(gr if ax == 0 else jnp.sum(gr, axis=0) for gr, ax in zip(grads, axes)),)
-
-
-_solve_phased.defvjp(_solve_phased_fwd, _solve_phased_bwd)
-
-
 @functools.partial(jax.jit, static_argnames=("opts", "axes", "chunk", "shards"))
 def _solve_batched(arrays, opts: LPOptions, axes, chunk, shards):
     # Full-precision products: float32 tolerances do not survive TF32 matrix units.
     with jax.default_matmul_precision("highest"):
-        return _ipm.solve_batch(
-            functools.partial(_solve_single, opts=opts),
-            lambda a: _solve_phased(tuple(a), opts, axes, chunk),
-            lambda raw, *a: _finish(raw, _orig_from_data(*a)[0], opts),
-            arrays,
-            axes,
-            chunk,
-            shards,
+        # No phases (_ipm.map_phased): mechanism-sized LPs take 5–8 iterations, so a
+        # chunk's slowest element costs little, and keeping each chunk's whole solve in
+        # cache measured faster (docs/benchmarks.md).
+        return _ipm.map_batch(
+            functools.partial(_solve_single, opts=opts), arrays, axes, chunk, shards
         )
 
 
