@@ -3,6 +3,9 @@
 Each solver supplies one Newton step and its stopping measures; this loop runs the
 steps under ``lax.while_loop`` until a status is reached or ``max_iter`` runs out,
 and keeps the most nearly optimal iterate as a fallback for the precision floor.
+The batch drivers run a solve over a batch in ``lax.map`` chunks (:func:`map_chunks`)
+or, where iteration counts vary, in phases that regroup the slow elements
+(:func:`map_phased`), on each device (:func:`map_batch`, :func:`solve_batch`).
 """
 
 from __future__ import annotations
@@ -44,17 +47,8 @@ def solve_batch(single: Callable, phased: Callable, finish: Callable, arrays, ax
             raw = phased(a)
         else:
             batched = [i for i, ax in enumerate(axes) if ax == 0]
-            size = nb * block
-
-            def one_block(xs):
-                full = list(a)
-                for i, x in zip(batched, xs):
-                    full[i] = x
-                return phased(tuple(full))
-
-            raw = _unpad(
-                _over_chunks(one_block, tuple(_pad(a[i], size) for i in batched), block), B
-            )
+            xs = tuple(_pad(a[i], nb * block) for i in batched)
+            raw = _unpad(_over_chunks(lambda xs: phased(_fill(a, batched, xs)), xs, block), B)
         return map_chunks(finish, (raw, *a), (0, *axes), chunk)
 
     return _devices.over_shards(run, arrays, axes, shards)
@@ -79,13 +73,18 @@ def map_chunks(fn: Callable, arrays, axes, chunk: int | None):
     batched = [i for i, ax in enumerate(axes) if ax == 0]
 
     def one_chunk(xs):
-        full = list(arrays)
-        for i, x in zip(batched, xs):
-            full[i] = x
-        return jax.vmap(fn, in_axes=axes)(*full)
+        return jax.vmap(fn, in_axes=axes)(*_fill(arrays, batched, xs))
 
     xs = tuple(_pad(arrays[i], nc * chunk) for i in batched)
     return _unpad(_over_chunks(one_chunk, xs, chunk), B)
+
+
+def _fill(arrays, batched, xs) -> tuple:
+    """``arrays`` with the batched positions replaced by ``xs`` (a chunk of them)."""
+    full = list(arrays)
+    for i, x in zip(batched, xs):
+        full[i] = x
+    return tuple(full)
 
 
 def batch_size(arrays, axes) -> int:
@@ -160,10 +159,7 @@ def map_phased(stages: Stages, arrays, axes, chunk: int, caps):
     batched = [i for i, ax in enumerate(axes) if ax == 0]
 
     def begin(xs):
-        full = list(arrays)
-        for i, x in zip(batched, xs):
-            full[i] = x
-        return jax.vmap(stages.begin, in_axes=axes)(*full)
+        return jax.vmap(stages.begin, in_axes=axes)(*_fill(arrays, batched, xs))
 
     problem, carry, aux = _over_chunks(begin, tuple(_pad(arrays[i], size) for i in batched), chunk)
 
@@ -203,39 +199,6 @@ def certificate_distance(t, aty_max, byhz, axs_max, ctx) -> Array:
     return jnp.minimum(ratio(aty_max, -byhz), ratio(axs_max, -ctx))
 
 
-def iterate(
-    step: Callable,
-    metrics: Callable,
-    classify: Callable,
-    st0,
-    max_iter,
-    t,
-    solved: int,
-    numerical_error: int,
-):
-    """Run ``step`` from ``st0`` until ``classify`` leaves RUNNING or ``max_iter``.
-
-    Args:
-      step: state → (new state, stalled flag).
-      metrics: state → measures with ``pres``, ``dres``, ``gap`` (relative) and
-        ``cert`` (:func:`certificate_distance`).
-      classify: (measures, state) → status (RUNNING while undecided).
-      st0: initial state, a NamedTuple with ``status`` and ``iteration``.
-      t: tolerances with ``feas`` and ``gap``.
-      solved, numerical_error: the solver's status codes for the fallback.
-
-    At the precision floor (float32 especially) the iterates can stall or blow up
-    after reaching the best they can do: the loop stops and falls back to the most
-    nearly optimal iterate seen, SOLVED only within the 10× band the solvers' final
-    re-check on the original data also allows. Growth of the optimality residuals
-    alone is not divergence: on the way to an infeasibility certificate τ → 0 and
-    they grow; progress counts the certificates too.
-    """
-
-    carry = start(metrics, st0, t)
-    return advance(step, metrics, classify, carry, max_iter, t, solved, numerical_error)[0]
-
-
 def _merits(metrics: Callable, t, st):
     mt = metrics(st)
     optimality = jnp.maximum(jnp.maximum(mt.pres, mt.dres) / t.feas, mt.gap / t.gap)
@@ -263,7 +226,27 @@ def advance(
     solved: int,
     numerical_error: int,
 ):
-    """:func:`iterate`'s loop from ``carry`` until decided or ``iteration ≥ cap``."""
+    """Run ``step`` from ``carry`` (:func:`start`) until ``classify`` leaves RUNNING or
+    ``iteration ≥ cap``; ``carry`` can be advanced again with a higher cap.
+
+    Args:
+      step: state → (new state, stalled flag).
+      metrics: state → measures with ``pres``, ``dres``, ``gap`` (relative) and
+        ``cert`` (:func:`certificate_distance`).
+      classify: (measures, state) → status (RUNNING while undecided).
+      carry: :func:`start` of a state with ``status`` and ``iteration``, or an earlier
+        result of this function.
+      cap: iteration limit (int or traced).
+      t: tolerances with ``feas`` and ``gap``.
+      solved, numerical_error: the solver's status codes for the fallback.
+
+    At the precision floor (float32 especially) the iterates can stall or blow up
+    after reaching the best they can do: the loop stops and falls back to the most
+    nearly optimal iterate seen, SOLVED only within the 10× band the solvers' final
+    re-check on the original data also allows. Growth of the optimality residuals
+    alone is not divergence: on the way to an infeasibility certificate τ → 0 and
+    they grow; progress counts the certificates too.
+    """
 
     def merits(st):
         return _merits(metrics, t, st)
