@@ -36,9 +36,9 @@ def solve_batch(single: Callable, phased: Callable, finish: Callable, arrays, ax
     """
 
     def run(*a):
-        if chunk is None or all(ax is None for ax in axes) or batch_size(a, axes) <= chunk:
+        B = 0 if all(ax is None for ax in axes) else batch_size(a, axes)
+        if chunk is None or B <= chunk:
             return map_chunks(single, a, axes, chunk)
-        B = batch_size(a, axes)
         # Phases hold a block's problems and iterates at once: blocks of whole chunks,
         # at most 64 chunks and 2¹⁶ elements each, in a lax.map over the blocks.
         nb = -(-B // (chunk * max(1, min(64, 2**16 // chunk))))

@@ -528,14 +528,17 @@ def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions):
     return P, valid, orig, eb.consistent, eb.b_perp
 
 
-def _auto_kkt() -> str:
+def _kkt_kind(opts: LPOptions) -> str:
+    """``opts.kkt``, with ``"auto"`` resolved: nullspace on the CPU, lu elsewhere."""
+    if opts.kkt != "auto":
+        return opts.kkt
     return "nullspace" if jax.default_backend() == "cpu" else "lu"
 
 
 def _begin(c, A, b, G, h, lb, ub, opts: LPOptions):
     """Canonical problem, IPM loop state and the original data of one LP."""
     t = opts.resolved(c.dtype)
-    kind = opts.kkt if opts.kkt != "auto" else _auto_kkt()
+    kind = _kkt_kind(opts)
     P, valid, orig, consistent, b_perp = _canonicalise(c, A, b, G, h, lb, ub, opts)
     oc, _oA, ob, _oG, oh, olb, oub, g_on, _has_lb, _has_ub = orig
     bnorm = jnp.max(jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, jnp.zeros(1, c.dtype)])))
@@ -563,7 +566,7 @@ def _advance(problem, carry, cap, opts: LPOptions):
     """IPM steps from ``carry`` until the LP is decided or ``iteration ≥ cap``."""
     P, norms = problem
     t = opts.resolved(P.c.dtype)
-    kind = opts.kkt if opts.kkt != "auto" else _auto_kkt()
+    kind = _kkt_kind(opts)
     return _ipm.advance(
         lambda st: _ipm_step(P, st, kind, t, opts),
         lambda st: _metrics(P, st, t, norms),

@@ -860,7 +860,10 @@ _solve_diff.defvjp(_solve_diff_fwd, _solve_diff_bwd)
 
 
 def _solve_single(K: _Cone, c, A, b, G, h, max_iter, opts: SOCPOptions) -> SOCPSolution:
-    raw = _solve_diff(K, c, A, b, G, h, max_iter, opts)
+    return _finish_on_data(K, opts, _solve_diff(K, c, A, b, G, h, max_iter, opts), c, A, b, G, h)
+
+
+def _finish_on_data(K: _Cone, opts: SOCPOptions, raw: _Raw, c, A, b, G, h) -> SOCPSolution:
     # The re-check and the objective are ordinary differentiable functions of (x, data).
     orig, _ = _orig_from_data(c, A, b, G, h)
     return _finish(K, raw, orig, opts)
@@ -902,7 +905,7 @@ def _cone_sizes(l, q, m: int) -> _Cone:
 
 
 # Iteration counts after which a chunked batch regroups its still-running SOCPs
-# (_ipm.map_phased): grasp SOCPs take 6–22 iterations, a third more than 9.
+# (_ipm.map_phased): grasp SOCPs take 6–22 iterations, 28 % of them more than 9.
 _PHASES = (8, 10, 12, 15)
 
 
@@ -942,7 +945,7 @@ def _solve_batched(arrays, max_iter, cone: _Cone, opts: SOCPOptions, axes, chunk
         return _ipm.solve_batch(
             functools.partial(_solve_single, cone, max_iter=max_iter, opts=opts),
             lambda a: _solve_phased(tuple(a), max_iter, cone, opts, axes, chunk),
-            lambda raw, *a: _finish(cone, raw, _orig_from_data(*a)[0], opts),
+            functools.partial(_finish_on_data, cone, opts),
             arrays,
             axes,
             chunk,
