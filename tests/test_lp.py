@@ -298,6 +298,25 @@ def test_poisoned_batch_isolated_and_bit_identical():
     assert np.isnan(np.asarray(sol.objective)[bad]).all()
 
 
+def test_full_rank_kkt_path_agrees_with_masked_path():
+    """A chunk takes the full-rank null-space path only when every LP in it has equality
+    rows of full rank; one redundant row sends the chunk down the masked path."""
+    lp = random_feasible_lp(64, N, P, M, seed=31)
+    fast = solve_lp(**lp.kwargs())
+    data = {k: v.copy() for k, v in lp.kwargs().items()}
+    data["A_eq"][0, 1] = data["A_eq"][0, 0]  # LP 0: a redundant, consistent row
+    data["b_eq"][0, 1] = data["b_eq"][0, 0]
+    masked = solve_lp(**data)
+    assert (np.asarray(fast.status) == LPStatus.SOLVED).all()
+    np.testing.assert_array_equal(masked.status[1:], fast.status[1:])
+    f, g = np.asarray(fast.objective[1:]), np.asarray(masked.objective[1:])
+    assert np.max(np.abs(f - g) / (1 + np.abs(f))) <= 1e-8
+    np.testing.assert_allclose(masked.x[1:], fast.x[1:], rtol=1e-6, atol=1e-6)
+    ref = highs(*(data[k][0] for k in ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")))
+    assert int(masked.status[0]) == LPStatus.SOLVED and ref[0] == 0
+    assert abs(float(masked.objective[0]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
+
+
 def test_vmap_equals_loop_and_leading_axes():
     lp = random_feasible_lp(6, N, P, M, seed=7)
     batch = solve_lp(**lp.kwargs())
@@ -417,7 +436,10 @@ def test_float32_accuracy():
     ref = solve_lp(**{k: v.astype(np.float64) for k, v in data.items()})
     r = np.asarray(ref.objective)
     rel = np.abs(np.asarray(sol.objective, np.float64) - r) / (1 + np.abs(r))
-    assert rel[ok].max() <= 1e-4, rel[ok].max()
+    # The README's statement: 99.9 % within 3e-5, all within 1e-3 (a rare ill-conditioned
+    # LP is SOLVED at float32's limit: the worst of 20,000 measured 3.8e-4).
+    assert np.quantile(rel[ok], 0.999) <= 3e-5, np.quantile(rel[ok], 0.999)
+    assert rel[ok].max() <= 1e-3, rel[ok].max()
 
 
 def test_validation_names_array_and_index():

@@ -22,9 +22,13 @@ from .. import _devices
 from ._status import RUNNING
 
 
-def map_batch(fn: Callable, arrays, axes, chunk: int | None, shards: int = 1):
+def map_batch(
+    fn: Callable, arrays, axes, chunk: int | None, shards: int = 1, axis_name: str | None = None
+):
     """:func:`map_chunks` on each of ``shards`` devices (``_devices.over_shards``)."""
-    return _devices.over_shards(lambda *a: map_chunks(fn, a, axes, chunk), arrays, axes, shards)
+    return _devices.over_shards(
+        lambda *a: map_chunks(fn, a, axes, chunk, axis_name), arrays, axes, shards
+    )
 
 
 def solve_batch(single: Callable, phased: Callable, finish: Callable, arrays, axes, chunk, shards):
@@ -54,7 +58,7 @@ def solve_batch(single: Callable, phased: Callable, finish: Callable, arrays, ax
     return _devices.over_shards(run, arrays, axes, shards)
 
 
-def map_chunks(fn: Callable, arrays, axes, chunk: int | None):
+def map_chunks(fn: Callable, arrays, axes, chunk: int | None, axis_name: str | None = None):
     """``vmap(fn)`` over the arguments whose axis is 0 (None: shared), in ``lax.map`` chunks.
 
     ``chunk`` elements per vmapped chunk keep a chunk's intermediates in cache on the
@@ -62,21 +66,43 @@ def map_chunks(fn: Callable, arrays, axes, chunk: int | None):
     padded to a whole number of chunks with copies of its first element, so one chunk
     shape is compiled. ``None`` (or a batch no larger than ``chunk``) is one vmap. The
     chunks are independent solves: results agree with one vmap to the solver's
-    tolerance (the chunk shape changes only the rounding path).
+    tolerance (the chunk shape changes only the rounding path). ``axis_name`` names the
+    vmap, so that ``fn`` may reduce over its chunk (:func:`by_kind`); with no batched
+    argument there is no vmap.
     """
     if all(ax is None for ax in axes):
         return fn(*arrays)
     B = batch_size(arrays, axes)
     if chunk is None or B <= chunk:
-        return jax.vmap(fn, in_axes=axes)(*arrays)
+        return jax.vmap(fn, in_axes=axes, axis_name=axis_name)(*arrays)
     nc = -(-B // chunk)
     batched = [i for i, ax in enumerate(axes) if ax == 0]
 
     def one_chunk(xs):
-        return jax.vmap(fn, in_axes=axes)(*_fill(arrays, batched, xs))
+        return jax.vmap(fn, in_axes=axes, axis_name=axis_name)(*_fill(arrays, batched, xs))
 
     xs = tuple(_pad(arrays[i], nc * chunk) for i in batched)
     return _unpad(_over_chunks(one_chunk, xs, chunk), B)
+
+
+def by_kind(
+    fast_ok: Array, active: Array, batch_axis: str | None, fast: Callable, general: Callable, ops
+):
+    """``fast(ops)`` if every ``active`` element of the vmap named ``batch_axis`` is
+    ``fast_ok``, else ``general(ops)``; both must give the same results up to rounding.
+
+    Inactive elements (decided, or invalid data) do not count, so a poisoned element
+    changes no other element's branch. The count is a ``lax.psum`` over the vmap, so it
+    is unbatched and ``lax.cond`` runs one branch. The branch depends on the chunk's
+    other elements: under a permutation of the batch (:func:`map_phased`) results would
+    change in the last bits. Without a named vmap (one problem, or inside a caller's own
+    ``vmap``, where a ``cond`` would run both) ``general`` runs.
+    """
+    if batch_axis is None:
+        return general(ops)
+    n_active = lax.psum(active.astype(jnp.int32), batch_axis)
+    n_fast = lax.psum((active & fast_ok).astype(jnp.int32), batch_axis)
+    return lax.cond(n_fast == n_active, fast, general, ops)
 
 
 def _fill(arrays, batched, xs) -> tuple:

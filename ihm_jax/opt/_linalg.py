@@ -18,6 +18,8 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 from jax import Array
 
+from . import _ipm
+
 
 def chol_factor(K: Array, min_pivot: float) -> Array:
     """Lower Cholesky factor of a symmetric positive-definite (N, N) matrix.
@@ -144,25 +146,52 @@ class EqualityBasis(NamedTuple):
     null: Array  # (n,) 1.0 on null(A) directions of Q
     consistent: Array  # () b ∈ range(A) (redundant rows agree)
     b_perp: Array  # (p,) component of b in null(Aᵀ): −b_perp/|b_perp|² is a Farkas y
+    full_rank: Array  # () rank min(n, p): null(A) is spanned by the last n − min(n, p) columns
 
 
-def equality_basis(A: Array, b: Array, rank_tol: float, tiny: float, feas: float):
-    """:class:`EqualityBasis` of A x = b by two unrolled pivoted QRs (of Aᵀ and of A)."""
+def equality_basis(
+    A: Array,
+    b: Array,
+    rank_tol: float,
+    tiny: float,
+    feas: float,
+    batch_axis: str | None = None,
+    used: Array | bool = True,
+):
+    """:class:`EqualityBasis` of A x = b by unrolled pivoted QRs of Aᵀ and of A.
+
+    The QR of A only tests b ∈ range(A). Rows of full rank (p ≤ n) span ℝᵖ, so it is
+    skipped when they are full rank in every element of the vmap ``batch_axis`` whose
+    result is ``used`` (False: invalid data, whose solve is discarded).
+    """
     p, n = A.shape
     dt = A.dtype
     Q, T, Pi, on = pivoted_qr(A.T, rank_tol, tiny)
     kk = T.shape[0]
     null = jnp.ones(n, dt).at[:kk].set(jnp.where(on, 0.0, 1.0))
-    if p:
+    full_rank = jnp.all(on) if kk else jnp.ones((), bool)
+
+    def range_test(b):
         QA, _, _, onA = pivoted_qr(A, rank_tol, tiny)
         rk = jnp.zeros(p, bool).at[: onA.shape[0]].set(onA)
         b_perp = QA @ jnp.where(rk, 0.0, QA.T @ b)
-        consistent = jnp.max(jnp.abs(b_perp)) <= feas * (1.0 + jnp.max(jnp.abs(b)))
+        return jnp.max(jnp.abs(b_perp)) <= feas * (1.0 + jnp.max(jnp.abs(b))), b_perp
+
+    if not p:
+        consistent, b_perp = jnp.ones((), bool), b
+    elif p <= n:
+        consistent, b_perp = _ipm.by_kind(
+            full_rank,
+            jnp.asarray(used),
+            batch_axis,
+            lambda b: (jnp.ones((), bool), jnp.zeros_like(b)),
+            range_test,
+            b,
+        )
     else:
-        b_perp = b
-        consistent = jnp.ones((), bool)
+        consistent, b_perp = range_test(b)
     # T restricted to the taken steps (a prefix), identity elsewhere, then inverted.
     onf = on.astype(dt)
     Tm = T * onf[:, None] * onf[None, :] + jnp.diag(1.0 - onf)
     Tinv = gauss_jordan_inverse(Tm, tiny) * onf[:, None] * onf[None, :]
-    return EqualityBasis(Q, Tinv.T @ Pi.T, Pi @ Tinv, null, consistent, b_perp)
+    return EqualityBasis(Q, Tinv.T @ Pi.T, Pi @ Tinv, null, consistent, b_perp, full_rank)

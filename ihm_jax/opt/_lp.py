@@ -63,6 +63,7 @@ from ._status import RUNNING, LPStatus
 
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
 CPU_CHUNK = 128  # LPs per vmapped chunk on CPU (docs/benchmarks.md: 1.0–1.3× at 10⁴ LPs)
+_BATCH_AXIS = "lp_batch"  # solve_lp's vmap: a chunk picks its KKT path (_advance)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,8 +76,9 @@ class LPOptions:
       tol_gap: relative duality-gap tolerance (same defaults).
       tol_infeas: relative tolerance of infeasibility certificates (1e-9 / 1e-6).
       kkt: ``"nullspace"`` (unrolled: the equalities eliminated by one QR, a Cholesky
-        per iteration; no LAPACK), ``"lu"`` (LAPACK/cuSOLVER LU of the quasi-definite
-        system) or ``"auto"``: nullspace on the CPU, lu elsewhere (on an H100 the
+        per iteration of the null-space block, of size n − p where the equality rows
+        of a whole chunk have full rank; no LAPACK), ``"lu"`` (LAPACK/cuSOLVER LU of
+        the quasi-definite system) or ``"auto"``: nullspace on the CPU, lu elsewhere (on an H100 the
         unrolled program had not compiled after 228 s, lu compiles in 6 s;
         docs/benchmarks.md).
       refine: iterative-refinement passes per KKT solve (0: the null-space Cholesky is
@@ -163,6 +165,7 @@ class _Problem(NamedTuple):
     Ry: Array  # (p, kk) dy = Ry g solves Aᵀdy = Q g on the range rows
     null: Array  # (n,) 1.0 on null(A) directions of Q
     GQ: Array  # (m, n) G Q
+    full_rank: Array  # () bool: null(A) = span Q[:, kk:], kk = min(n, p)
 
 
 class IPMState(NamedTuple):
@@ -239,12 +242,23 @@ def _kkt_factor(P: _Problem, d: Array, kind: str, t: _Tols) -> _KKT:
 
     ``nullspace``: with Aᵀ's QR basis Q fixed for the whole solve, the equality
     constraints are eliminated exactly and only the SPD block on null(A),
-    ``Qₙᵀ (ĜᵀDĜ + δI) Qₙ``, is factorised (Cholesky). ``lu``: the quasi-definite
-    ``[[ĜᵀDĜ + δI, Aᵀ], [A, −δI]]`` by pivoted LU.
+    ``Qₙᵀ (ĜᵀDĜ + δI) Qₙ``, is factorised (Cholesky): masked to size n in general, and
+    ``full_rank`` (A of rank kk = min(n, p), so Qₙ = Q[:, kk:]) at its true size
+    n − kk, with products by ``Qᵀ(ĜᵀDĜ + δI)Q`` applied, never formed. ``lu``: the
+    quasi-definite ``[[ĜᵀDĜ + δI, Aᵀ], [A, −δI]]`` by pivoted LU.
     """
     n = P.c.shape[0]
     p = P.A.shape[0]
     dt = P.c.dtype
+    if kind == "full_rank":
+        m, kk = P.G.shape[0], P.Rr.shape[0]
+        dg, dl, du = d[:m], d[m : m + n], d[m + n :]
+        dbound = dl * P.ml + du * P.mu
+        GQn, Qn = P.GQ[:, kk:], P.Q[:, kk:]
+        Hn = (GQn * dg[:, None]).T @ GQn + (Qn * dbound[:, None]).T @ Qn
+        Hn = Hn + t.static_reg * jnp.eye(n - kk, dtype=dt)
+        L = _linalg.chol_factor(Hn, t.static_reg) if n > kk else Hn
+        return _KKT((L, dg, dbound, t.static_reg), d)
     if kind == "nullspace":
         m = P.G.shape[0]
         dg, dl, du = d[:m], d[m : m + n], d[m + n :]
@@ -268,6 +282,23 @@ def _reduced_apply(P: _Problem, d: Array, dx: Array, dy: Array) -> tuple[Array, 
 def _reduced_solve(P: _Problem, K: _KKT, q1: Array, q2: Array, kind: str):
     """Regularised reduced solve of [[ĜᵀDĜ + δI, Aᵀ], [A, ·]] (dx, dy) = (q1, q2)."""
     n = P.c.shape[0]
+    if kind == "full_rank":
+        L, dg, dbound, reg = K.fac
+        kk = P.Rr.shape[0]
+
+        def hw(w, qw):  # Qᵀ(ĜᵀDĜ + δI)Q w, given qw = Q w
+            return P.GQ.T @ (dg * (P.GQ @ w)) + P.Q.T @ (dbound * qw) + reg * w
+
+        wr = jnp.zeros(n, q1.dtype).at[:kk].set(P.Rr @ q2)
+        vq = P.Q.T @ q1
+        if n > kk:
+            g = (vq - hw(wr, P.Q[:, :kk] @ wr[:kk]))[kk:]
+            w = wr.at[kk:].set(_linalg.chol_solve(L, g))
+        else:
+            w = wr
+        dx = P.Q @ w
+        dy = P.Ry @ (vq - hw(w, dx))[:kk]
+        return dx, dy
     if kind == "nullspace":
         L, Hw = K.fac
         nm = P.null
@@ -485,7 +516,7 @@ class _Raw(NamedTuple):
     iterations: Array
 
 
-def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions):
+def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None):
     """Mask infinite rows/bounds, flag invalid data, equilibrate."""
     n = c.shape[0]
     dt = c.dtype
@@ -505,7 +536,7 @@ def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions):
     )
     row_on = jnp.concatenate([g_on.astype(dt), ml, mu])
     t = opts.resolved(dt)
-    eb = _linalg.equality_basis(As, dA * b, t.rank_tol, t.tiny, t.feas)
+    eb = _linalg.equality_basis(As, dA * b, t.rank_tol, t.tiny, t.feas, batch_axis, valid)
     P = _Problem(
         cE * cs,
         As,
@@ -524,6 +555,7 @@ def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions):
         eb.Ry,
         eb.null,
         Gs @ eb.Q,
+        eb.full_rank,
     )
     return P, valid, orig, eb.consistent, eb.b_perp
 
@@ -535,17 +567,27 @@ def _kkt_kind(opts: LPOptions) -> str:
     return "nullspace" if jax.default_backend() == "cpu" else "lu"
 
 
-def _begin(c, A, b, G, h, lb, ub, opts: LPOptions):
+def _begin(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None):
     """Canonical problem, IPM loop state and the original data of one LP."""
     t = opts.resolved(c.dtype)
     kind = _kkt_kind(opts)
-    P, valid, orig, consistent, b_perp = _canonicalise(c, A, b, G, h, lb, ub, opts)
+    P, valid, orig, consistent, b_perp = _canonicalise(c, A, b, G, h, lb, ub, opts, batch_axis)
     oc, _oA, ob, _oG, oh, olb, oub, g_on, _has_lb, _has_ub = orig
     bnorm = jnp.max(jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, jnp.zeros(1, c.dtype)])))
     cnorm = jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, c.dtype)])))
     norms = (bnorm, cnorm)
 
-    st0 = _initial_point(P, kind, t, opts.refine)
+    if kind == "nullspace":
+        st0 = _ipm.by_kind(
+            P.full_rank,
+            valid,
+            batch_axis,
+            lambda P: _initial_point(P, "full_rank", t, opts.refine),
+            lambda P: _initial_point(P, "nullspace", t, opts.refine),
+            P,
+        )
+    else:
+        st0 = _initial_point(P, kind, t, opts.refine)
     # Inconsistent redundant equalities: b ∉ range(A). The residual direction is an exact
     # Farkas certificate (Aᵀy = 0, bᵀy = −1), so no iteration is needed.
     y_cert = -b_perp / jnp.maximum(b_perp @ b_perp, t.tiny)
@@ -562,26 +604,44 @@ def _begin(c, A, b, G, h, lb, ub, opts: LPOptions):
     return (P, norms), _ipm.start(lambda st: _metrics(P, st, t, norms), st0, t), orig
 
 
-def _advance(problem, carry, cap, opts: LPOptions):
-    """IPM steps from ``carry`` until the LP is decided or ``iteration ≥ cap``."""
+def _advance(problem, carry, cap, opts: LPOptions, batch_axis: str | None = None):
+    """IPM steps from ``carry`` until the LP is decided or ``iteration ≥ cap``.
+
+    With ``kkt="nullspace"`` the loop takes the ``full_rank`` KKT path when the equality
+    rows have full rank in every running LP of the vmap named ``batch_axis`` (one
+    chunk; :func:`_ipm.by_kind`). Both paths solve the same systems.
+    """
     P, norms = problem
     t = opts.resolved(P.c.dtype)
     kind = _kkt_kind(opts)
-    return _ipm.advance(
-        lambda st: _ipm_step(P, st, kind, t, opts),
-        lambda st: _metrics(P, st, t, norms),
-        lambda mt, st: _classify(mt, st, t),
+
+    def run(kind, carry):
+        return _ipm.advance(
+            lambda st: _ipm_step(P, st, kind, t, opts),
+            lambda st: _metrics(P, st, t, norms),
+            lambda mt, st: _classify(mt, st, t),
+            carry,
+            cap,
+            t,
+            LPStatus.SOLVED,
+            LPStatus.NUMERICAL_ERROR,
+        )
+
+    if kind != "nullspace":
+        return run(kind, carry)
+    return _ipm.by_kind(
+        P.full_rank,
+        _ipm.running(carry),
+        batch_axis,
+        functools.partial(run, "full_rank"),
+        functools.partial(run, "nullspace"),
         carry,
-        cap,
-        t,
-        LPStatus.SOLVED,
-        LPStatus.NUMERICAL_ERROR,
     )
 
 
-def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions) -> tuple[_Raw, tuple]:
-    problem, carry, orig = _begin(c, A, b, G, h, lb, ub, opts)
-    carry = _advance(problem, carry, opts.max_iter, opts)
+def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None) -> tuple[_Raw, tuple]:
+    problem, carry, orig = _begin(c, A, b, G, h, lb, ub, opts, batch_axis)
+    carry = _advance(problem, carry, opts.max_iter, opts, batch_axis)
     return _end(problem, carry, orig, opts)
 
 
@@ -710,18 +770,18 @@ def _finish(raw: _Raw, orig, opts: LPOptions) -> LPSolution:
 # Implicit differentiation
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(7,))
-def _solve_diff(c, A, b, G, h, lb, ub, opts: LPOptions):
-    raw, _ = _solve_one(c, A, b, G, h, lb, ub, opts)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(7, 8))
+def _solve_diff(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis):
+    raw, _ = _solve_one(c, A, b, G, h, lb, ub, opts, batch_axis)
     return raw
 
 
-def _solve_diff_fwd(c, A, b, G, h, lb, ub, opts):
-    raw, orig = _solve_one(c, A, b, G, h, lb, ub, opts)
+def _solve_diff_fwd(c, A, b, G, h, lb, ub, opts, batch_axis):
+    raw, orig = _solve_one(c, A, b, G, h, lb, ub, opts, batch_axis)
     return raw, (raw, orig)
 
 
-def _solve_diff_bwd(opts, res, g):
+def _solve_diff_bwd(opts, batch_axis, res, g):
     raw, orig = res
     oc, oA, _ob, oG, _oh, _olb, _oub, g_on, has_lb, has_ub = orig
     n, p, m = oc.shape[0], oA.shape[0], oG.shape[0]
@@ -764,8 +824,8 @@ def _solve_diff_bwd(opts, res, g):
 _solve_diff.defvjp(_solve_diff_fwd, _solve_diff_bwd)
 
 
-def _solve_single(c, A, b, G, h, lb, ub, opts: LPOptions) -> LPSolution:
-    raw = _solve_diff(c, A, b, G, h, lb, ub, opts)
+def _solve_single(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None) -> LPSolution:
+    raw = _solve_diff(c, A, b, G, h, lb, ub, opts, batch_axis)
     # The re-check and the objective are ordinary differentiable functions of (x, data).
     orig, _ = _orig_from_data(c, A, b, G, h, lb, ub)
     return _finish(raw, orig, opts)
@@ -809,8 +869,14 @@ def _solve_batched(arrays, opts: LPOptions, axes, chunk, shards):
         # No phases (_ipm.map_phased): mechanism-sized LPs take 5–8 iterations, so a
         # chunk's slowest element costs little, and keeping each chunk's whole solve in
         # cache measured faster (docs/benchmarks.md).
+        name = _BATCH_AXIS if any(ax == 0 for ax in axes) else None
         return _ipm.map_batch(
-            functools.partial(_solve_single, opts=opts), arrays, axes, chunk, shards
+            functools.partial(_solve_single, opts=opts, batch_axis=name),
+            arrays,
+            axes,
+            chunk,
+            shards,
+            axis_name=name,
         )
 
 

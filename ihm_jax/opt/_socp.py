@@ -653,7 +653,7 @@ def _canonicalise(K: _Cone, c, A, b, G, h, opts: SOCPOptions):
     cs = 1.0 / jnp.clip(cmax, 1e-6, 1e6)
     bs = dA * b
     eb = _linalg.equality_basis(As, bs, t.rank_tol, t.tiny, t.feas)
-    Q, Rr, Ry, null, consistent, b_perp = eb
+    Q, Rr, Ry, null, consistent, b_perp, _full_rank = eb
     P = _Problem(cE * cs, As, bs, Gs, dG * h, dA, dG, E, cs, Q, Rr, Ry, null, Gs @ Q)
     return P, valid, orig, consistent, b_perp
 
