@@ -317,13 +317,7 @@ def _reduced_solve(P: _Problem, K: _KKT, q1: Array, q2: Array, kind: str):
 
 
 def _kkt_solve(P: _Problem, K: _KKT, r1: Array, r2: Array, r3: Array, kind: str, refine: int):
-    """Solve [[0, Aᵀ, Ĝᵀ], [A, 0, 0], [Ĝ, 0, −W²]] (dx, dy, dz) = (r1, r2, r3).
-
-    r1, r2, r3 may carry a trailing axis of right-hand sides.
-    """
-    if r1.ndim == 2:
-        one = lambda a, b, c: _kkt_solve(P, K, a, b, c, kind, refine)  # noqa: E731
-        return jax.vmap(one, in_axes=1, out_axes=1)(r1, r2, r3)
+    """Solve [[0, Aᵀ, Ĝᵀ], [A, 0, 0], [Ĝ, 0, −W²]] (dx, dy, dz) = (r1, r2, r3)."""
     q1 = r1 + _g_apply_t(P, K.d * r3)
     dx, dy = _reduced_solve(P, K, q1, r2, kind)
     for _ in range(refine):
@@ -422,12 +416,10 @@ def _initial_point(P: _Problem, kind: str, t: _Tols, refine: int) -> IPMState:
     dt = P.c.dtype
     K = _kkt_factor(P, jnp.ones(M, dt), kind, t)
     # Primal: min ‖s‖ s.t. Ax = b, Ĝx + s = ĥ.   Dual: min ‖z‖ s.t. Aᵀy + Ĝᵀz + c = 0.
-    r1 = jnp.stack([jnp.zeros(n, dt), -P.c], axis=1)
-    r2 = jnp.stack([P.b, jnp.zeros(p, dt)], axis=1)
-    r3 = jnp.stack([P.h, jnp.zeros(M, dt)], axis=1)
-    ux, uy, uz = _kkt_solve(P, K, r1, r2, r3, kind, refine)
-    x, s = ux[:, 0], -uz[:, 0]
-    y, z = uy[:, 1], uz[:, 1]
+    # (Two solves: one of two right-hand sides, vmapped over them, measured slower.)
+    x, _, sz = _kkt_solve(P, K, jnp.zeros(n, dt), P.b, P.h, kind, refine)
+    _, y, z = _kkt_solve(P, K, -P.c, jnp.zeros(p, dt), jnp.zeros(M, dt), kind, refine)
+    s = -sz
 
     def shift(v):
         a = -jnp.min(v) if v.shape[0] else jnp.zeros((), dt)
