@@ -13,6 +13,7 @@ from ihm_jax.opt.problems import random_feasible_lp
 from .lp_reference import highs, kkt_residuals
 
 N, P, M = 10, 9, 10  # mechanism-sized
+KEYS = ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")
 
 
 def _batch(lp, keys=("c", "A_eq", "b_eq", "G", "h", "lb", "ub")):
@@ -299,22 +300,33 @@ def test_poisoned_batch_isolated_and_bit_identical():
 
 
 def test_full_rank_kkt_path_agrees_with_masked_path():
-    """A chunk takes the full-rank null-space path only when every LP in it has equality
-    rows of full rank; one redundant row sends the chunk down the masked path."""
+    """In a batch, an LP with equality rows of full rank iterates on the full-rank KKT
+    path, whatever else is in its chunk; under a caller's vmap the masked path runs."""
     lp = random_feasible_lp(64, N, P, M, seed=31)
-    fast = solve_lp(**lp.kwargs())
-    data = {k: v.copy() for k, v in lp.kwargs().items()}
-    data["A_eq"][0, 1] = data["A_eq"][0, 0]  # LP 0: a redundant, consistent row
-    data["b_eq"][0, 1] = data["b_eq"][0, 0]
-    masked = solve_lp(**data)
+    kw = lp.kwargs()
+    fast = solve_lp(**kw)
+    masked = jax.vmap(lambda *a: solve_lp(*a))(*(jnp.asarray(kw[k]) for k in KEYS))
     assert (np.asarray(fast.status) == LPStatus.SOLVED).all()
-    np.testing.assert_array_equal(masked.status[1:], fast.status[1:])
-    f, g = np.asarray(fast.objective[1:]), np.asarray(masked.objective[1:])
+    np.testing.assert_array_equal(masked.status, fast.status)
+    f, g = np.asarray(fast.objective), np.asarray(masked.objective)
     assert np.max(np.abs(f - g) / (1 + np.abs(f))) <= 1e-8
-    np.testing.assert_allclose(masked.x[1:], fast.x[1:], rtol=1e-6, atol=1e-6)
-    ref = highs(*(data[k][0] for k in ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")))
-    assert int(masked.status[0]) == LPStatus.SOLVED and ref[0] == 0
-    assert abs(float(masked.objective[0]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
+    np.testing.assert_allclose(masked.x, fast.x, rtol=1e-6, atol=1e-6)
+    # LP 0 gets a redundant, consistent row: it takes the masked path, the others keep
+    # their bits.
+    data = {k: v.copy() for k, v in kw.items()}
+    data["A_eq"][0, 1] = data["A_eq"][0, 0]
+    data["b_eq"][0, 1] = data["b_eq"][0, 0]
+    mixed = solve_lp(**data)
+    ref = highs(*(data[k][0] for k in KEYS))
+    assert int(mixed.status[0]) == LPStatus.SOLVED and ref[0] == 0
+    assert abs(float(mixed.objective[0]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
+    # Poisoning it changes no other LP's bits either.
+    data["c"][0, 0] = np.nan
+    poisoned = solve_lp(**data)
+    assert int(poisoned.status[0]) == LPStatus.INVALID_INPUT
+    for f in ("x", "y", "z", "objective", "status", "iterations"):
+        np.testing.assert_array_equal(getattr(mixed, f)[1:], getattr(fast, f)[1:])
+        np.testing.assert_array_equal(getattr(poisoned, f)[1:], getattr(fast, f)[1:])
 
 
 def test_vmap_equals_loop_and_leading_axes():

@@ -86,23 +86,33 @@ def map_chunks(fn: Callable, arrays, axes, chunk: int | None, axis_name: str | N
 
 
 def by_kind(
-    fast_ok: Array, active: Array, batch_axis: str | None, fast: Callable, general: Callable, ops
+    fast_ok: Array,
+    active: Array,
+    batch_axis: str | None,
+    fast: Callable,
+    general: Callable,
+    ops,
+    only: Callable | None = None,
 ):
     """``fast(ops)`` if every ``active`` element of the vmap named ``batch_axis`` is
     ``fast_ok``, else ``general(ops)``; both must give the same results up to rounding.
 
-    Inactive elements (decided, or invalid data) do not count, so a poisoned element
-    changes no other element's branch. The count is a ``lax.psum`` over the vmap, so it
-    is unbatched and ``lax.cond`` runs one branch. The branch depends on the chunk's
-    other elements: under a permutation of the batch (:func:`map_phased`) results would
-    change in the last bits. Without a named vmap (one problem, or inside a caller's own
-    ``vmap``, where a ``cond`` would run both) ``general`` runs.
+    Inactive elements (decided, or invalid data) do not count. The count is a
+    ``lax.psum`` over the vmap, so it is unbatched and ``lax.cond`` runs one branch;
+    the branch then depends on the other elements. With ``only(ops, keep)`` (``ops``
+    with the elements not kept made inactive, so that loops over them stop at once)
+    each element goes through its own kind's branch instead, both running on their own
+    elements, and an element's result does not depend on the others. Without a named
+    vmap (one problem, or inside a caller's own ``vmap``, where a ``cond`` would run
+    both) ``general`` runs.
     """
     if batch_axis is None:
         return general(ops)
-    n_active = lax.psum(active.astype(jnp.int32), batch_axis)
-    n_fast = lax.psum((active & fast_ok).astype(jnp.int32), batch_axis)
-    return lax.cond(n_fast == n_active, fast, general, ops)
+    if only is not None:
+        a, b = fast(only(ops, fast_ok)), general(only(ops, ~fast_ok))
+        return jax.tree.map(lambda u, v: jnp.where(fast_ok, u, v), a, b)
+    bad = lax.psum((active & ~fast_ok).astype(jnp.int32), batch_axis)
+    return lax.cond(bad == 0, fast, general, ops)
 
 
 def _fill(arrays, batched, xs) -> tuple:
@@ -240,6 +250,13 @@ def start(metrics: Callable, st0, t):
 
 def running(carry) -> Array:
     return carry[0].status == RUNNING
+
+
+def only_running(carry, keep: Array):
+    """``carry`` (:func:`start`) with the elements not in ``keep`` no longer running."""
+    st = carry[0]
+    status = jnp.where(keep | (st.status != RUNNING), st.status, RUNNING + 1)
+    return (st._replace(status=status), *carry[1:])
 
 
 def advance(

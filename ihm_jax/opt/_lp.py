@@ -30,7 +30,8 @@ Mehrotra predictor–corrector step. The Newton system reduces to
 :math:`A^\top\Pi = Q[T; 0]` is taken once (unrolled Householder, no LAPACK); in the
 basis Q the equality rows fix the range part of Δx by a triangular solve and only the
 SPD block on null(A), :math:`Q_n^\top(\hat G^\top W^{-2}\hat G + \delta I)Q_n`, is
-factorised (unrolled Cholesky, batch-friendly); Δy follows from
+factorised (unrolled Cholesky, batch-friendly; at its true size n − min(n, p) for an
+LP whose equality rows have full rank, in a batch); Δy follows from
 :math:`\Pi T^{-1} Q_r^\top(\cdot)`. Redundant rows are handled by the numerical rank;
 inconsistent ones give an exact Farkas certificate from a QR of A. ``kkt="lu"`` (the
 GPU default): the quasi-definite matrix with ±δ regularisation by pivoted
@@ -63,7 +64,7 @@ from ._status import RUNNING, LPStatus
 
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
 CPU_CHUNK = 128  # LPs per vmapped chunk on CPU (docs/benchmarks.md: 1.0–1.3× at 10⁴ LPs)
-_BATCH_AXIS = "lp_batch"  # solve_lp's vmap: a chunk picks its KKT path (_advance)
+_BATCH_AXIS = "lp_batch"  # solve_lp's vmap, over which _begin and _advance pick KKT paths
 
 
 @dataclasses.dataclass(frozen=True)
@@ -233,7 +234,7 @@ def _ruiz(A: Array, G: Array, iters: int) -> tuple[Array, Array, Array]:
 
 
 class _KKT(NamedTuple):
-    fac: tuple  # nullspace: (L, Hw); lu: lu_factor output
+    fac: tuple  # nullspace: (L, Hw); full_rank: (L, dg, dbound, δ); lu: lu_factor output
     d: Array  # (M,) W⁻² = z/s
 
 
@@ -569,17 +570,7 @@ def _begin(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None):
     cnorm = jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, c.dtype)])))
     norms = (bnorm, cnorm)
 
-    if kind == "nullspace":
-        st0 = _ipm.by_kind(
-            P.full_rank,
-            valid,
-            batch_axis,
-            lambda P: _initial_point(P, "full_rank", t, opts.refine),
-            lambda P: _initial_point(P, "nullspace", t, opts.refine),
-            P,
-        )
-    else:
-        st0 = _initial_point(P, kind, t, opts.refine)
+    st0 = _initial_point(P, kind, t, opts.refine)
     # Inconsistent redundant equalities: b ∉ range(A). The residual direction is an exact
     # Farkas certificate (Aᵀy = 0, bᵀy = −1), so no iteration is needed.
     y_cert = -b_perp / jnp.maximum(b_perp @ b_perp, t.tiny)
@@ -599,9 +590,10 @@ def _begin(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None):
 def _advance(problem, carry, cap, opts: LPOptions, batch_axis: str | None = None):
     """IPM steps from ``carry`` until the LP is decided or ``iteration ≥ cap``.
 
-    With ``kkt="nullspace"`` the loop takes the ``full_rank`` KKT path when the equality
-    rows have full rank in every running LP of the vmap named ``batch_axis`` (one
-    chunk; :func:`_ipm.by_kind`). Both paths solve the same systems.
+    With ``kkt="nullspace"``, inside the vmap named ``batch_axis``, an LP whose equality
+    rows have full rank iterates on the ``full_rank`` KKT path and the others on the
+    masked one, each whatever else is in its chunk (:func:`_ipm.by_kind`; a chunk of
+    one kind runs one loop). Both paths solve the same systems.
     """
     P, norms = problem
     t = opts.resolved(P.c.dtype)
@@ -628,6 +620,7 @@ def _advance(problem, carry, cap, opts: LPOptions, batch_axis: str | None = None
         functools.partial(run, "full_rank"),
         functools.partial(run, "nullspace"),
         carry,
+        _ipm.only_running,
     )
 
 
