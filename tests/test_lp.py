@@ -329,6 +329,18 @@ def test_full_rank_kkt_path_agrees_with_masked_path():
         np.testing.assert_array_equal(getattr(poisoned, f)[1:], getattr(fast, f)[1:])
 
 
+@pytest.mark.parametrize("p", [0, 11])
+def test_full_rank_path_without_null_space_or_equalities(p):
+    """Batched edge shapes of the full-rank path: no equality rows (the whole of ℝⁿ is
+    the null space), and more rows than variables (rank n: no null space at all)."""
+    lp = random_feasible_lp(8, N, p, M, seed=33 + p)
+    sol = solve_lp(**lp.kwargs())
+    for i in range(8):
+        ref = highs(*(lp.kwargs()[k][i] for k in KEYS))
+        assert ref[0] == 0 and int(sol.status[i]) == LPStatus.SOLVED
+        assert abs(float(sol.objective[i]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
+
+
 def test_vmap_equals_loop_and_leading_axes():
     lp = random_feasible_lp(6, N, P, M, seed=7)
     batch = solve_lp(**lp.kwargs())
