@@ -590,7 +590,7 @@ def _begin(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None):
 def _advance(problem, carry, cap, opts: LPOptions, batch_axis: str | None = None):
     """IPM steps from ``carry`` until the LP is decided or ``iteration ≥ cap``.
 
-    With ``kkt="nullspace"``, inside the vmap named ``batch_axis``, an LP whose equality
+    With ``kkt="nullspace"`` in float64, inside the vmap named ``batch_axis``, an LP whose equality
     rows have full rank iterates on the ``full_rank`` KKT path and the others on the
     masked one, each whatever else is in its chunk (:func:`_ipm.by_kind`; a chunk of
     one kind runs one loop). Both paths solve the same systems.
@@ -611,7 +611,8 @@ def _advance(problem, carry, cap, opts: LPOptions, batch_axis: str | None = None
             LPStatus.NUMERICAL_ERROR,
         )
 
-    if kind != "nullspace":
+    if kind != "nullspace" or P.c.dtype != jnp.float64:
+        # float32: the full-rank path SOLVED 99.85 % of the test's 2,000 LPs, under 99.9 %.
         return run(kind, carry)
     return _ipm.by_kind(
         P.full_rank,
