@@ -461,7 +461,7 @@ def test_float32_accuracy():
     r = np.asarray(ref.objective)
     rel = np.abs(np.asarray(sol.objective, np.float64) - r) / (1 + np.abs(r))
     # The README's statement: 99.9 % within 3e-5, all within 1e-3 (a rare ill-conditioned
-    # LP is SOLVED at float32's limit: the worst of 20,000 measured 3.8e-4).
+    # LP is SOLVED at float32's limit: the worst of 20,000 measured 1.0e-4).
     assert np.quantile(rel[ok], 0.999) <= 3e-5, np.quantile(rel[ok], 0.999)
     assert rel[ok].max() <= 1e-3, rel[ok].max()
 
