@@ -77,10 +77,11 @@ class LPOptions:
       tol_gap: relative duality-gap tolerance (same defaults).
       tol_infeas: relative tolerance of infeasibility certificates (1e-9 / 1e-6).
       kkt: ``"nullspace"`` (unrolled: the equalities eliminated by one QR, a Cholesky
-        per iteration of the null-space block, of size n − p where the equality rows
-        of a whole chunk have full rank; no LAPACK), ``"lu"`` (LAPACK/cuSOLVER LU of
-        the quasi-definite system) or ``"auto"``: nullspace on the CPU, lu elsewhere (on an H100 the
-        unrolled program had not compiled after 228 s, lu compiles in 6 s;
+        per iteration of the null-space block, in float64 batches of size
+        n − min(n, p) for an LP whose equality rows have full rank; no LAPACK),
+        ``"lu"`` (LAPACK/cuSOLVER LU of the quasi-definite system) or ``"auto"``:
+        nullspace on the CPU, lu elsewhere (on an H100 the unrolled program had not
+        compiled after 228 s, lu compiles in 6 s;
         docs/benchmarks.md).
       refine: iterative-refinement passes per KKT solve (0: the null-space Cholesky is
         backward stable and refinement did not change any test result; see benchmarks).
