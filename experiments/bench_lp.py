@@ -2,7 +2,9 @@
 
 Rows, per batch size, all on the same problems (``random_feasible_lp``, planted optimum):
 
-* ihm_jax ``solve_lp`` (jit + batch) per ``kkt`` option, float64 and float32;
+* ihm_jax ``solve_lp`` (jit + batch) per ``kkt`` option, float64 and float32, with its
+  exact line path (the default: these LPs have one free direction, n − p = 1) and with
+  the interior-point method alone (``exact_line=False``, "IPM only");
 * HiGHS through ``highspy`` and through ``scipy.optimize.linprog``, Python loops over a
   subset (rate extrapolated);
 * jaxopt ``BoxOSQP``, ``qpax.solve_qp`` and MPAX ``r2HPDHG``/``raPDHG``, vmapped.
@@ -382,13 +384,20 @@ def jax_specs(args) -> list[dict[str, str]]:
     """The JAX rows of one batch, in table order."""
     specs = []
     if "ihm_jax" in args.peers:
-        specs += [{"key": "ihm_jax", "dtype": d, "kkt": k} for d in args.dtypes for k in args.kkt]
+        specs += [
+            {"key": "ihm_jax", "dtype": d, "kkt": k, "line": ln}
+            for d in args.dtypes
+            for k in args.kkt
+            for ln in args.exact_line
+        ]
     specs += [{"key": k, "dtype": "float64"} for k in JAX_PEERS if k in args.peers]
     return specs
 
 
 def _label(spec: dict[str, str]) -> str:
-    return f"ihm_jax ({spec['kkt']})" if spec["key"] == "ihm_jax" else JAX_PEERS[spec["key"]]
+    if spec["key"] != "ihm_jax":
+        return JAX_PEERS[spec["key"]]
+    return f"ihm_jax ({spec['kkt']}{'' if spec.get('line', 'on') == 'on' else ', IPM only'})"
 
 
 def run_jax_spec(spec: dict[str, str], P: RandomLP, args, ref: np.ndarray, cache: dict) -> Row:
@@ -413,6 +422,7 @@ def run_jax_spec(spec: dict[str, str], P: RandomLP, args, ref: np.ndarray, cache
                 )
                 if v is not None
             }
+            opts["exact_line"] = spec.get("line", "on") == "on"
             solver = ihm_solver(spec["kkt"], opts)
         elif spec["key"] == "jaxopt":
             solver = osqp_solver(args)
@@ -723,6 +733,13 @@ def parse_args(argv=None):
         help="dtypes of the ihm_jax rows",
     )
     ap.add_argument("--kkt", nargs="+", default=["nullspace", "lu"], help="solve_lp kkt options")
+    ap.add_argument(
+        "--exact-line",
+        nargs="+",
+        default=["on", "off"],
+        choices=["on", "off"],
+        help="solve_lp exact_line settings (off: the interior-point method alone)",
+    )
     ap.add_argument(
         "--chunk",
         type=int,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,16 +22,21 @@ def _batch(lp, keys=("c", "A_eq", "b_eq", "G", "h", "lb", "ub")):
     return {k: getattr(lp, k) for k in keys}
 
 
-@pytest.fixture(scope="module")
-def planted():
+@pytest.fixture(scope="module", params=[True, False], ids=["line", "ipm"])
+def planted(request):
+    """10,000 mechanism LPs (n − p = 1): by the exact line path (the default), and by the
+    interior-point method alone."""
     lp = random_feasible_lp(10_000, N, P, M, seed=11)
-    return lp, solve_lp(**lp.kwargs())
+    return lp, solve_lp(**lp.kwargs(), exact_line=request.param)
 
 
 def test_planted_all_solved_and_match_highs(planted):
     lp, sol = planted
     status = np.asarray(sol.status)
     assert (status == LPStatus.SOLVED).all(), np.bincount(status)
+    # The line path decides every one of them (0 iterations); the IPM iterates.
+    iters = np.asarray(sol.iterations)
+    assert (iters == 0).all() or (iters > 0).all()
     obj = np.asarray(sol.objective)
     ref = np.array(
         [
@@ -274,21 +281,27 @@ def test_badly_scaled_never_false_solved(scale):
 @pytest.mark.parametrize("cap", [1, 2, 5])
 def test_iteration_cap(cap):
     lp = random_feasible_lp(8, N, P, M, seed=5)
-    sol = solve_lp(**lp.kwargs(), max_iter=cap)
+    sol = solve_lp(**lp.kwargs(), max_iter=cap, exact_line=False)
     assert (np.asarray(sol.status) == LPStatus.MAX_ITERATIONS).all()
     assert (np.asarray(sol.iterations) == cap).all()
     assert np.isfinite(np.asarray(sol.x)).all()
+    # The cap is on IPM iterations: the line path needs none.
+    line = solve_lp(**lp.kwargs(), max_iter=cap)
+    assert (np.asarray(line.status) == LPStatus.SOLVED).all()
+    assert (np.asarray(line.iterations) == 0).all()
 
 
-def test_poisoned_batch_isolated_and_bit_identical():
+@pytest.mark.parametrize("exact_line", [True, False], ids=["line", "ipm"])
+def test_poisoned_batch_isolated_and_bit_identical(exact_line):
     lp = random_feasible_lp(1000, N, P, M, seed=6)
-    clean = solve_lp(**lp.kwargs())
+    solve = functools.partial(solve_lp, exact_line=exact_line)
+    clean = solve(**lp.kwargs())
     data = {k: v.copy() for k, v in lp.kwargs().items()}
     bad = np.arange(5, 1000, 100)
     for j, i in enumerate(bad):
         key = ["c", "A_eq", "b_eq", "G", "h"][j % 5]
         data[key][i].flat[j] = [np.nan, np.inf, -np.inf][j % 3] if key != "h" else np.nan
-    sol = solve_lp(**data)
+    sol = solve(**data)
     status = np.asarray(sol.status)
     assert set(np.flatnonzero(status == LPStatus.INVALID_INPUT)) == set(bad)
     good = np.setdiff1d(np.arange(1000), bad)
@@ -304,8 +317,9 @@ def test_full_rank_kkt_path_agrees_with_masked_path():
     path, whatever else is in its chunk; under a caller's vmap the masked path runs."""
     lp = random_feasible_lp(64, N, P, M, seed=31)
     kw = lp.kwargs()
-    fast = solve_lp(**kw)
-    masked = jax.vmap(lambda *a: solve_lp(*a))(*(jnp.asarray(kw[k]) for k in KEYS))
+    solve = functools.partial(solve_lp, exact_line=False)
+    fast = solve(**kw)
+    masked = jax.vmap(lambda *a: solve(*a))(*(jnp.asarray(kw[k]) for k in KEYS))
     assert (np.asarray(fast.status) == LPStatus.SOLVED).all()
     np.testing.assert_array_equal(masked.status, fast.status)
     f, g = np.asarray(fast.objective), np.asarray(masked.objective)
@@ -316,17 +330,70 @@ def test_full_rank_kkt_path_agrees_with_masked_path():
     data = {k: v.copy() for k, v in kw.items()}
     data["A_eq"][0, 1] = data["A_eq"][0, 0]
     data["b_eq"][0, 1] = data["b_eq"][0, 0]
-    mixed = solve_lp(**data)
+    mixed = solve(**data)
     ref = highs(*(data[k][0] for k in KEYS))
     assert int(mixed.status[0]) == LPStatus.SOLVED and ref[0] == 0
     assert abs(float(mixed.objective[0]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
     # Poisoning it changes no other LP's bits either.
     data["c"][0, 0] = np.nan
-    poisoned = solve_lp(**data)
+    poisoned = solve(**data)
     assert int(poisoned.status[0]) == LPStatus.INVALID_INPUT
     for f in ("x", "y", "z", "objective", "status", "iterations"):
         np.testing.assert_array_equal(getattr(mixed, f)[1:], getattr(fast, f)[1:])
         np.testing.assert_array_equal(getattr(poisoned, f)[1:], getattr(fast, f)[1:])
+
+
+def test_line_path_falls_back_to_the_ipm_per_lp():
+    """An LP the line path cannot decide (rank-deficient rows, infeasible, unbounded)
+    goes to the IPM; the others keep the line path's bits whatever is beside them."""
+    lp = random_feasible_lp(64, N, P, M, seed=32)
+    kw = lp.kwargs()
+    clean = solve_lp(**kw)
+    assert (np.asarray(clean.iterations) == 0).all()
+    data = {k: v.copy() for k, v in kw.items()}
+    data["A_eq"][0, 1], data["b_eq"][0, 1] = data["A_eq"][0, 0], data["b_eq"][0, 0]  # redundant
+    pinf, dinf = _primal_infeasible(3, seed=34), _dual_infeasible(1, seed=35)
+    for k in KEYS:
+        data[k][1:4] = pinf[k]
+        data[k][4] = dinf[k][0]
+    sol = solve_lp(**data)
+    expect = [LPStatus.SOLVED] + 3 * [LPStatus.PRIMAL_INFEASIBLE] + [LPStatus.DUAL_INFEASIBLE]
+    for i, e in enumerate(expect):
+        assert int(sol.status[i]) == e, (i, int(sol.status[i]))
+        # LP 2's inconsistent rows are certified before the IPM's first iteration.
+        assert int(sol.iterations[i]) > 0 or i == 2, i
+        ref = highs(*(data[k][i] for k in KEYS))
+        assert ref[0] == {0: 0, 1: 2, 2: 3}[int(e)]
+    assert abs(float(sol.objective[0]) - ref_obj(data, 0)) <= 1e-7 * (1 + abs(ref_obj(data, 0)))
+    for f in ("x", "y", "z", "objective", "status", "iterations"):
+        np.testing.assert_array_equal(getattr(sol, f)[5:], getattr(clean, f)[5:])
+
+
+def ref_obj(data, i):
+    return highs(*(data[k][i] for k in KEYS))[1]
+
+
+@pytest.mark.parametrize("case", ["point", "flat_cost", "one_variable"])
+def test_line_path_edge_cases_match_highs(case):
+    """A point (p = n), a cost constant along the line, and n = 1 with no equalities."""
+    B = 8
+    if case == "point":
+        lp = random_feasible_lp(B, N, N, M, seed=36)
+        kw = lp.kwargs()
+    elif case == "flat_cost":
+        lp = random_feasible_lp(B, N, P, M, seed=37)
+        kw = lp.kwargs()
+        y = np.random.default_rng(37).standard_normal((B, P))
+        kw["c"] = np.einsum("bpn,bp->bn", kw["A_eq"], y)  # cᵀu = 0 on null(A)
+    else:
+        lp = random_feasible_lp(B, 1, 0, 3, seed=38)
+        kw = lp.kwargs()
+    sol = solve_lp(**kw)
+    assert (np.asarray(sol.iterations) == 0).all()
+    for i in range(B):
+        ref = highs(*(kw[k][i] for k in KEYS))
+        assert ref[0] == 0 and int(sol.status[i]) == LPStatus.SOLVED, (i, int(sol.status[i]))
+        assert abs(float(sol.objective[i]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
 
 
 @pytest.mark.parametrize("p", [0, 11])
@@ -407,9 +474,10 @@ def _fd(f, v, h=1e-6):
     return g
 
 
+@pytest.mark.parametrize("p", [3, 5], ids=["ipm", "line"])
 @pytest.mark.parametrize("wrt", ["c", "b_eq", "h", "A_eq", "G", "lb", "ub"])
-def test_gradient_matches_finite_differences(wrt):
-    lp = random_feasible_lp(1, 6, 3, 5, seed=12, free_fraction=0.0, nondegenerate=True)
+def test_gradient_matches_finite_differences(wrt, p):
+    lp = random_feasible_lp(1, 6, p, 5, seed=12, free_fraction=0.0, nondegenerate=True)
     data = {k: jnp.asarray(v[0]) for k, v in lp.kwargs().items()}
     w = jnp.asarray(np.random.default_rng(1).standard_normal(6))
 

@@ -46,16 +46,28 @@ def chol_factor(K: Array, min_pivot: float) -> Array:
 
 def chol_solve(L: Array, b: Array) -> Array:
     """Solve ``L Lᵀ x = b`` for b of shape (N,), unrolled substitutions."""
+    return solve_upper(L.T, solve_lower(L, b))
+
+
+def solve_lower(L: Array, b: Array) -> Array:
+    """Solve ``L x = b`` for lower-triangular L (N, N), by unrolled column updates."""
     n = L.shape[-1]
     idx = jnp.arange(n)
     y = b
     for i in range(n):
         yi = y[i] / L[i, i]
         y = jnp.where(idx > i, y - L[:, i] * yi, y).at[i].set(yi)
-    x = y
+    return y
+
+
+def solve_upper(U: Array, b: Array) -> Array:
+    """Solve ``U x = b`` for upper-triangular U (N, N), by unrolled column updates."""
+    n = U.shape[-1]
+    idx = jnp.arange(n)
+    x = b
     for i in reversed(range(n)):
-        xi = x[i] / L[i, i]
-        x = jnp.where(idx < i, x - L[i, :] * xi, x).at[i].set(xi)
+        xi = x[i] / U[i, i]
+        x = jnp.where(idx < i, x - U[:, i] * xi, x).at[i].set(xi)
     return x
 
 
@@ -111,6 +123,35 @@ def pivoted_qr(M: Array, rank_tol: float, tiny: float):
     Pi = jnp.stack(pis, axis=1)
     T = (R @ Pi)[:kk]
     return Q, jnp.triu(T), Pi, jnp.stack(ons)
+
+
+def householder_qr(M: Array) -> tuple[Array, Array]:
+    """Householder QR of M (n, k), k ≤ n, without pivoting: M = Q [T; 0].
+
+    Unrolled over k steps on shrinking static blocks (no LAPACK). No rank decision is
+    made: a rank-deficient M gives a (near) zero diagonal entry of T.
+
+    Returns:
+      Q: (n, n) orthogonal; for M of rank k its first k columns span range(M) and the
+        rest its orthogonal complement.
+      T: (k, k) upper triangular.
+    """
+    n, k = M.shape
+    dt = M.dtype
+    R = M
+    Q = jnp.eye(n, dtype=dt)
+    for j in range(k):
+        x = R[j:, j]
+        xn = jnp.sqrt(jnp.sum(x * x))
+        sgn = jnp.where(x[0] >= 0, 1.0, -1.0)
+        v = x.at[0].add(sgn * xn)
+        vv = jnp.sum(v * v)
+        beta = jnp.where(vv > 0, 2.0 / jnp.where(vv > 0, vv, 1.0), 0.0)
+        Rb = R[j:, j:]
+        R = R.at[j:, j:].set(Rb - (beta * v)[:, None] * (v @ Rb)[None, :])
+        Qb = Q[:, j:]
+        Q = Q.at[:, j:].set(Qb - (Qb @ v)[:, None] * (beta * v)[None, :])
+    return Q, jnp.triu(R[:k])
 
 
 def gauss_jordan_inverse(M: Array, min_pivot: float) -> Array:

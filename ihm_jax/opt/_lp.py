@@ -59,7 +59,7 @@ import numpy as np
 from jax import Array, lax
 
 from .. import _devices
-from . import _ipm, _linalg
+from . import _ipm, _linalg, _lp_line
 from ._status import RUNNING, LPStatus
 
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
@@ -87,6 +87,10 @@ class LPOptions:
         backward stable and refinement did not change any test result; see benchmarks).
       ruiz_iters: Ruiz equilibration passes over [A; G].
       step_fraction: fraction of the step to the boundary that is taken.
+      exact_line: solve an LP whose equality rows have full rank n − 1 or n (its
+        feasible set is a line or a point, as for the one-DoF mechanism LPs) by a ratio
+        test along the line, with no iterations (``_lp_line``). Its result is accepted
+        only if it passes the tests an IPM result must; the IPM solves the others.
     """
 
     max_iter: int = 50
@@ -97,6 +101,7 @@ class LPOptions:
     refine: int = 0
     ruiz_iters: int = 8
     step_fraction: float = 0.99
+    exact_line: bool = True
 
     def resolved(self, dtype) -> _Tols:
         f64 = jnp.dtype(dtype) == jnp.float64
@@ -510,8 +515,9 @@ class _Raw(NamedTuple):
     iterations: Array
 
 
-def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None):
-    """Mask infinite rows/bounds, flag invalid data, equilibrate."""
+def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None, skip=False):
+    """Mask infinite rows/bounds, flag invalid data, equilibrate (``skip``: the
+    result will be discarded)."""
     n = c.shape[0]
     dt = c.dtype
     orig, valid = _orig_from_data(c, A, b, G, h, lb, ub)
@@ -530,7 +536,9 @@ def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None):
     )
     row_on = jnp.concatenate([g_on.astype(dt), ml, mu])
     t = opts.resolved(dt)
-    eb = _linalg.equality_basis(As, dA * b, t.rank_tol, t.tiny, t.feas, batch_axis, valid)
+    eb = _linalg.equality_basis(
+        As, dA * b, t.rank_tol, t.tiny, t.feas, batch_axis, valid & ~jnp.asarray(skip)
+    )
     P = _Problem(
         cE * cs,
         As,
@@ -561,11 +569,15 @@ def _kkt_kind(opts: LPOptions) -> str:
     return "nullspace" if jax.default_backend() == "cpu" else "lu"
 
 
-def _begin(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None):
-    """Canonical problem, IPM loop state and the original data of one LP."""
+def _begin(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None, skip=None):
+    """Canonical problem, IPM loop state and the original data of one LP (``skip``:
+    decided already, so it does not iterate)."""
     t = opts.resolved(c.dtype)
     kind = _kkt_kind(opts)
-    P, valid, orig, consistent, b_perp = _canonicalise(c, A, b, G, h, lb, ub, opts, batch_axis)
+    # With ``skip`` this runs inside a lax.cond branch, where a psum over the vmap fails
+    # to trace under linearisation (jax 0.10): the range test then always runs.
+    axis, discard = (batch_axis, False) if skip is None else (None, skip)
+    P, valid, orig, consistent, b_perp = _canonicalise(c, A, b, G, h, lb, ub, opts, axis, discard)
     oc, _oA, ob, _oG, oh, olb, oub, g_on, _has_lb, _has_ub = orig
     bnorm = jnp.max(jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, jnp.zeros(1, c.dtype)])))
     cnorm = jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, c.dtype)])))
@@ -585,7 +597,10 @@ def _begin(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None):
         z=jnp.where(valid & ~consistent, 0.0, st0.z),
         status=status0,
     )
-    return (P, norms), _ipm.start(lambda st: _metrics(P, st, t, norms), st0, t), orig
+    carry = _ipm.start(lambda st: _metrics(P, st, t, norms), st0, t)
+    if skip is not None:
+        carry = _ipm.only_running(carry, ~skip)
+    return (P, norms), carry, orig
 
 
 def _advance(problem, carry, cap, opts: LPOptions, batch_axis: str | None = None):
@@ -627,9 +642,43 @@ def _advance(problem, carry, cap, opts: LPOptions, batch_axis: str | None = None
 
 
 def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None) -> tuple[_Raw, tuple]:
-    problem, carry, orig = _begin(c, A, b, G, h, lb, ub, opts, batch_axis)
+    """One LP: the exact line path where it applies and decides, else the IPM.
+
+    In the vmap named ``batch_axis`` the IPM runs only in chunks with an LP the line
+    path left undecided, and only on those LPs; an LP's result never depends on the
+    others in its chunk.
+    """
+    n, p = c.shape[0], A.shape[0]
+    if not (opts.exact_line and _lp_line.applies(n, p)):
+        return _solve_ipm(c, A, b, G, h, lb, ub, opts, batch_axis)
+    orig, valid = _orig_from_data(c, A, b, G, h, lb, ub)
+    line, decided = _line_result(orig, valid, opts.resolved(c.dtype))
+
+    def ipm(_):
+        raw, _ = _solve_ipm(c, A, b, G, h, lb, ub, opts, batch_axis, skip=decided)
+        return jax.tree.map(lambda u, v: jnp.where(decided, u, v), line, raw)
+
+    raw = _ipm.by_kind(decided, jnp.ones((), bool), batch_axis, lambda _: line, ipm, None)
+    return raw, orig
+
+
+def _solve_ipm(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None, skip=None):
+    problem, carry, orig = _begin(c, A, b, G, h, lb, ub, opts, batch_axis, skip)
     carry = _advance(problem, carry, opts.max_iter, opts, batch_axis)
     return _end(problem, carry, orig, opts)
+
+
+def _line_result(orig, valid: Array, t: _Tols) -> tuple[_Raw, Array]:
+    """The line path's result (``_lp_line``) and whether it is accepted: invalid data,
+    or an optimum that passes the re-check at the IPM's own tolerances (not 10×)."""
+    cand = _lp_line.line_candidate(orig, valid, t.feas, t.rank_tol, t.tiny)
+    raw = _Raw(cand.x, cand.y, cand.zhat, cand.shat, cand.status, jnp.zeros((), jnp.int32))
+    pres, dres, gap, _ = _recheck(raw, orig, t)
+    solved_ok = (pres <= t.feas) & (dres <= t.feas) & (gap <= t.gap)
+    decided = (cand.status == LPStatus.INVALID_INPUT) | (
+        (cand.status == LPStatus.SOLVED) & solved_ok
+    )
+    return raw, decided
 
 
 def _end(problem, carry, orig, opts: LPOptions) -> tuple[_Raw, tuple]:
@@ -778,9 +827,11 @@ def _solve_diff_bwd(opts, batch_axis, res, g):
     I = jnp.eye(n, dtype=dt)
     Ghat = jnp.concatenate([oG * g_on[:, None], -I * has_lb[:, None], I * has_ub[:, None]])
     on = jnp.concatenate([g_on, has_lb, has_ub])
-    # Masked rows: z = 0, s = 1 keeps the system nonsingular and decoupled.
+    # Masked rows, and rows with no multiplier at the exact path's vertex (z = 0 and
+    # s = 0: treated as inactive, the one-sided derivative): z = 0, s = 1 keeps the
+    # system nonsingular and decoupled.
     zh = jnp.where(on, zh, 0.0)
-    sh = jnp.where(on, sh, 1.0)
+    sh = jnp.where(on & ((zh != 0) | (sh > 0)), sh, 1.0)
     eps = 1e-13 if dt == jnp.float64 else 1e-7
     # Jᵀ λ = −g for F = [c + Aᵀy + Ĝᵀz ; Ax − b ; z∘(Ĝx − ĥ)].
     JT = jnp.block(
@@ -883,6 +934,7 @@ def solve_lp(
     kkt: str = "auto",
     refine: int = 0,
     ruiz_iters: int = 8,
+    exact_line: bool = True,
     chunk: int | None = -1,
     devices: int | None = None,
     validate: bool = False,
@@ -895,8 +947,8 @@ def solve_lp(
       G, h: (..., m, n) and (..., m) inequality constraints (omit both for none);
         ``h ≥ 1e20`` drops the row.
       lb, ub: (..., n) bounds; ``±inf`` or ``|bound| ≥ 1e20`` means none. Default free.
-      max_iter, tol_feas, tol_gap, tol_infeas, kkt, refine, ruiz_iters: see
-        :class:`LPOptions`.
+      max_iter, tol_feas, tol_gap, tol_infeas, kkt, refine, ruiz_iters, exact_line:
+        see :class:`LPOptions` (an LP the line path decides reports 0 iterations).
       chunk: LPs per vmapped chunk of a ``lax.map`` (results agree to the
         solver's tolerance for any chunk);
         None: one vmap over the batch; -1 (default): ``CPU_CHUNK`` on CPU, one vmap on
@@ -934,6 +986,7 @@ def solve_lp(
         kkt=kkt,
         refine=refine,
         ruiz_iters=ruiz_iters,
+        exact_line=exact_line,
     )
     chunk = _devices.resolve_chunk(chunk, CPU_CHUNK)
     B = int(np.prod(batch_shape)) if batch_shape else 0
