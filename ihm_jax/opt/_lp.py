@@ -670,7 +670,9 @@ def _solve_ipm(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None, skip=Non
 
 def _line_result(orig, valid: Array, t: _Tols) -> tuple[_Raw, Array]:
     """The line path's result (``_lp_line``) and whether it is accepted: invalid data,
-    or an optimum that passes the re-check at the IPM's own tolerances (not 10×)."""
+    or an optimum that passes the re-check at the IPM's own tolerances (not the 10×
+    band :func:`_finish` allows an IPM result: in float32 that band let the tail of
+    objective errors double)."""
     cand = _lp_line.line_candidate(orig, valid, t.feas, t.rank_tol, t.tiny)
     raw = _Raw(cand.x, cand.y, cand.zhat, cand.shat, cand.status, jnp.zeros((), jnp.int32))
     pres, dres, gap, _ = _recheck(raw, orig, t)

@@ -55,7 +55,7 @@ def applies(n: int, p: int) -> bool:
 
 def rows(orig, v: Array, absolute: bool = False) -> Array:
     """Ĝ v (M,) for Ĝ = [G; −I; I] with the masked rows zero (``absolute``: |Ĝ| v)."""
-    _c, _A, _b, G, _h, _l, _u, g_on, has_lb, has_ub = orig
+    _c, _A, _b, G, _h, _l, _u, _g_on, has_lb, has_ub = orig
     sl = 1.0 if absolute else -1.0
     Gv = (jnp.abs(G) if absolute else G) @ v
     return jnp.concatenate([Gv, jnp.where(has_lb, sl * v, 0.0), jnp.where(has_ub, v, 0.0)])
