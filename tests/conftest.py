@@ -45,6 +45,15 @@ def _fresh_compilation_caches():
     gc.collect()
 
 
+@pytest.fixture
+def drop_compiled_programs():
+    """The same after each test, for modules of many large programs (each LP program
+    holds the exact line path and the whole IPM): with the module-level drop alone the
+    same crash came back in tests/test_lp.py."""
+    yield
+    jax.clear_caches()
+
+
 def pytest_xdist_auto_num_workers(config):
     """``-n auto``: one worker per CPU allowed at start (the controller is pinned by now)."""
     return max(1, min(4, len(cpus))) if "cpus" in globals() else 1

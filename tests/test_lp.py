@@ -12,10 +12,17 @@ import pytest
 from ihm_jax.opt import LPInputError, LPStatus, _lp, solve_lp, validate_lp
 from ihm_jax.opt.problems import random_feasible_lp
 
-from .lp_reference import highs, kkt_residuals
+from .lp_reference import (
+    M,
+    N,
+    P,
+    dual_infeasible_lps,
+    highs,
+    kkt_residuals,
+    primal_infeasible_lps,
+)
 
-N, P, M = 10, 9, 10  # mechanism-sized
-KEYS = ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")
+pytestmark = pytest.mark.usefixtures("drop_compiled_programs")
 
 
 def _batch(lp, keys=("c", "A_eq", "b_eq", "G", "h", "lb", "ub")):
@@ -27,11 +34,11 @@ def planted(request):
     """10,000 mechanism LPs (n − p = 1): by the exact line path (the default), and by the
     interior-point method alone."""
     lp = random_feasible_lp(10_000, N, P, M, seed=11)
-    return lp, solve_lp(**lp.kwargs(), exact_line=request.param)
+    return lp, solve_lp(**lp.kwargs(), exact_line=request.param), request.param
 
 
 def test_planted_all_solved_and_match_highs(planted):
-    lp, sol = planted
+    lp, sol, _ = planted
     status = np.asarray(sol.status)
     assert (status == LPStatus.SOLVED).all(), np.bincount(status)
     # The line path decides every one of them (0 iterations); the IPM iterates.
@@ -51,7 +58,7 @@ def test_planted_all_solved_and_match_highs(planted):
 
 
 def test_planted_kkt_residuals(planted):
-    lp, sol = planted
+    lp, sol, _ = planted
     worst = np.zeros(3)
     for i in range(0, 10_000, 7):
         prim, dual, comp, sign = kkt_residuals(
@@ -69,56 +76,8 @@ def test_planted_kkt_residuals(planted):
 # Infeasible and unbounded families (same shapes, so one compilation each).
 
 
-def _primal_infeasible(B, seed):
-    rng = np.random.default_rng(seed)
-    lp = random_feasible_lp(B, N, P, M, seed=seed)
-    d = lp.kwargs()
-    G, h, A, b = d["G"].copy(), d["h"].copy(), d["A_eq"].copy(), d["b_eq"].copy()
-    kind = np.arange(B) % 3
-    for i in range(B):
-        if kind[i] == 0:  # duplicated row with disjoint bounds: g x ≤ h0 and g x ≥ h0 + δ
-            G[i, -1] = -G[i, 0]
-            h[i, -1] = -h[i, 0] - rng.uniform(0.1, 1.0)
-        elif kind[i] == 1:  # redundant but inconsistent equality
-            A[i, -1] = A[i, 0]
-            b[i, -1] = b[i, 0] + rng.uniform(0.1, 1.0)
-        else:  # Farkas-planted: Aᵀy + Gᵀz = 0, bᵀy + hᵀz < 0, z ≥ 0
-            y = rng.standard_normal(P)
-            z = rng.uniform(0.1, 1.0, M)
-            G[i, -1] = -(A[i].T @ y + G[i, :-1].T @ z[:-1]) / z[-1]
-            val = b[i] @ y + h[i] @ z
-            h[i, -1] -= (val + rng.uniform(0.1, 1.0)) / z[-1]
-    d.update(G=G, h=h, A_eq=A, b_eq=b, lb=np.full((B, N), -np.inf), ub=np.full((B, N), np.inf))
-    return d
-
-
-def _dual_infeasible(B, seed):
-    """Feasible LPs with a planted recession direction d: A d = 0, G d ≤ 0, cᵀd < 0."""
-    rng = np.random.default_rng(seed)
-    A = rng.standard_normal((B, P, N))
-    G = rng.standard_normal((B, M, N))
-    d = rng.standard_normal((B, N))
-    dn = d / np.sum(d * d, axis=1, keepdims=True)
-    A -= np.einsum("bp,bn->bpn", np.einsum("bpn,bn->bp", A, d), dn)
-    u = rng.uniform(0.1, 1.0, (B, M))
-    G -= np.einsum("bm,bn->bmn", np.einsum("bmn,bn->bm", G, d) + u, dn)
-    x0 = rng.standard_normal((B, N))
-    c = rng.standard_normal((B, N))
-    cd = np.sum(c * d, axis=1)
-    c -= np.outer(cd + rng.uniform(0.1, 1.0, B), np.ones(N)) * dn
-    return dict(
-        c=c,
-        A_eq=A,
-        b_eq=np.einsum("bpn,bn->bp", A, x0),
-        G=G,
-        h=np.einsum("bmn,bn->bm", G, x0) + rng.uniform(0, 1, (B, M)),
-        lb=np.full((B, N), -np.inf),
-        ub=np.full((B, N), np.inf),
-    )
-
-
 def test_primal_infeasible_family_flagged_with_valid_certificates():
-    data = _primal_infeasible(999, seed=3)
+    data = primal_infeasible_lps(999, seed=3)
     sol = solve_lp(**data)
     status = np.asarray(sol.status)
     assert (status == LPStatus.PRIMAL_INFEASIBLE).all(), np.bincount(status, minlength=6)
@@ -136,7 +95,7 @@ def test_primal_infeasible_family_flagged_with_valid_certificates():
 
 
 def test_dual_infeasible_family_flagged_with_recession_direction():
-    data = _dual_infeasible(1000, seed=4)
+    data = dual_infeasible_lps(1000, seed=4)
     sol = solve_lp(**data)
     status = np.asarray(sol.status)
     assert (status == LPStatus.DUAL_INFEASIBLE).all(), np.bincount(status, minlength=6)
@@ -285,10 +244,10 @@ def test_iteration_cap(cap):
     assert (np.asarray(sol.status) == LPStatus.MAX_ITERATIONS).all()
     assert (np.asarray(sol.iterations) == cap).all()
     assert np.isfinite(np.asarray(sol.x)).all()
-    # The cap is on IPM iterations: the line path needs none.
-    line = solve_lp(**lp.kwargs(), max_iter=cap)
-    assert (np.asarray(line.status) == LPStatus.SOLVED).all()
-    assert (np.asarray(line.iterations) == 0).all()
+    if cap == 1:  # The cap is on IPM iterations: the line path needs none.
+        line = solve_lp(**lp.kwargs(), max_iter=cap)
+        assert (np.asarray(line.status) == LPStatus.SOLVED).all()
+        assert (np.asarray(line.iterations) == 0).all()
 
 
 @pytest.mark.parametrize("exact_line", [True, False], ids=["line", "ipm"])
@@ -310,102 +269,6 @@ def test_poisoned_batch_isolated_and_bit_identical(exact_line):
             np.asarray(getattr(sol, f))[good], np.asarray(getattr(clean, f))[good]
         )
     assert np.isnan(np.asarray(sol.objective)[bad]).all()
-
-
-def test_full_rank_kkt_path_agrees_with_masked_path():
-    """In a batch, an LP with equality rows of full rank iterates on the full-rank KKT
-    path, whatever else is in its chunk; under a caller's vmap the masked path runs."""
-    lp = random_feasible_lp(64, N, P, M, seed=31)
-    kw = lp.kwargs()
-    solve = functools.partial(solve_lp, exact_line=False)
-    fast = solve(**kw)
-    masked = jax.vmap(lambda *a: solve(*a))(*(jnp.asarray(kw[k]) for k in KEYS))
-    assert (np.asarray(fast.status) == LPStatus.SOLVED).all()
-    np.testing.assert_array_equal(masked.status, fast.status)
-    f, g = np.asarray(fast.objective), np.asarray(masked.objective)
-    assert np.max(np.abs(f - g) / (1 + np.abs(f))) <= 1e-8
-    np.testing.assert_allclose(masked.x, fast.x, rtol=1e-6, atol=1e-6)
-    # LP 0 gets a redundant, consistent row: it takes the masked path, the others keep
-    # their bits.
-    data = {k: v.copy() for k, v in kw.items()}
-    data["A_eq"][0, 1] = data["A_eq"][0, 0]
-    data["b_eq"][0, 1] = data["b_eq"][0, 0]
-    mixed = solve(**data)
-    ref = highs(*(data[k][0] for k in KEYS))
-    assert int(mixed.status[0]) == LPStatus.SOLVED and ref[0] == 0
-    assert abs(float(mixed.objective[0]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
-    # Poisoning it changes no other LP's bits either.
-    data["c"][0, 0] = np.nan
-    poisoned = solve(**data)
-    assert int(poisoned.status[0]) == LPStatus.INVALID_INPUT
-    for f in ("x", "y", "z", "objective", "status", "iterations"):
-        np.testing.assert_array_equal(getattr(mixed, f)[1:], getattr(fast, f)[1:])
-        np.testing.assert_array_equal(getattr(poisoned, f)[1:], getattr(fast, f)[1:])
-
-
-def test_line_path_falls_back_to_the_ipm_per_lp():
-    """An LP the line path cannot decide (rank-deficient rows, infeasible, unbounded)
-    goes to the IPM; the others keep the line path's bits whatever is beside them."""
-    lp = random_feasible_lp(64, N, P, M, seed=32)
-    kw = lp.kwargs()
-    clean = solve_lp(**kw)
-    assert (np.asarray(clean.iterations) == 0).all()
-    data = {k: v.copy() for k, v in kw.items()}
-    data["A_eq"][0, 1], data["b_eq"][0, 1] = data["A_eq"][0, 0], data["b_eq"][0, 0]  # redundant
-    pinf, dinf = _primal_infeasible(3, seed=34), _dual_infeasible(1, seed=35)
-    for k in KEYS:
-        data[k][1:4] = pinf[k]
-        data[k][4] = dinf[k][0]
-    sol = solve_lp(**data)
-    expect = [LPStatus.SOLVED] + 3 * [LPStatus.PRIMAL_INFEASIBLE] + [LPStatus.DUAL_INFEASIBLE]
-    for i, e in enumerate(expect):
-        assert int(sol.status[i]) == e, (i, int(sol.status[i]))
-        # LP 2's inconsistent rows are certified before the IPM's first iteration.
-        assert int(sol.iterations[i]) > 0 or i == 2, i
-        ref = highs(*(data[k][i] for k in KEYS))
-        assert ref[0] == {0: 0, 1: 2, 2: 3}[int(e)]
-    assert abs(float(sol.objective[0]) - ref_obj(data, 0)) <= 1e-7 * (1 + abs(ref_obj(data, 0)))
-    for f in ("x", "y", "z", "objective", "status", "iterations"):
-        np.testing.assert_array_equal(getattr(sol, f)[5:], getattr(clean, f)[5:])
-
-
-def ref_obj(data, i):
-    return highs(*(data[k][i] for k in KEYS))[1]
-
-
-@pytest.mark.parametrize("case", ["point", "flat_cost", "one_variable"])
-def test_line_path_edge_cases_match_highs(case):
-    """A point (p = n), a cost constant along the line, and n = 1 with no equalities."""
-    B = 8
-    if case == "point":
-        lp = random_feasible_lp(B, N, N, M, seed=36)
-        kw = lp.kwargs()
-    elif case == "flat_cost":
-        lp = random_feasible_lp(B, N, P, M, seed=37)
-        kw = lp.kwargs()
-        y = np.random.default_rng(37).standard_normal((B, P))
-        kw["c"] = np.einsum("bpn,bp->bn", kw["A_eq"], y)  # cᵀu = 0 on null(A)
-    else:
-        lp = random_feasible_lp(B, 1, 0, 3, seed=38)
-        kw = lp.kwargs()
-    sol = solve_lp(**kw)
-    assert (np.asarray(sol.iterations) == 0).all()
-    for i in range(B):
-        ref = highs(*(kw[k][i] for k in KEYS))
-        assert ref[0] == 0 and int(sol.status[i]) == LPStatus.SOLVED, (i, int(sol.status[i]))
-        assert abs(float(sol.objective[i]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
-
-
-@pytest.mark.parametrize("p", [0, 11])
-def test_full_rank_path_without_null_space_or_equalities(p):
-    """Batched edge shapes of the full-rank path: no equality rows (the whole of ℝⁿ is
-    the null space), and more rows than variables (rank n: no null space at all)."""
-    lp = random_feasible_lp(8, N, p, M, seed=33 + p)
-    sol = solve_lp(**lp.kwargs())
-    for i in range(8):
-        ref = highs(*(lp.kwargs()[k][i] for k in KEYS))
-        assert ref[0] == 0 and int(sol.status[i]) == LPStatus.SOLVED
-        assert abs(float(sol.objective[i]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
 
 
 def test_vmap_equals_loop_and_leading_axes():
@@ -431,16 +294,16 @@ def test_vmap_equals_loop_and_leading_axes():
 
 def test_chunked_batch_agrees_with_one_vmap(planted):
     """The CPU default runs the batch in padded lax.map chunks; one vmap gives the same."""
-    lp, sol = planted  # chunked by the default
+    lp, sol, exact_line = planted  # chunked by the default
     sub = {k: v[:300] for k, v in lp.kwargs().items()}
-    whole = solve_lp(**sub, chunk=None)
+    whole = solve_lp(**sub, chunk=None, exact_line=exact_line)
     np.testing.assert_array_equal(np.asarray(whole.status), np.asarray(sol.status)[:300])
     np.testing.assert_allclose(whole.x, np.asarray(sol.x)[:300], rtol=1e-9, atol=1e-9)
     # Gradients flow through the chunks: d(Σ objective)/dc = x, per element (300 = 2
     # chunks of 128 and a padded third).
-    g = jax.grad(lambda c: jnp.sum(solve_lp(**{**sub, "c": c}, chunk=128).objective))(
-        jnp.asarray(sub["c"])
-    )
+    g = jax.grad(
+        lambda c: jnp.sum(solve_lp(**{**sub, "c": c}, chunk=128, exact_line=exact_line).objective)
+    )(jnp.asarray(sub["c"]))
     np.testing.assert_allclose(g, whole.x, atol=1e-8)
     with pytest.raises(ValueError, match="chunk"):
         solve_lp(**sub, chunk=0)
@@ -459,57 +322,6 @@ def test_second_call_same_shapes_does_not_recompile():
     before = _lp._solve_batched._cache_size()
     solve_lp(**b.kwargs())
     assert _lp._solve_batched._cache_size() == before
-
-
-# ---------------------------------------------------------------------------
-# Gradients: implicit differentiation vs central finite differences.
-
-
-def _fd(f, v, h=1e-6):
-    g = np.zeros_like(v)
-    for k in range(v.size):
-        e = np.zeros_like(v)
-        e.flat[k] = h
-        g.flat[k] = (f(v + e) - f(v - e)) / (2 * h)
-    return g
-
-
-@pytest.mark.parametrize("p", [3, 5], ids=["ipm", "line"])
-@pytest.mark.parametrize("wrt", ["c", "b_eq", "h", "A_eq", "G", "lb", "ub"])
-def test_gradient_matches_finite_differences(wrt, p):
-    lp = random_feasible_lp(1, 6, p, 5, seed=12, free_fraction=0.0, nondegenerate=True)
-    data = {k: jnp.asarray(v[0]) for k, v in lp.kwargs().items()}
-    w = jnp.asarray(np.random.default_rng(1).standard_normal(6))
-
-    def loss(v):
-        sol = solve_lp(**{**data, wrt: v})
-        return sol.objective + w @ sol.x
-
-    v0 = data[wrt]
-    if wrt in ("lb", "ub"):
-        v0 = jnp.where(jnp.isfinite(v0), v0, 1e20 * jnp.sign(v0))
-    g = jax.grad(loss)(v0)
-    fd = _fd(lambda v: float(loss(jnp.asarray(v))), np.asarray(v0))
-    finite = np.abs(np.asarray(v0)) < 1e19
-    np.testing.assert_allclose(np.asarray(g)[finite], fd[finite], rtol=1e-5, atol=1e-6)
-
-
-def test_objective_gradients_are_the_duals():
-    lp = random_feasible_lp(1, N, P, M, seed=13, nondegenerate=True)
-    data = {k: jnp.asarray(v[0]) for k, v in lp.kwargs().items()}
-    sol = solve_lp(**data)
-    gc, gb, gh = jax.grad(
-        lambda c, b, h: solve_lp(**{**data, "c": c, "b_eq": b, "h": h}).objective, argnums=(0, 1, 2)
-    )(data["c"], data["b_eq"], data["h"])
-    np.testing.assert_allclose(gc, sol.x, atol=1e-8)
-    np.testing.assert_allclose(gb, -sol.y, atol=1e-8)
-    np.testing.assert_allclose(gh, -sol.z, atol=1e-8)
-
-
-def test_infeasible_element_has_zero_gradient():
-    data = {k: jnp.asarray(v[0]) for k, v in _primal_infeasible(1, seed=14).items()}
-    g = jax.grad(lambda c: jnp.sum(solve_lp(**{**data, "c": c}).x))(data["c"])
-    assert np.all(np.asarray(g) == 0)
 
 
 # ---------------------------------------------------------------------------

@@ -39,6 +39,12 @@ LU. Either is refined against the unregularised operator.
 Data are Ruiz-equilibrated first; every claimed optimum is re-checked on the original
 data and downgraded to NUMERICAL_ERROR if the re-check fails.
 
+Before any of this, an LP whose equality rows have full rank and leave at most one
+free direction (n − p ≤ 1: the one-DoF mechanism LPs) is solved exactly on its line of
+solutions by a ratio test (``_lp_line``, ``exact_line=True``); the optimum is kept if
+it passes the re-check at the IPM's tolerances, and the IPM runs on every LP it does
+not decide (infeasibility is always the IPM's to certify).
+
 Gradients (``jax.grad``/``jax.vjp``) come from implicit differentiation of the KKT
 conditions at the returned point (custom VJP, no unrolling). At a non-degenerate optimum
 they are the exact derivatives; at a degenerate one (a constraint both active and with

@@ -1,0 +1,165 @@
+"""solve_lp's paths (the exact line path, the full-rank and masked KKT paths) against
+each other and HiGHS, and its gradients against finite differences."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ihm_jax.opt import LPStatus, solve_lp
+from ihm_jax.opt.problems import random_feasible_lp
+
+from .lp_reference import KEYS, M, N, P, dual_infeasible_lps, highs, primal_infeasible_lps
+
+pytestmark = pytest.mark.usefixtures("drop_compiled_programs")
+
+
+def test_full_rank_kkt_path_agrees_with_masked_path():
+    """In a batch, an LP with equality rows of full rank iterates on the full-rank KKT
+    path, whatever else is in its chunk; under a caller's vmap the masked path runs."""
+    lp = random_feasible_lp(64, N, P, M, seed=31)
+    kw = lp.kwargs()
+    solve = functools.partial(solve_lp, exact_line=False)
+    fast = solve(**kw)
+    masked = jax.vmap(lambda *a: solve(*a))(*(jnp.asarray(kw[k]) for k in KEYS))
+    assert (np.asarray(fast.status) == LPStatus.SOLVED).all()
+    np.testing.assert_array_equal(masked.status, fast.status)
+    f, g = np.asarray(fast.objective), np.asarray(masked.objective)
+    assert np.max(np.abs(f - g) / (1 + np.abs(f))) <= 1e-8
+    np.testing.assert_allclose(masked.x, fast.x, rtol=1e-6, atol=1e-6)
+    # LP 0 gets a redundant, consistent row: it takes the masked path, the others keep
+    # their bits.
+    data = {k: v.copy() for k, v in kw.items()}
+    data["A_eq"][0, 1] = data["A_eq"][0, 0]
+    data["b_eq"][0, 1] = data["b_eq"][0, 0]
+    mixed = solve(**data)
+    ref = highs(*(data[k][0] for k in KEYS))
+    assert int(mixed.status[0]) == LPStatus.SOLVED and ref[0] == 0
+    assert abs(float(mixed.objective[0]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
+    # Poisoning it changes no other LP's bits either.
+    data["c"][0, 0] = np.nan
+    poisoned = solve(**data)
+    assert int(poisoned.status[0]) == LPStatus.INVALID_INPUT
+    for f in ("x", "y", "z", "objective", "status", "iterations"):
+        np.testing.assert_array_equal(getattr(mixed, f)[1:], getattr(fast, f)[1:])
+        np.testing.assert_array_equal(getattr(poisoned, f)[1:], getattr(fast, f)[1:])
+
+
+def test_line_path_falls_back_to_the_ipm_per_lp():
+    """An LP the line path cannot decide (rank-deficient rows, infeasible, unbounded)
+    goes to the IPM; the others keep the line path's bits whatever is beside them."""
+    lp = random_feasible_lp(64, N, P, M, seed=32)
+    kw = lp.kwargs()
+    clean = solve_lp(**kw)
+    assert (np.asarray(clean.iterations) == 0).all()
+    data = {k: v.copy() for k, v in kw.items()}
+    data["A_eq"][0, 1], data["b_eq"][0, 1] = data["A_eq"][0, 0], data["b_eq"][0, 0]  # redundant
+    pinf, dinf = primal_infeasible_lps(3, seed=34), dual_infeasible_lps(1, seed=35)
+    for k in KEYS:
+        data[k][1:4] = pinf[k]
+        data[k][4] = dinf[k][0]
+    sol = solve_lp(**data)
+    expect = [LPStatus.SOLVED] + 3 * [LPStatus.PRIMAL_INFEASIBLE] + [LPStatus.DUAL_INFEASIBLE]
+    for i, e in enumerate(expect):
+        assert int(sol.status[i]) == e, (i, int(sol.status[i]))
+        # LP 2's inconsistent rows are certified before the IPM's first iteration.
+        assert int(sol.iterations[i]) > 0 or i == 2, i
+        ref = highs(*(data[k][i] for k in KEYS))
+        assert ref[0] == {0: 0, 1: 2, 2: 3}[int(e)]
+    assert abs(float(sol.objective[0]) - ref_obj(data, 0)) <= 1e-7 * (1 + abs(ref_obj(data, 0)))
+    for f in ("x", "y", "z", "objective", "status", "iterations"):
+        np.testing.assert_array_equal(getattr(sol, f)[5:], getattr(clean, f)[5:])
+
+
+def ref_obj(data, i):
+    return highs(*(data[k][i] for k in KEYS))[1]
+
+
+@pytest.mark.parametrize("case", ["point", "flat_cost", "one_variable"])
+def test_line_path_edge_cases_match_highs(case):
+    """A point (p = n), a cost constant along the line, and n = 1 with no equalities."""
+    B = 8
+    if case == "point":
+        lp = random_feasible_lp(B, N, N, M, seed=36)
+        kw = lp.kwargs()
+    elif case == "flat_cost":
+        lp = random_feasible_lp(B, N, P, M, seed=37)
+        kw = lp.kwargs()
+        y = np.random.default_rng(37).standard_normal((B, P))
+        kw["c"] = np.einsum("bpn,bp->bn", kw["A_eq"], y)  # cᵀu = 0 on null(A)
+    else:
+        lp = random_feasible_lp(B, 1, 0, 3, seed=38)
+        kw = lp.kwargs()
+    sol = solve_lp(**kw)
+    assert (np.asarray(sol.iterations) == 0).all()
+    for i in range(B):
+        ref = highs(*(kw[k][i] for k in KEYS))
+        assert ref[0] == 0 and int(sol.status[i]) == LPStatus.SOLVED, (i, int(sol.status[i]))
+        assert abs(float(sol.objective[i]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
+
+
+@pytest.mark.parametrize("p", [0, 11])
+def test_full_rank_path_without_null_space_or_equalities(p):
+    """Batched edge shapes of the full-rank path: no equality rows (the whole of ℝⁿ is
+    the null space), and more rows than variables (rank n: no null space at all)."""
+    lp = random_feasible_lp(8, N, p, M, seed=33 + p)
+    sol = solve_lp(**lp.kwargs())
+    for i in range(8):
+        ref = highs(*(lp.kwargs()[k][i] for k in KEYS))
+        assert ref[0] == 0 and int(sol.status[i]) == LPStatus.SOLVED
+        assert abs(float(sol.objective[i]) - ref[1]) <= 1e-7 * (1 + abs(ref[1]))
+
+
+# ---------------------------------------------------------------------------
+# Gradients: implicit differentiation vs central finite differences.
+
+
+def _fd(f, v, h=1e-6):
+    g = np.zeros_like(v)
+    for k in range(v.size):
+        e = np.zeros_like(v)
+        e.flat[k] = h
+        g.flat[k] = (f(v + e) - f(v - e)) / (2 * h)
+    return g
+
+
+@pytest.mark.parametrize("p", [3, 5], ids=["ipm", "line"])
+@pytest.mark.parametrize("wrt", ["c", "b_eq", "h", "A_eq", "G", "lb", "ub"])
+def test_gradient_matches_finite_differences(wrt, p):
+    lp = random_feasible_lp(1, 6, p, 5, seed=12, free_fraction=0.0, nondegenerate=True)
+    data = {k: jnp.asarray(v[0]) for k, v in lp.kwargs().items()}
+    w = jnp.asarray(np.random.default_rng(1).standard_normal(6))
+
+    def loss(v):
+        sol = solve_lp(**{**data, wrt: v})
+        return sol.objective + w @ sol.x
+
+    v0 = data[wrt]
+    if wrt in ("lb", "ub"):
+        v0 = jnp.where(jnp.isfinite(v0), v0, 1e20 * jnp.sign(v0))
+    g = jax.grad(loss)(v0)
+    fd = _fd(lambda v: float(loss(jnp.asarray(v))), np.asarray(v0))
+    finite = np.abs(np.asarray(v0)) < 1e19
+    np.testing.assert_allclose(np.asarray(g)[finite], fd[finite], rtol=1e-5, atol=1e-6)
+
+
+def test_objective_gradients_are_the_duals():
+    lp = random_feasible_lp(1, N, P, M, seed=13, nondegenerate=True)
+    data = {k: jnp.asarray(v[0]) for k, v in lp.kwargs().items()}
+    sol = solve_lp(**data)
+    gc, gb, gh = jax.grad(
+        lambda c, b, h: solve_lp(**{**data, "c": c, "b_eq": b, "h": h}).objective, argnums=(0, 1, 2)
+    )(data["c"], data["b_eq"], data["h"])
+    np.testing.assert_allclose(gc, sol.x, atol=1e-8)
+    np.testing.assert_allclose(gb, -sol.y, atol=1e-8)
+    np.testing.assert_allclose(gh, -sol.z, atol=1e-8)
+
+
+def test_infeasible_element_has_zero_gradient():
+    data = {k: jnp.asarray(v[0]) for k, v in primal_infeasible_lps(1, seed=14).items()}
+    g = jax.grad(lambda c: jnp.sum(solve_lp(**{**data, "c": c}).x))(data["c"])
+    assert np.all(np.asarray(g) == 0)
