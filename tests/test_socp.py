@@ -240,15 +240,6 @@ def test_cone_apex_zero_force_no_nan():
     assert abs(float(sol.objective) - ref) <= 1e-6 * (1 + ref)
 
 
-def _fd(f, v, h=1e-6):
-    g = np.zeros_like(v)
-    for k in range(v.size):
-        e = np.zeros_like(v)
-        e.flat[k] = h
-        g.flat[k] = (f(v + e) - f(v - e)) / (2 * h)
-    return g
-
-
 def test_gradients_match_finite_differences():
     _, d, _ = _one_grasp(7)
     wx = jnp.asarray(np.random.default_rng(1).standard_normal(d["c"].shape[0]))

@@ -95,8 +95,9 @@ class LPOptions:
       step_fraction: fraction of the step to the boundary that is taken.
       exact_line: solve an LP whose equality rows have full rank n − 1 or n (its
         feasible set is a line or a point, as for the one-DoF mechanism LPs) by a ratio
-        test along the line, with no iterations (``_lp_line``). Its result is accepted
-        only if it passes the tests an IPM result must; the IPM solves the others.
+        test along the line, with no iterations (``_lp_line``). Its optimum is kept
+        only if it passes the re-check on the original data at the IPM's tolerances;
+        the IPM solves (and certifies) the rest.
     """
 
     max_iter: int = 50
