@@ -6,7 +6,12 @@ Rows, per batch size, all on the same problems (``random_grasp_socp``, 1–4 con
 * ihm_jax ``solve_socp`` (one call on the whole batch: its own jit, chunks and spread
   over the CPU cores, ``--cpu-devices``), float64 and float32;
 * Clarabel through its own Python API and through cvxpy, Python loops over a subset
-  (rate extrapolated to the batch).
+  (rate extrapolated to the batch); the Clarabel row also notes Clarabel's own solve
+  time per SOCP, without the Python loop;
+* a ceiling for any interior-point method in JAX on this machine ("IPM ceiling"): per
+  SOCP, as many iterations as Clarabel took (its median) of the least linear algebra
+  an iteration needs, forming GᵀDG + δI (n × n), its Cholesky factor and two
+  triangular solves (``jnp.linalg``, chunks of 64), on one device, times the devices.
 
 Objectives are compared with Clarabel direct on the first ``--subset`` problems. Peers
 that are not installed get a row saying so.
@@ -86,7 +91,11 @@ def _clarabel_direct(P: RandomGrasp, k: int):
         b = np.concatenate([P.b_eq[i], P.h[i]])
         r = clarabel.DefaultSolver(zero, P.c[i], A, b, cones, settings).solve()
         ok = str(r.status) == "Solved"
+        core_s.append(r.solve_time)
         return (r.obj_val if ok else np.nan), ok, r.iterations
+
+    core_s: list[float] = []
+    solve.core_s = core_s  # type: ignore[attr-defined]
 
     return solve
 
@@ -128,7 +137,39 @@ def run_loop(row: Row, make, P: RandomGrasp, k: int):
     row.iters_median, row.iters_max = float(np.median(its)), int(its.max())
     if k < row.batch:
         row.note += f"loop over {k} of {row.batch}, rate extrapolated; "
+    core = getattr(solve, "core_s", None)
+    if core:
+        row.note += f"Clarabel's own solve time {np.median(core[1:]) * 1e6:.0f} µs median; "
     return obj
+
+
+def run_ceiling(row: Row, P: RandomGrasp, iters: float, chunk: int = 64):
+    """SOCPs/s that ``iters`` iterations of factor + two solves allow (see module doc)."""
+    B = -(-P.c.shape[0] // chunk) * chunk
+    n, m = P.G.shape[2], P.G.shape[1]
+    rng = np.random.default_rng(0)
+    G = jnp.asarray(np.resize(P.G, (B, m, n)), row.dtype)
+    d = jnp.asarray(rng.uniform(0.5, 2.0, (B, m)), row.dtype)
+    r = jnp.asarray(rng.standard_normal((B, n)), row.dtype)
+
+    def one(G, d, r):
+        L = jnp.linalg.cholesky(G.T @ (d[:, None] * G) + 1e-8 * jnp.eye(n, dtype=G.dtype))
+        y = jax.scipy.linalg.solve_triangular(L, r, lower=True)
+        return jax.scipy.linalg.solve_triangular(L.T, y, lower=False)
+
+    dev = jax.local_devices()[0]
+    xs = tuple(jax.device_put(a.reshape(B // chunk, chunk, *a.shape[1:]), dev) for a in (G, d, r))
+    fn = jax.jit(lambda xs: jax.lax.map(lambda t: jax.vmap(one)(*t), xs))
+    _, _, steady = time_calls(lambda: jax.block_until_ready(fn(xs)), 5, 10.0)
+    per_iter = min(steady) / B
+    cores = jax.local_device_count()
+    row.timed, row.steady_s = B, per_iter * iters * B / cores
+    row.socps_per_s = cores / (per_iter * iters)
+    row.iters_median = iters
+    row.note += (
+        f"{per_iter * 1e6:.2f} µs per SOCP per iteration on one device, × {iters:g} "
+        f"iterations, ÷ {cores} devices; an upper bound, not a solver; "
+    )
 
 
 def ihm_fn(chunk: int, q):
@@ -283,11 +324,11 @@ def main(argv=None) -> int:
     for B in (int(b) for b in args.batch):
         P = random_grasp_socp(B, seed=args.seed)
         k = min(B, args.subset)
-        ref, ref_rate = None, None
+        ref, ref_rate, ref_iters = None, None, None
         row = Row(batch=B, solver="clarabel direct")
         obj = _guard(row, lambda row=row, k=k, P=P: run_loop(row, _clarabel_direct, P, k))
         if obj is not None:
-            ref, ref_rate = obj, row.socps_per_s
+            ref, ref_rate, ref_iters = obj, row.socps_per_s, row.iters_median
             row.ratio_vs_clarabel = 1.0
             row.note += "reference; "
         emit(row)
@@ -298,6 +339,11 @@ def main(argv=None) -> int:
             _compare(row, obj, ref)
             row.ratio_vs_clarabel = row.socps_per_s / ref_rate if ref_rate else None
         emit(row)
+        if ref is not None:
+            row = Row(batch=B, solver="IPM ceiling (factor + 2 solves)")
+            _guard(row, lambda row=row, P=P, it=ref_iters: run_ceiling(row, P, it))
+            row.ratio_vs_clarabel = row.socps_per_s / ref_rate if row.socps_per_s else None
+            emit(row)
         for dt in args.dtypes:
             row = Row(batch=B, solver="ihm_jax solve_socp", dtype=dt)
             obj = _guard(row, lambda row=row, P=P: run_ihm(row, P, args, None))

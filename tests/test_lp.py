@@ -283,6 +283,14 @@ def test_vmap_equals_loop_and_leading_axes():
     two = solve_lp(**kw)
     assert two.x.shape == (2, 3, N) and two.status.shape == (2, 3)
     np.testing.assert_allclose(two.x.reshape(6, N), batch.x, rtol=1e-10, atol=1e-10)
+    # Host arrays, JAX arrays and nested lists are the same data: the same bits. A
+    # float32 cost with float64 matrices is solved in float64.
+    for convert in (jnp.asarray, lambda v: v.tolist()):
+        other = solve_lp(**{k: convert(v) for k, v in lp.kwargs().items()})
+        np.testing.assert_array_equal(np.asarray(other.x), np.asarray(batch.x))
+    mixed = solve_lp(**{**lp.kwargs(), "c": lp.c.astype(np.float32)})
+    assert mixed.x.dtype == jnp.float64
+    np.testing.assert_allclose(mixed.x, batch.x, rtol=1e-6, atol=1e-6)
     shared = solve_lp(
         c=lp.c, A_eq=lp.A_eq[0], b_eq=lp.b_eq[0], G=lp.G[0], h=lp.h[0], lb=lp.lb[0], ub=lp.ub[0]
     )

@@ -67,6 +67,7 @@ from jax import Array, lax
 from .. import _devices
 from . import _ipm, _linalg, _lp_line
 from ._status import RUNNING, LPStatus
+from ._validate import as_arrays, batch_arrays, row_count
 
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
 CPU_CHUNK = 128  # LPs per vmapped chunk on CPU (docs/benchmarks.md: 1.0–1.3× at 10⁴ LPs)
@@ -905,10 +906,6 @@ def _orig_from_data(c, A, b, G, h, lb, ub):
 # Public entry point
 
 
-def _core_ndim() -> dict[str, int]:
-    return {"c": 1, "A_eq": 2, "b_eq": 1, "G": 2, "h": 1, "lb": 1, "ub": 1}
-
-
 @functools.partial(jax.jit, static_argnames=("opts", "axes", "chunk", "shards"))
 def _solve_batched(arrays, opts: LPOptions, axes, chunk, shards):
     # Full-precision products: float32 tolerances do not survive TF32 matrix units.
@@ -1013,62 +1010,26 @@ def solve_lp(
 
 
 def _prepare(c, A_eq, b_eq, G, h, lb, ub):
-    """Shape checks, defaults for omitted blocks, batch broadcasting (static only)."""
-    c = jnp.asarray(c)
-    if c.ndim < 1:
-        raise ValueError(f"c must have shape (..., n), got {c.shape}")
+    """Defaults for omitted blocks, shape checks, batch broadcasting (static only)."""
+    c, A_eq, b_eq, G, h, lb, ub = as_arrays(c, A_eq, b_eq, G, h, lb, ub)
+    if np.ndim(c) < 1:
+        raise ValueError(f"c must have shape (..., n), got {np.shape(c)}")
     dt = jnp.result_type(c, *(a for a in (A_eq, b_eq, G, h, lb, ub) if a is not None), jnp.float32)
     if not jnp.issubdtype(dt, jnp.floating):
         dt = jnp.float32
-    n = c.shape[-1]
+    n = np.shape(c)[-1]
     if (A_eq is None) != (b_eq is None):
         raise ValueError("A_eq and b_eq must be given together")
     if (G is None) != (h is None):
         raise ValueError("G and h must be given together")
-    A_eq = jnp.zeros((0, n), dt) if A_eq is None else jnp.asarray(A_eq, dt)
-    b_eq = jnp.zeros((0,), dt) if b_eq is None else jnp.asarray(b_eq, dt)
-    G = jnp.zeros((0, n), dt) if G is None else jnp.asarray(G, dt)
-    h = jnp.zeros((0,), dt) if h is None else jnp.asarray(h, dt)
-    lb = jnp.full((n,), -jnp.inf, dt) if lb is None else jnp.asarray(lb, dt)
-    ub = jnp.full((n,), jnp.inf, dt) if ub is None else jnp.asarray(ub, dt)
-    c = c.astype(dt)
+    A_eq = np.zeros((0, n), dt) if A_eq is None else A_eq
+    b_eq = np.zeros((0,), dt) if b_eq is None else b_eq
+    G = np.zeros((0, n), dt) if G is None else G
+    h = np.zeros((0,), dt) if h is None else h
+    lb = np.full((n,), -np.inf, dt) if lb is None else lb
+    ub = np.full((n,), np.inf, dt) if ub is None else ub
+    p, m = row_count(A_eq), row_count(G)
+    expect = {"c": (n,), "A_eq": (p, n), "b_eq": (p,), "G": (m, n), "h": (m,)}
+    expect |= {"lb": (n,), "ub": (n,)}
     named = {"c": c, "A_eq": A_eq, "b_eq": b_eq, "G": G, "h": h, "lb": lb, "ub": ub}
-    core = _core_ndim()
-    for k, a in named.items():
-        if a.ndim < core[k]:
-            raise ValueError(f"{k} must have at least {core[k]} dimension(s), got shape {a.shape}")
-    p = A_eq.shape[-2]
-    m = G.shape[-2]
-    expect = {
-        "c": (n,),
-        "A_eq": (p, n),
-        "b_eq": (p,),
-        "G": (m, n),
-        "h": (m,),
-        "lb": (n,),
-        "ub": (n,),
-    }
-    for k, a in named.items():
-        if a.shape[a.ndim - core[k] :] != expect[k]:
-            raise ValueError(
-                f"{k} has core shape {a.shape[a.ndim - core[k] :]}, expected {expect[k]} "
-                f"(n={n} variables, p={p} equalities, m={m} inequalities)"
-            )
-    leads = {k: a.shape[: a.ndim - core[k]] for k, a in named.items()}
-    try:
-        batch_shape = np.broadcast_shapes(*leads.values())
-    except ValueError as e:
-        raise ValueError(f"batch axes do not broadcast: {leads}") from e
-    batch_shape = tuple(batch_shape)
-    B = int(np.prod(batch_shape)) if batch_shape else 0
-    arrays: list = []
-    axes: list[int | None] = []
-    for k, a in named.items():
-        if not leads[k]:
-            arrays.append(a)
-            axes.append(None)
-        else:
-            a = jnp.broadcast_to(a, batch_shape + expect[k]).reshape((B,) + expect[k])
-            arrays.append(a)
-            axes.append(0)
-    return arrays, axes, batch_shape
+    return batch_arrays(named, expect, dt, "inequalities")

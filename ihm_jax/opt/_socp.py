@@ -64,7 +64,7 @@ from jax import Array, lax
 from .. import _devices
 from . import _ipm, _linalg
 from ._status import RUNNING, SOCPStatus
-from ._validate import LPInputError, concrete, first_bad
+from ._validate import LPInputError, as_arrays, batch_arrays, concrete, first_bad, row_count
 
 CPU_CHUNK = 64  # SOCPs per vmapped chunk on CPU (docs/benchmarks.md: 2× at 10⁴ SOCPs)
 
@@ -1033,48 +1033,23 @@ def solve_socp(
 
 
 def _prepare(c, A_eq, b_eq, G, h):
-    """Shape checks, defaults for omitted blocks, batch broadcasting (static only)."""
-    c = jnp.asarray(c)
-    if c.ndim < 1:
-        raise ValueError(f"c must have shape (..., n), got {c.shape}")
+    """Defaults for omitted blocks, shape checks, batch broadcasting (static only)."""
+    c, A_eq, b_eq, G, h = as_arrays(c, A_eq, b_eq, G, h)
+    if np.ndim(c) < 1:
+        raise ValueError(f"c must have shape (..., n), got {np.shape(c)}")
     dt = jnp.result_type(c, *(a for a in (A_eq, b_eq, G, h) if a is not None), jnp.float32)
     if not jnp.issubdtype(dt, jnp.floating):
         dt = jnp.float32
-    n = c.shape[-1]
+    n = np.shape(c)[-1]
     if (A_eq is None) != (b_eq is None):
         raise ValueError("A_eq and b_eq must be given together")
     if (G is None) != (h is None):
         raise ValueError("G and h must be given together")
-    A_eq = jnp.zeros((0, n), dt) if A_eq is None else jnp.asarray(A_eq, dt)
-    b_eq = jnp.zeros((0,), dt) if b_eq is None else jnp.asarray(b_eq, dt)
-    G = jnp.zeros((0, n), dt) if G is None else jnp.asarray(G, dt)
-    h = jnp.zeros((0,), dt) if h is None else jnp.asarray(h, dt)
-    named = {"c": c.astype(dt), "A_eq": A_eq, "b_eq": b_eq, "G": G, "h": h}
-    core = {"c": 1, "A_eq": 2, "b_eq": 1, "G": 2, "h": 1}
-    for k, a in named.items():
-        if a.ndim < core[k]:
-            raise ValueError(f"{k} must have at least {core[k]} dimension(s), got shape {a.shape}")
-    p, m = A_eq.shape[-2], G.shape[-2]
+    A_eq = np.zeros((0, n), dt) if A_eq is None else A_eq
+    b_eq = np.zeros((0,), dt) if b_eq is None else b_eq
+    G = np.zeros((0, n), dt) if G is None else G
+    h = np.zeros((0,), dt) if h is None else h
+    p, m = row_count(A_eq), row_count(G)
     expect = {"c": (n,), "A_eq": (p, n), "b_eq": (p,), "G": (m, n), "h": (m,)}
-    for k, a in named.items():
-        if a.shape[a.ndim - core[k] :] != expect[k]:
-            raise ValueError(
-                f"{k} has core shape {a.shape[a.ndim - core[k] :]}, expected {expect[k]} "
-                f"(n={n} variables, p={p} equalities, m={m} cone rows)"
-            )
-    leads = {k: a.shape[: a.ndim - core[k]] for k, a in named.items()}
-    try:
-        batch_shape = tuple(np.broadcast_shapes(*leads.values()))
-    except ValueError as e:
-        raise ValueError(f"batch axes do not broadcast: {leads}") from e
-    B = int(np.prod(batch_shape)) if batch_shape else 0
-    arrays: list = []
-    axes: list[int | None] = []
-    for k, a in named.items():
-        if not leads[k]:
-            arrays.append(a)
-            axes.append(None)
-        else:
-            arrays.append(jnp.broadcast_to(a, batch_shape + expect[k]).reshape((B,) + expect[k]))
-            axes.append(0)
-    return arrays, axes, batch_shape
+    named = {"c": c, "A_eq": A_eq, "b_eq": b_eq, "G": G, "h": h}
+    return batch_arrays(named, expect, dt, "cone rows")

@@ -1,7 +1,10 @@
-"""Boundary validation of LP/SOCP data (Python level, concrete arrays only)."""
+"""Boundary checks of LP/SOCP data: shapes and batch axes (:func:`batch_arrays`) and
+the optional value validation (Python level, concrete arrays only)."""
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -57,3 +60,71 @@ def validate_lp(*, c, A_eq=None, b_eq=None, G=None, h=None, lb=None, ub=None) ->
         if bad.any():
             idx = tuple(int(i) for i in np.argwhere(bad)[0])
             raise LPInputError(f"lb{list(idx)} = {lo[idx]} > ub{list(idx)} = {hi[idx]}")
+
+
+def batch_arrays(named: dict, expect: dict[str, tuple[int, ...]], dt, rows: str):
+    """Check the core shapes, broadcast the leading batch axes and flatten them to one.
+
+    Args:
+      named: name → array (any leading batch axes, then the core shape).
+      expect: name → core shape.
+      dt: the common floating dtype.
+      rows: what the m rows are called, for the error message.
+
+    Returns:
+      (arrays, axes, batch_shape): per name, a (B, *core) array with axis 0 (B the
+      product of ``batch_shape``) or, for an array without batch axes, the array with
+      axis None. Host (NumPy) data stay on the host, so that a call pays one transfer;
+      JAX arrays and tracers go through ``jnp``, and only where a cast, a broadcast or a
+      reshape is needed.
+    """
+    named = {k: _as_dtype(a, dt) for k, a in named.items()}
+    core = {k: len(v) for k, v in expect.items()}
+    for k, a in named.items():
+        if a.ndim < core[k]:
+            raise ValueError(f"{k} must have at least {core[k]} dimension(s), got shape {a.shape}")
+    for k, a in named.items():
+        if a.shape[a.ndim - core[k] :] != expect[k]:
+            n, p, m = expect["c"][0], expect["A_eq"][0], expect["G"][0]
+            raise ValueError(
+                f"{k} has core shape {a.shape[a.ndim - core[k] :]}, expected {expect[k]} "
+                f"(n={n} variables, p={p} equalities, m={m} {rows})"
+            )
+    leads = {k: a.shape[: a.ndim - core[k]] for k, a in named.items()}
+    try:
+        batch_shape = tuple(np.broadcast_shapes(*leads.values()))
+    except ValueError as e:
+        raise ValueError(f"batch axes do not broadcast: {leads}") from e
+    B = int(np.prod(batch_shape)) if batch_shape else 0
+    arrays: list = []
+    axes: list[int | None] = []
+    for k, a in named.items():
+        if not leads[k]:
+            arrays.append(a)
+            axes.append(None)
+            continue
+        full, flat = batch_shape + expect[k], (B,) + expect[k]
+        if a.shape != full:
+            a = np.broadcast_to(a, full) if isinstance(a, np.ndarray) else jnp.broadcast_to(a, full)
+        arrays.append(a if a.shape == flat else a.reshape(flat))
+        axes.append(0)
+    return arrays, axes, batch_shape
+
+
+def as_arrays(*xs):
+    """Each argument unchanged if it is None or has a dtype, else as a NumPy array
+    (nested lists, scalars)."""
+    return tuple(x if x is None or hasattr(x, "dtype") else np.asarray(x) for x in xs)
+
+
+def row_count(a) -> int:
+    """Rows of a (..., m, n) matrix (0 if it has fewer than 2 axes: rejected later)."""
+    return np.shape(a)[-2] if np.ndim(a) >= 2 else 0
+
+
+def _as_dtype(a, dt):
+    """``a`` as an array of dtype ``dt``: a JAX array (or tracer) cast only if needed,
+    anything else as a NumPy array."""
+    if isinstance(a, jax.Array):
+        return a if a.dtype == dt else a.astype(dt)
+    return np.asarray(a, dtype=dt)
