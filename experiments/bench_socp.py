@@ -260,7 +260,8 @@ def render(doc) -> str:
         if r["error"]:
             rows.append([str(r["batch"]), r["solver"], r["dtype"]] + ["–"] * 9 + [r["error"]])
             continue
-        its = f"{r['iters_median']:g}/{r['iters_max']}" if r["iters_median"] is not None else "–"
+        its = "–" if r["iters_median"] is None else f"{r['iters_median']:g}"
+        its += f"/{r['iters_max']}" if r["iters_max"] is not None else ""
         rows.append(
             [
                 str(r["batch"]),
