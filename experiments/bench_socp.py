@@ -91,11 +91,7 @@ def _clarabel_direct(P: RandomGrasp, k: int):
         b = np.concatenate([P.b_eq[i], P.h[i]])
         r = clarabel.DefaultSolver(zero, P.c[i], A, b, cones, settings).solve()
         ok = str(r.status) == "Solved"
-        core_s.append(r.solve_time)
-        return (r.obj_val if ok else np.nan), ok, r.iterations
-
-    core_s: list[float] = []
-    solve.core_s = core_s  # type: ignore[attr-defined]
+        return (r.obj_val if ok else np.nan), ok, r.iterations, r.solve_time
 
     return solve
 
@@ -119,7 +115,8 @@ def _cvxpy_clarabel(P: RandomGrasp, k: int):
         A.value, b.value, G.value = P.A_eq[i], P.b_eq[i], P.G[i]
         prob.solve(solver=cp.CLARABEL)
         ok = prob.status == "optimal"
-        return (prob.value if ok else np.nan), ok, prob.solver_stats.num_iters or 0
+        # cvxpy's solve time is not Clarabel's alone: not reported.
+        return (prob.value if ok else np.nan), ok, prob.solver_stats.num_iters or 0, np.nan
 
     return solve
 
@@ -127,19 +124,18 @@ def _cvxpy_clarabel(P: RandomGrasp, k: int):
 def run_loop(row: Row, make, P: RandomGrasp, k: int):
     solve = make(P, k)
     solve(0)  # warm-up
-    obj, ok, its = np.empty(k), np.empty(k, bool), np.empty(k, np.int64)
+    obj, ok, its, own = np.empty(k), np.empty(k, bool), np.empty(k, np.int64), np.empty(k)
     t0 = time.perf_counter()
     for i in range(k):
-        obj[i], ok[i], its[i] = solve(i)
+        obj[i], ok[i], its[i], own[i] = solve(i)
     dt = time.perf_counter() - t0
     row.timed, row.steady_s, row.socps_per_s = k, dt, k / dt
     row.solved_frac = float(ok.mean())
     row.iters_median, row.iters_max = float(np.median(its)), int(its.max())
     if k < row.batch:
         row.note += f"loop over {k} of {row.batch}, rate extrapolated; "
-    core = getattr(solve, "core_s", None)
-    if core:
-        row.note += f"Clarabel's own solve time {np.median(core[1:]) * 1e6:.0f} µs median; "
+    if np.isfinite(own).all():
+        row.note += f"Clarabel's own solve time {np.median(own) * 1e6:.0f} µs median; "
     return obj
 
 

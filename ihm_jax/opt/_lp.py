@@ -67,7 +67,7 @@ from jax import Array, lax
 from .. import _devices
 from . import _ipm, _linalg, _lp_line
 from ._status import RUNNING, LPStatus
-from ._validate import as_arrays, batch_arrays, row_count
+from ._validate import prepare
 
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
 CPU_CHUNK = 128  # LPs per vmapped chunk on CPU (docs/benchmarks.md: 1.0–1.3× at 10⁴ LPs)
@@ -1011,25 +1011,4 @@ def solve_lp(
 
 def _prepare(c, A_eq, b_eq, G, h, lb, ub):
     """Defaults for omitted blocks, shape checks, batch broadcasting (static only)."""
-    c, A_eq, b_eq, G, h, lb, ub = as_arrays(c, A_eq, b_eq, G, h, lb, ub)
-    if np.ndim(c) < 1:
-        raise ValueError(f"c must have shape (..., n), got {np.shape(c)}")
-    dt = jnp.result_type(c, *(a for a in (A_eq, b_eq, G, h, lb, ub) if a is not None), jnp.float32)
-    if not jnp.issubdtype(dt, jnp.floating):
-        dt = jnp.float32
-    n = np.shape(c)[-1]
-    if (A_eq is None) != (b_eq is None):
-        raise ValueError("A_eq and b_eq must be given together")
-    if (G is None) != (h is None):
-        raise ValueError("G and h must be given together")
-    A_eq = np.zeros((0, n), dt) if A_eq is None else A_eq
-    b_eq = np.zeros((0,), dt) if b_eq is None else b_eq
-    G = np.zeros((0, n), dt) if G is None else G
-    h = np.zeros((0,), dt) if h is None else h
-    lb = np.full((n,), -np.inf, dt) if lb is None else lb
-    ub = np.full((n,), np.inf, dt) if ub is None else ub
-    p, m = row_count(A_eq), row_count(G)
-    expect = {"c": (n,), "A_eq": (p, n), "b_eq": (p,), "G": (m, n), "h": (m,)}
-    expect |= {"lb": (n,), "ub": (n,)}
-    named = {"c": c, "A_eq": A_eq, "b_eq": b_eq, "G": G, "h": h, "lb": lb, "ub": ub}
-    return batch_arrays(named, expect, dt, "inequalities")
+    return prepare(c, A_eq, b_eq, G, h, rows="inequalities", bounds=(lb, ub))

@@ -64,7 +64,7 @@ from jax import Array, lax
 from .. import _devices
 from . import _ipm, _linalg
 from ._status import RUNNING, SOCPStatus
-from ._validate import LPInputError, as_arrays, batch_arrays, concrete, first_bad, row_count
+from ._validate import LPInputError, concrete, first_bad, prepare
 
 CPU_CHUNK = 64  # SOCPs per vmapped chunk on CPU (docs/benchmarks.md: 2× at 10⁴ SOCPs)
 
@@ -1034,22 +1034,4 @@ def solve_socp(
 
 def _prepare(c, A_eq, b_eq, G, h):
     """Defaults for omitted blocks, shape checks, batch broadcasting (static only)."""
-    c, A_eq, b_eq, G, h = as_arrays(c, A_eq, b_eq, G, h)
-    if np.ndim(c) < 1:
-        raise ValueError(f"c must have shape (..., n), got {np.shape(c)}")
-    dt = jnp.result_type(c, *(a for a in (A_eq, b_eq, G, h) if a is not None), jnp.float32)
-    if not jnp.issubdtype(dt, jnp.floating):
-        dt = jnp.float32
-    n = np.shape(c)[-1]
-    if (A_eq is None) != (b_eq is None):
-        raise ValueError("A_eq and b_eq must be given together")
-    if (G is None) != (h is None):
-        raise ValueError("G and h must be given together")
-    A_eq = np.zeros((0, n), dt) if A_eq is None else A_eq
-    b_eq = np.zeros((0,), dt) if b_eq is None else b_eq
-    G = np.zeros((0, n), dt) if G is None else G
-    h = np.zeros((0,), dt) if h is None else h
-    p, m = row_count(A_eq), row_count(G)
-    expect = {"c": (n,), "A_eq": (p, n), "b_eq": (p,), "G": (m, n), "h": (m,)}
-    named = {"c": c, "A_eq": A_eq, "b_eq": b_eq, "G": G, "h": h}
-    return batch_arrays(named, expect, dt, "cone rows")
+    return prepare(c, A_eq, b_eq, G, h, rows="cone rows")

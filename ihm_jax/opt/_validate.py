@@ -62,6 +62,42 @@ def validate_lp(*, c, A_eq=None, b_eq=None, G=None, h=None, lb=None, ub=None) ->
             raise LPInputError(f"lb{list(idx)} = {lo[idx]} > ub{list(idx)} = {hi[idx]}")
 
 
+def prepare(c, A_eq, b_eq, G, h, *, rows: str, bounds=None):
+    """The blocks of ``min cᵀx s.t. A_eq x = b_eq, G x ⋯ h`` (and ``lb ≤ x ≤ ub`` where
+    ``bounds = (lb, ub)``): omitted ones filled in, shapes checked, batch axes flattened.
+
+    ``rows`` names G's rows in error messages. Returns :func:`batch_arrays`'s
+    (arrays, axes, batch_shape), arrays ordered c, A_eq, b_eq, G, h[, lb, ub].
+    """
+    given = _as_arrays(c, A_eq, b_eq, G, h, *(bounds or ()))
+    c, A_eq, b_eq, G, h = given[:5]
+    if np.ndim(c) < 1:
+        raise ValueError(f"c must have shape (..., n), got {np.shape(c)}")
+    dt = jnp.result_type(*(a for a in given if a is not None), jnp.float32)
+    if not jnp.issubdtype(dt, jnp.floating):
+        dt = jnp.float32
+    n = np.shape(c)[-1]
+    if (A_eq is None) != (b_eq is None):
+        raise ValueError("A_eq and b_eq must be given together")
+    if (G is None) != (h is None):
+        raise ValueError("G and h must be given together")
+    named = {
+        "c": c,
+        "A_eq": np.zeros((0, n), dt) if A_eq is None else A_eq,
+        "b_eq": np.zeros((0,), dt) if b_eq is None else b_eq,
+        "G": np.zeros((0, n), dt) if G is None else G,
+        "h": np.zeros((0,), dt) if h is None else h,
+    }
+    p, m = _row_count(named["A_eq"]), _row_count(named["G"])
+    expect = {"c": (n,), "A_eq": (p, n), "b_eq": (p,), "G": (m, n), "h": (m,)}
+    if bounds is not None:
+        lb, ub = given[5:]
+        named["lb"] = np.full((n,), -np.inf, dt) if lb is None else lb
+        named["ub"] = np.full((n,), np.inf, dt) if ub is None else ub
+        expect |= {"lb": (n,), "ub": (n,)}
+    return batch_arrays(named, expect, dt, rows)
+
+
 def batch_arrays(named: dict, expect: dict[str, tuple[int, ...]], dt, rows: str):
     """Check the core shapes, broadcast the leading batch axes and flatten them to one.
 
@@ -111,13 +147,13 @@ def batch_arrays(named: dict, expect: dict[str, tuple[int, ...]], dt, rows: str)
     return arrays, axes, batch_shape
 
 
-def as_arrays(*xs):
+def _as_arrays(*xs) -> tuple:
     """Each argument unchanged if it is None or has a dtype, else as a NumPy array
     (nested lists, scalars)."""
     return tuple(x if x is None or hasattr(x, "dtype") else np.asarray(x) for x in xs)
 
 
-def row_count(a) -> int:
+def _row_count(a) -> int:
     """Rows of a (..., m, n) matrix (0 if it has fewer than 2 axes: rejected later)."""
     return np.shape(a)[-2] if np.ndim(a) >= 2 else 0
 
