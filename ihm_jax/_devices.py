@@ -156,6 +156,41 @@ def place(arrays: Sequence, axes: Sequence, batch: int, per_shard: int | None, d
     return tuple(put_sharded(arrays, axes, shards)[0]), shards
 
 
+BUCKET_MAX = 1 << 16  # batches up to this size are padded to a bucket (bucket_size)
+
+
+def bucket_size(batch: int, unit: int | None) -> int:
+    """The padded size a batch of ``batch`` elements compiles for (``unit``: the chunk).
+
+    Up to ``max(unit, 128)`` elements: the next power of two. Above: the next size
+    m · 2ᵉ with m ∈ {8, …, 15} (at most 12.5 % padding), a whole number of units.
+    Above :data:`BUCKET_MAX` the size itself. A bucket's batch sizes share one
+    compiled program, where each size would otherwise compile its own (tens of
+    seconds for a solver on the CPU).
+    """
+    if batch <= 0 or batch > BUCKET_MAX:
+        return batch
+    unit = unit or 1
+    if batch <= max(unit, 128):
+        return 1 << (batch - 1).bit_length()
+    e = max(0, batch.bit_length() - 4)
+    size = -(-batch // (1 << e)) << e
+    return -(-size // unit) * unit
+
+
+def pad_batch(arrays: Sequence, axes: Sequence, size: int) -> list:
+    """The batched arrays (``axes[i] == 0``) padded to ``size`` with copies of element
+    0, host arrays on the host; shared arrays unchanged."""
+    out = []
+    for a, ax in zip(arrays, axes):
+        pad = size - a.shape[0] if ax == 0 else 0
+        if pad > 0:
+            xp = np if isinstance(a, np.ndarray) else jnp
+            a = xp.concatenate([a, xp.broadcast_to(a[:1], (pad, *a.shape[1:]))])
+        out.append(a)
+    return out
+
+
 def spread(
     call: Callable,
     arrays: Sequence,
@@ -163,16 +198,23 @@ def spread(
     batch: int,
     per_shard: int | None,
     devices: int | None,
+    bucket: bool = False,
 ):
     """``call(arrays, shards)`` with the batch spread over local devices.
 
     ``batch``: the flattened batch size of the arrays with ``axes[i] == 0`` (0:
     unbatched); ``call`` runs :func:`over_shards` inside its jit. Each device gets at
-    least ``per_shard`` elements; the padding added to fill whole shards is cut off
-    the outputs again.
+    least ``per_shard`` elements. ``bucket``: outside a caller's transformation, pad
+    the batch to :func:`bucket_size` first, so that nearby batch sizes reuse one
+    compiled program. The padding is cut off the outputs again.
     """
-    arrays, shards = place(arrays, axes, batch, per_shard, devices)
+    size = batch
+    if bucket and batch > 0 and not _tracing(arrays):
+        size = bucket_size(batch, per_shard)
+        if size != batch:
+            arrays = pad_batch(arrays, axes, size)
+    arrays, shards = place(arrays, axes, size, per_shard, devices)
     out = call(arrays, shards)
-    if shards == 1 or -batch % shards == 0:
+    if size == batch and (shards == 1 or -batch % shards == 0):
         return out
     return jax.tree.map(lambda a: a[:batch], out)

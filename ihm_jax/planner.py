@@ -522,4 +522,5 @@ def plan_batch(
         leaves[0].shape[0],
         chunk,
         devices,
+        bucket=True,
     )

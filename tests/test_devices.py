@@ -14,6 +14,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from ihm_jax import _devices, use_cpu_cores
@@ -47,6 +48,46 @@ def test_use_cpu_cores_after_start_warns_and_changes_nothing():
 def test_use_cpu_cores_defers_to_xla_flags(monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=3")
     assert use_cpu_cores() == 3  # the flag decides; nothing is changed
+
+
+@pytest.mark.parametrize("unit", [None, 64, 128])
+def test_bucket_sizes_pad_little_and_are_few(unit):
+    small = max(unit or 1, 128)
+    sizes = [_devices.bucket_size(b, unit) for b in range(1, 70_001)]
+    prev = 0
+    for b, s in enumerate(sizes, start=1):
+        assert s >= b and s >= prev, (b, s)  # never smaller, monotone
+        prev = s
+        if b <= small:
+            assert s & (s - 1) == 0 and s < 2 * b  # the next power of two
+        elif b <= _devices.BUCKET_MAX:
+            assert s % (unit or 1) == 0
+            assert s <= max(-(-b // (unit or 1)) * (unit or 1), b * 9 // 8 + 1), (b, s)
+        else:
+            assert s == b
+    # 8 sizes per octave: from 10³ to 10⁴ elements, at most 8 · log2(10) + 1 programs.
+    assert len(set(sizes[999:10_000])) <= 28
+
+
+def test_nearby_batch_sizes_share_one_compiled_program():
+    from ihm_jax.opt import _lp
+    from ihm_jax.opt.problems import random_feasible_lp
+
+    lp = random_feasible_lp(7, 4, 2, 3, seed=4)
+    kw = lp.kwargs()
+    first = solve_lp(**{k: v[:5] for k, v in kw.items()})  # 5 → bucket of 8
+    before = _lp._solve_batched._cache_size()
+    seven = solve_lp(**kw)
+    assert _lp._solve_batched._cache_size() == before
+    assert seven.x.shape == (7, 4) and first.x.shape == (5, 4)
+    # The padding (copies of element 0) changes no element's result: same bits.
+    for f in ("x", "y", "z", "objective", "status", "iterations"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(first, f)), np.asarray(getattr(seven, f))[:5]
+        )
+    for i in (0, 6):  # and one LP alone gives the same solution
+        one = solve_lp(**{k: v[i] for k, v in kw.items()})
+        np.testing.assert_allclose(np.asarray(one.x), np.asarray(seven.x)[i], rtol=1e-9, atol=1e-9)
 
 
 SPREAD = textwrap.dedent(

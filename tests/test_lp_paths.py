@@ -127,24 +127,31 @@ def _fd(f, v, h=1e-6):
     return g
 
 
+GRAD_WRT = ("c", "b_eq", "h", "A_eq", "G", "lb", "ub")
+
+
 @pytest.mark.parametrize("p", [3, 5], ids=["ipm", "line"])
-@pytest.mark.parametrize("wrt", ["c", "b_eq", "h", "A_eq", "G", "lb", "ub"])
-def test_gradient_matches_finite_differences(wrt, p):
+def test_gradient_matches_finite_differences(p):
+    """The gradient with respect to every input at once (one compiled program), each
+    against central differences."""
     lp = random_feasible_lp(1, 6, p, 5, seed=12, free_fraction=0.0, nondegenerate=True)
     data = {k: jnp.asarray(v[0]) for k, v in lp.kwargs().items()}
+    for k in ("lb", "ub"):
+        data[k] = jnp.where(jnp.isfinite(data[k]), data[k], 1e20 * jnp.sign(data[k]))
     w = jnp.asarray(np.random.default_rng(1).standard_normal(6))
 
-    def loss(v):
-        sol = solve_lp(**{**data, wrt: v})
+    def loss(d):
+        sol = solve_lp(**d)
         return sol.objective + w @ sol.x
 
-    v0 = data[wrt]
-    if wrt in ("lb", "ub"):
-        v0 = jnp.where(jnp.isfinite(v0), v0, 1e20 * jnp.sign(v0))
-    g = jax.grad(loss)(v0)
-    fd = _fd(lambda v: float(loss(jnp.asarray(v))), np.asarray(v0))
-    finite = np.abs(np.asarray(v0)) < 1e19
-    np.testing.assert_allclose(np.asarray(g)[finite], fd[finite], rtol=1e-5, atol=1e-6)
+    grads = jax.grad(loss)(data)
+    for wrt in GRAD_WRT:
+        v0 = np.asarray(data[wrt])
+        fd = _fd(lambda v, wrt=wrt: float(loss({**data, wrt: jnp.asarray(v)})), v0)
+        finite = np.abs(v0) < 1e19
+        np.testing.assert_allclose(
+            np.asarray(grads[wrt])[finite], fd[finite], rtol=1e-5, atol=1e-6, err_msg=wrt
+        )
 
 
 def test_objective_gradients_are_the_duals():

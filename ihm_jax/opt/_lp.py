@@ -1003,6 +1003,7 @@ def solve_lp(
         B,
         chunk,
         devices,
+        bucket=True,
     )
     if batch_shape and len(batch_shape) != 1:
         sol = jax.tree.map(lambda a: a.reshape(batch_shape + a.shape[1:]), sol)

@@ -1026,6 +1026,7 @@ def solve_socp(
         int(np.prod(batch_shape)) if batch_shape else 0,
         chunk,
         devices,
+        bucket=True,
     )
     if batch_shape and len(batch_shape) != 1:
         sol = jax.tree.map(lambda a: a.reshape(batch_shape + a.shape[1:]), sol)
