@@ -162,19 +162,23 @@ BUCKET_MAX = 1 << 16  # batches up to this size are padded to a bucket (bucket_s
 def bucket_size(batch: int, unit: int | None) -> int:
     """The padded size a batch of ``batch`` elements compiles for (``unit``: the chunk).
 
-    Up to ``max(unit, 128)`` elements: the next power of two. Above: the next size
-    m · 2ᵉ with m ∈ {8, …, 15} (at most 12.5 % padding), a whole number of units.
-    Above :data:`BUCKET_MAX` the size itself. A bucket's batch sizes share one
-    compiled program, where each size would otherwise compile its own (tens of
-    seconds for a solver on the CPU).
+    Up to 128 elements or one unit: the next power of two (at most one unit). Above:
+    the next size m · 2ᵉ with m ∈ {8, …, 15} (at most 12.5 % padding). Both are rounded
+    up to whole units, which the chunked solve pads to anyway. Above
+    :data:`BUCKET_MAX`: the size itself. A bucket's batch sizes share one compiled
+    program, where each size would otherwise compile its own (tens of seconds for a
+    solver on the CPU).
     """
     if batch <= 0 or batch > BUCKET_MAX:
         return batch
     unit = unit or 1
-    if batch <= max(unit, 128):
-        return 1 << (batch - 1).bit_length()
-    e = max(0, batch.bit_length() - 4)
-    size = -(-batch // (1 << e)) << e
+    if batch <= unit:
+        return min(1 << (batch - 1).bit_length(), unit)
+    if batch <= 128:
+        size = 1 << (batch - 1).bit_length()
+    else:
+        e = batch.bit_length() - 4
+        size = -(-batch // (1 << e)) << e
     return -(-size // unit) * unit
 
 

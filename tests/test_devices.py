@@ -50,19 +50,22 @@ def test_use_cpu_cores_defers_to_xla_flags(monkeypatch):
     assert use_cpu_cores() == 3  # the flag decides; nothing is changed
 
 
-@pytest.mark.parametrize("unit", [None, 64, 128])
+@pytest.mark.parametrize("unit", [None, 64, 100, 128])
 def test_bucket_sizes_pad_little_and_are_few(unit):
-    small = max(unit or 1, 128)
+    u = unit or 1
     sizes = [_devices.bucket_size(b, unit) for b in range(1, 70_001)]
     prev = 0
     for b, s in enumerate(sizes, start=1):
-        assert s >= b and s >= prev, (b, s)  # never smaller, monotone
+        assert s >= b, (b, s)  # never smaller, and monotone where bucketed
+        assert s >= prev or b == _devices.BUCKET_MAX + 1, (b, s)
         prev = s
-        if b <= small:
-            assert s & (s - 1) == 0 and s < 2 * b  # the next power of two
+        chunks = -(-b // u) * u  # what a chunked solve pads to anyway
+        if b <= u:
+            assert s == min(1 << (b - 1).bit_length(), u), (b, s)  # ≤ one chunk
+        elif b <= 128:
+            assert s % u == 0 and s <= max(chunks, 2 * b), (b, s)
         elif b <= _devices.BUCKET_MAX:
-            assert s % (unit or 1) == 0
-            assert s <= max(-(-b // (unit or 1)) * (unit or 1), b * 9 // 8 + 1), (b, s)
+            assert s % u == 0 and s <= max(chunks, -(-(b * 9 // 8 + 1) // u) * u), (b, s)
         else:
             assert s == b
     # 8 sizes per octave: from 10³ to 10⁴ elements, at most 8 · log2(10) + 1 programs.
