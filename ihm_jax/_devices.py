@@ -122,16 +122,12 @@ def put_sharded(arrays: Sequence, axes: Sequence, shards: int) -> tuple[list, in
     """
     mesh = _mesh(shards)
     B = next(a.shape[0] for a, ax in zip(arrays, axes) if ax == 0)
-    pad = -B % shards
-    out = []
-    for a, ax in zip(arrays, axes):
-        if ax == 0:
-            if pad:
-                a = jnp.concatenate([a, jnp.broadcast_to(a[:1], (pad, *a.shape[1:]))])
-            out.append(jax.device_put(a, NamedSharding(mesh, P(AXIS))))
-        else:
-            out.append(jax.device_put(a, NamedSharding(mesh, P())))
-    return out, B + pad
+    size = B + (-B % shards)
+    out = [
+        jax.device_put(a, NamedSharding(mesh, P(AXIS) if ax == 0 else P()))
+        for a, ax in zip(pad_batch(arrays, axes, size), axes)
+    ]
+    return out, size
 
 
 def over_shards(fn: Callable, arrays: Sequence, axes: Sequence, shards: int):
