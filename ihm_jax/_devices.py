@@ -19,6 +19,7 @@ import os
 import re
 import warnings
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -62,6 +63,44 @@ def use_cpu_cores(n: int | None = None, *, warn: bool = True) -> int:
             )
         return len(jax.local_devices(backend="cpu"))
     return n  # the backend is not started here (jax.distributed may still initialise)
+
+
+def default_compile_cache() -> Path:
+    """``$XDG_CACHE_HOME/ihm-jax/xla-<jaxlib version>`` (``~/.cache`` when unset).
+
+    One folder per jaxlib: executables of another XLA build are not loaded.
+    """
+    import jaxlib
+
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(root) / "ihm-jax" / f"xla-{jaxlib.__version__}"
+
+
+def use_compile_cache(
+    path: str | os.PathLike | None = None, *, min_compile_s: float = 1.0
+) -> Path | None:
+    """Keep compiled XLA programs in ``path`` (default :func:`default_compile_cache`),
+    so that a later process loads them instead of compiling them again.
+
+    Compiling a solver is most of a first call: 15–35 s for one ``solve_lp`` program on
+    one CPU core, about 2 s to load it back (docs/benchmarks.md). Loaded programs are
+    the compiled ones, so results are bit for bit the same. It applies to the programs
+    compiled after the call. A ``JAX_COMPILATION_CACHE_DIR`` set in the environment
+    wins. ``min_compile_s``: programs that compile faster are not stored. Returns the
+    folder in use, or None (with a warning) if it cannot be created.
+    """
+    if not min_compile_s >= 0:
+        raise ValueError(f"min_compile_s must be ≥ 0, got {min_compile_s!r}")
+    env = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    folder = Path(env) if env else Path(path) if path is not None else default_compile_cache()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        warnings.warn(f"use_compile_cache: cannot use {folder} ({e})", stacklevel=2)
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_s))
+    return folder
 
 
 def _is_count(v) -> bool:

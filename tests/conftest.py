@@ -5,9 +5,22 @@ batched LAPACK calls (getrf, gesdd, trsm) can deadlock when XLA runs them on sev
 threads (a known problem, see docs/benchmarks.md); on one thread they never did.
 Under pytest-xdist (``-n N``) worker k takes the k-th allowed CPU, so the workers
 share the machine instead of one core.
+
+Compiled programs go to a persistent compilation cache that the run's processes share:
+a program that several tests compile (after the per-test cache drops below) is compiled
+once and loaded after that. The folder is new for each run, and removed at its end,
+unless ``JAX_COMPILATION_CACHE_DIR`` is set.
 """
 
+import atexit
 import os
+import shutil
+import tempfile
+
+if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # the controller (workers inherit it)
+    _cache = tempfile.mkdtemp(prefix="ihm-jax-test-xla-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 
 if hasattr(os, "sched_setaffinity"):
     try:

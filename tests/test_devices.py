@@ -167,3 +167,63 @@ def test_two_cpu_devices_agree_with_one():
         [sys.executable, "-c", SPREAD], env=env, capture_output=True, text=True, timeout=900
     )
     assert r.returncode == 0 and r.stdout.strip().endswith("OK"), r.stderr[-3000:]
+
+
+def test_default_compile_cache_follows_xdg_and_jaxlib(monkeypatch, tmp_path):
+    import jaxlib
+
+    from ihm_jax import default_compile_cache, use_compile_cache
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert default_compile_cache() == tmp_path / "ihm-jax" / f"xla-{jaxlib.__version__}"
+    with pytest.raises(ValueError, match="min_compile_s"):
+        use_compile_cache(tmp_path, min_compile_s=-1.0)
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    with pytest.warns(UserWarning, match="cannot use"):
+        assert use_compile_cache(blocked / "sub") is None
+
+
+CACHED = textwrap.dedent(
+    """
+    import sys
+    import jax, jax.numpy as jnp, numpy as np
+    from jax import monitoring
+    from ihm_jax import use_compile_cache
+    jax.config.update("jax_enable_x64", True)
+    hits = []
+    monitoring.register_event_listener(
+        lambda e, **kw: hits.append(e) if e == "/jax/compilation_cache/cache_hits" else None
+    )
+    print(use_compile_cache(sys.argv[1], min_compile_s=0.0))
+    f = jax.jit(lambda x: jnp.linalg.solve(x @ x.T + jnp.eye(4), jnp.sin(x).sum(1)))
+    x = np.random.default_rng(0).standard_normal((4, 4))
+    print(np.asarray(f(x)).tobytes().hex(), len(hits))
+    """
+)
+
+
+def test_compile_cache_is_written_and_loads_the_same_program(tmp_path):
+    """Two processes with one cache folder: the first writes the program, the second
+    gives the same bits (loaded where the host accepts the stored program)."""
+    env = dict(os.environ)
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    folder = tmp_path / "xla"
+    runs = [
+        subprocess.run(
+            [sys.executable, "-c", CACHED, str(folder)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        for _ in range(2)
+    ]
+    for r in runs:
+        assert r.returncode == 0, r.stderr[-3000:]
+    out = [r.stdout.split() for r in runs]
+    assert out[0][0] == str(folder) and any(folder.iterdir())
+    assert out[0][1] == out[1][1]  # bit for bit
+    assert out[0][2] == "0"  # the first run compiled
