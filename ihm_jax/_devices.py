@@ -15,6 +15,7 @@ caller committed to a device, the call stays on one device, so it composes as be
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import warnings
@@ -159,14 +160,59 @@ def put_sharded(arrays: Sequence, axes: Sequence, shards: int) -> tuple[list, in
     with copies of element 0 and place them one block per device; shared arrays
     (``axes[i] is None``) are replicated. Returns (arrays, padded batch size).
     """
-    mesh = _mesh(shards)
     B = next(a.shape[0] for a, ax in zip(arrays, axes) if ax == 0)
     size = B + (-B % shards)
-    out = [
-        jax.device_put(a, NamedSharding(mesh, P(AXIS) if ax == 0 else P()))
-        for a, ax in zip(pad_batch(arrays, axes, size), axes)
-    ]
-    return out, size
+    return list(_pad_and_place(arrays, axes, size, shards)), size
+
+
+def _pad_and_place(arrays: Sequence, axes: Sequence, size: int, shards: int) -> tuple:
+    """The arrays padded to ``size`` (:func:`pad_batch`) and, for ``shards > 1``, placed
+    one block per device (shared arrays replicated).
+
+    Host data (NumPy, or uncommitted CPU arrays, which NumPy views without a copy) are
+    padded on the host and sent in one ``device_put``: 0.9 ms for a batch of 10³ LPs on
+    2 CPU devices, where padding and placing array by array took 4 ms and one jitted
+    program 4 ms too. Other data (a GPU's, or committed) are padded and placed by one
+    small jitted program, so they never pass through the host.
+    """
+    if all(_host_side(a) for a in arrays):
+        host = pad_batch([np.asarray(a) for a in arrays], axes, size)
+        return tuple(host) if shards == 1 else tuple(jax.device_put(host, _shardings(axes, shards)))
+    return _placer(tuple(axes), size, shards)(tuple(arrays))
+
+
+def _host_side(a) -> bool:
+    if isinstance(a, np.ndarray | np.generic):
+        return True
+    return (
+        isinstance(a, jax.Array)
+        and not a.committed
+        and all(d.platform == "cpu" for d in a.devices())
+    )
+
+
+def _shardings(axes: Sequence, shards: int) -> list:
+    mesh = _mesh(shards)
+    return [NamedSharding(mesh, P(AXIS) if ax == 0 else P()) for ax in axes]
+
+
+@functools.lru_cache(maxsize=256)
+def _placer(axes: tuple, size: int, shards: int) -> Callable:
+    """One small program: :func:`pad_batch` to ``size``, then one block per device."""
+
+    def pad(arrays):
+        return tuple(pad_batch(arrays, axes, size))
+
+    if shards == 1:
+        return jax.jit(pad)
+    return jax.jit(pad, out_shardings=tuple(_shardings(axes, shards)))
+
+
+@functools.lru_cache(maxsize=256)
+def _cutter(batch: int) -> Callable:
+    """One small program that cuts every output to its first ``batch`` elements (an eager
+    slice per output of a sharded array took 7 ms for an LP solution on 2 CPU devices)."""
+    return jax.jit(lambda tree: jax.tree.map(lambda a: a[:batch], tree))
 
 
 def over_shards(fn: Callable, arrays: Sequence, axes: Sequence, shards: int):
@@ -250,10 +296,9 @@ def spread(
     size = batch
     if bucket and batch > 0 and not _tracing(arrays):
         size = bucket_size(batch, per_shard)
-        if size != batch:
-            arrays = pad_batch(arrays, axes, size)
-    arrays, shards = place(arrays, axes, size, per_shard, devices)
-    out = call(arrays, shards)
-    if size == batch and (shards == 1 or -batch % shards == 0):
-        return out
-    return jax.tree.map(lambda a: a[:batch], out)
+    shards = shard_count(arrays, size, per_shard or 1, devices)
+    padded = size + (-size % shards)
+    if padded != batch or shards > 1:
+        arrays = _pad_and_place(arrays, axes, padded, shards)
+    out = call(tuple(arrays), shards)
+    return out if padded == batch else _cutter(batch)(out)
