@@ -237,17 +237,23 @@ def test_badly_scaled_never_false_solved(scale):
     assert rel[ok].max() <= 1e-6
 
 
-@pytest.mark.parametrize("cap", [1, 2, 5])
-def test_iteration_cap(cap):
+def test_iteration_cap_gives_max_iterations_and_does_not_recompile():
     lp = random_feasible_lp(8, N, P, M, seed=5)
-    sol = solve_lp(**lp.kwargs(), max_iter=cap, exact_line=False)
-    assert (np.asarray(sol.status) == LPStatus.MAX_ITERATIONS).all()
-    assert (np.asarray(sol.iterations) == cap).all()
-    assert np.isfinite(np.asarray(sol.x)).all()
-    if cap == 1:  # The cap is on IPM iterations: the line path needs none.
-        line = solve_lp(**lp.kwargs(), max_iter=cap)
-        assert (np.asarray(line.status) == LPStatus.SOLVED).all()
-        assert (np.asarray(line.iterations) == 0).all()
+    for k, cap in enumerate((1, 2, 5)):
+        sol = solve_lp(**lp.kwargs(), max_iter=cap, exact_line=False)
+        assert (np.asarray(sol.status) == LPStatus.MAX_ITERATIONS).all()
+        assert (np.asarray(sol.iterations) == cap).all()
+        assert np.isfinite(np.asarray(sol.x)).all()
+        if k == 0:
+            programs = _lp._solve_batched._cache_size()
+        assert _lp._solve_batched._cache_size() == programs  # the cap is traced
+    uncapped = solve_lp(**lp.kwargs(), exact_line=False)
+    assert (np.asarray(uncapped.status) == LPStatus.SOLVED).all()
+    assert _lp._solve_batched._cache_size() == programs
+    # The cap is on IPM iterations: the line path needs none.
+    line = solve_lp(**lp.kwargs(), max_iter=1)
+    assert (np.asarray(line.status) == LPStatus.SOLVED).all()
+    assert (np.asarray(line.iterations) == 0).all()
 
 
 @pytest.mark.parametrize("exact_line", [True, False], ids=["line", "ipm"])

@@ -79,7 +79,6 @@ class LPOptions:
     """Static solver settings. ``None`` tolerances are chosen from the dtype.
 
     Attributes:
-      max_iter: iteration cap; reaching it gives MAX_ITERATIONS.
       tol_feas: relative primal and dual residual tolerance (1e-9 float64, 3e-5 float32).
       tol_gap: relative duality-gap tolerance (same defaults).
       tol_infeas: relative tolerance of infeasibility certificates (1e-9 / 1e-6).
@@ -101,7 +100,6 @@ class LPOptions:
         the IPM solves (and certifies) the rest.
     """
 
-    max_iter: int = 50
     tol_feas: float | None = None
     tol_gap: float | None = None
     tol_infeas: float | None = None
@@ -649,7 +647,9 @@ def _advance(problem, carry, cap, opts: LPOptions, batch_axis: str | None = None
     )
 
 
-def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None) -> tuple[_Raw, tuple]:
+def _solve_one(
+    c, A, b, G, h, lb, ub, max_iter, opts: LPOptions, batch_axis=None
+) -> tuple[_Raw, tuple]:
     """One LP: the exact line path where it applies and decides, else the IPM.
 
     In the vmap named ``batch_axis`` the IPM runs only in chunks with an LP the line
@@ -658,21 +658,21 @@ def _solve_one(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None) -> tuple
     """
     n, p = c.shape[0], A.shape[0]
     if not (opts.exact_line and _lp_line.applies(n, p)):
-        return _solve_ipm(c, A, b, G, h, lb, ub, opts, batch_axis)
+        return _solve_ipm(c, A, b, G, h, lb, ub, max_iter, opts, batch_axis)
     orig, valid = _orig_from_data(c, A, b, G, h, lb, ub)
     line, decided = _line_result(orig, valid, opts.resolved(c.dtype))
 
     def ipm(_):
-        raw, _ = _solve_ipm(c, A, b, G, h, lb, ub, opts, batch_axis, skip=decided)
+        raw, _ = _solve_ipm(c, A, b, G, h, lb, ub, max_iter, opts, batch_axis, skip=decided)
         return jax.tree.map(lambda u, v: jnp.where(decided, u, v), line, raw)
 
     raw = _ipm.by_kind(decided, jnp.ones((), bool), batch_axis, lambda _: line, ipm, None)
     return raw, orig
 
 
-def _solve_ipm(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None, skip=None):
+def _solve_ipm(c, A, b, G, h, lb, ub, max_iter, opts: LPOptions, batch_axis=None, skip=None):
     problem, carry, orig = _begin(c, A, b, G, h, lb, ub, opts, batch_axis, skip)
-    carry = _advance(problem, carry, opts.max_iter, opts, batch_axis)
+    carry = _advance(problem, carry, max_iter, opts, batch_axis)
     return _end(problem, carry, orig, opts)
 
 
@@ -816,14 +816,14 @@ def _finish(raw: _Raw, orig, opts: LPOptions) -> LPSolution:
 # Implicit differentiation
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(7, 8))
-def _solve_diff(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis):
-    raw, _ = _solve_one(c, A, b, G, h, lb, ub, opts, batch_axis)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(8, 9))
+def _solve_diff(c, A, b, G, h, lb, ub, max_iter, opts: LPOptions, batch_axis):
+    raw, _ = _solve_one(c, A, b, G, h, lb, ub, max_iter, opts, batch_axis)
     return raw
 
 
-def _solve_diff_fwd(c, A, b, G, h, lb, ub, opts, batch_axis):
-    raw, orig = _solve_one(c, A, b, G, h, lb, ub, opts, batch_axis)
+def _solve_diff_fwd(c, A, b, G, h, lb, ub, max_iter, opts, batch_axis):
+    raw, orig = _solve_one(c, A, b, G, h, lb, ub, max_iter, opts, batch_axis)
     return raw, (raw, orig)
 
 
@@ -866,14 +866,16 @@ def _solve_diff_bwd(opts, batch_axis, res, g):
     g_h = g_hhat[:m] * g_on
     g_lb = -g_hhat[m : m + n] * has_lb
     g_ub = g_hhat[m + n :] * has_ub
-    return tuple(mask(a) for a in (g_c, g_A, g_b, g_G, g_h, g_lb, g_ub))
+    return (*(mask(a) for a in (g_c, g_A, g_b, g_G, g_h, g_lb, g_ub)), None)
 
 
 _solve_diff.defvjp(_solve_diff_fwd, _solve_diff_bwd)
 
 
-def _solve_single(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None) -> LPSolution:
-    raw = _solve_diff(c, A, b, G, h, lb, ub, opts, batch_axis)
+def _solve_single(
+    c, A, b, G, h, lb, ub, max_iter, opts: LPOptions, batch_axis=None
+) -> LPSolution:
+    raw = _solve_diff(c, A, b, G, h, lb, ub, max_iter, opts, batch_axis)
     # The re-check and the objective are ordinary differentiable functions of (x, data).
     orig, _ = _orig_from_data(c, A, b, G, h, lb, ub)
     return _finish(raw, orig, opts)
@@ -907,7 +909,7 @@ def _orig_from_data(c, A, b, G, h, lb, ub):
 
 
 @functools.partial(jax.jit, static_argnames=("opts", "axes", "chunk", "shards"))
-def _solve_batched(arrays, opts: LPOptions, axes, chunk, shards):
+def _solve_batched(arrays, max_iter, opts: LPOptions, axes, chunk, shards):
     # Full-precision products: float32 tolerances do not survive TF32 matrix units.
     with jax.default_matmul_precision("highest"):
         # No phases (_ipm.map_phased): mechanism-sized LPs take 5–8 iterations, so a
@@ -915,7 +917,7 @@ def _solve_batched(arrays, opts: LPOptions, axes, chunk, shards):
         # cache measured faster (docs/benchmarks.md).
         name = _BATCH_AXIS if any(ax == 0 for ax in axes) else None
         return _ipm.map_batch(
-            functools.partial(_solve_single, opts=opts, batch_axis=name),
+            functools.partial(_solve_single, max_iter=max_iter, opts=opts, batch_axis=name),
             arrays,
             axes,
             chunk,
@@ -953,8 +955,11 @@ def solve_lp(
       G, h: (..., m, n) and (..., m) inequality constraints (omit both for none);
         ``h ≥ 1e20`` drops the row.
       lb, ub: (..., n) bounds; ``±inf`` or ``|bound| ≥ 1e20`` means none. Default free.
-      max_iter, tol_feas, tol_gap, tol_infeas, kkt, refine, ruiz_iters, exact_line:
-        see :class:`LPOptions` (an LP the line path decides reports 0 iterations).
+      max_iter: IPM iteration cap, reaching it gives MAX_ITERATIONS (a traced value:
+        changing it does not recompile; an LP the line path decides reports 0
+        iterations).
+      tol_feas, tol_gap, tol_infeas, kkt, refine, ruiz_iters, exact_line: see
+        :class:`LPOptions`.
       chunk: LPs per vmapped chunk of a ``lax.map`` (results agree to the
         solver's tolerance for any chunk);
         None: one vmap over the batch; -1 (default): ``CPU_CHUNK`` on CPU, one vmap on
@@ -985,7 +990,6 @@ def solve_lp(
     if max_iter < 0:
         raise ValueError(f"max_iter must be ≥ 0, got {max_iter}")
     opts = LPOptions(
-        max_iter=max_iter,
         tol_feas=tol_feas,
         tol_gap=tol_gap,
         tol_infeas=tol_infeas,
@@ -995,9 +999,10 @@ def solve_lp(
         exact_line=exact_line,
     )
     chunk = _devices.resolve_chunk(chunk, CPU_CHUNK)
+    cap = np.int32(max_iter)  # traced: changing it does not recompile
     B = int(np.prod(batch_shape)) if batch_shape else 0
     sol = _devices.spread(
-        lambda a, shards: _solve_batched(a, opts, tuple(axes), chunk, shards),
+        lambda a, shards: _solve_batched(a, cap, opts, tuple(axes), chunk, shards),
         arrays,
         axes,
         B,
