@@ -156,9 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
         "compiling (default: ~/.cache/ihm-jax/xla-<jaxlib version>; "
         "JAX_COMPILATION_CACHE_DIR wins)",
     )
-    p.add_argument(
-        "--no-compile-cache", action="store_true", help="compile every program afresh"
-    )
+    p.add_argument("--no-compile-cache", action="store_true", help="compile every program afresh")
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("lp-demo", help="solve a built-in batch of random mechanism-sized LPs")
     d.add_argument("--batch", type=int, default=1000)

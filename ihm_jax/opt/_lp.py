@@ -872,9 +872,7 @@ def _solve_diff_bwd(opts, batch_axis, res, g):
 _solve_diff.defvjp(_solve_diff_fwd, _solve_diff_bwd)
 
 
-def _solve_single(
-    c, A, b, G, h, lb, ub, max_iter, opts: LPOptions, batch_axis=None
-) -> LPSolution:
+def _solve_single(c, A, b, G, h, lb, ub, max_iter, opts: LPOptions, batch_axis=None) -> LPSolution:
     raw = _solve_diff(c, A, b, G, h, lb, ub, max_iter, opts, batch_axis)
     # The re-check and the objective are ordinary differentiable functions of (x, data).
     orig, _ = _orig_from_data(c, A, b, G, h, lb, ub)
