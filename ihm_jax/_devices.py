@@ -78,7 +78,7 @@ def default_compile_cache() -> Path:
 
 
 def use_compile_cache(
-    path: str | os.PathLike | None = None, *, min_compile_s: float = 1.0
+    path: str | os.PathLike | None = None, *, min_compile_s: float | None = None
 ) -> Path | None:
     """Keep compiled XLA programs in ``path`` (default :func:`default_compile_cache`),
     so that a later process loads them instead of compiling them again.
@@ -86,22 +86,41 @@ def use_compile_cache(
     Compiling a solver is most of a first call: 15–35 s for one ``solve_lp`` program on
     one CPU core, about 2 s to load it back (docs/benchmarks.md). Loaded programs are
     the compiled ones, so results are bit for bit the same. It applies to the programs
-    compiled after the call. A ``JAX_COMPILATION_CACHE_DIR`` set in the environment
-    wins. ``min_compile_s``: programs that compile faster are not stored. Returns the
-    folder in use, or None (with a warning) if it cannot be created.
+    compiled after the call; calling it again with another folder moves the cache there.
+    A ``JAX_COMPILATION_CACHE_DIR`` set in the environment wins over ``path``.
+    ``min_compile_s``: programs that compile faster are not stored (default:
+    ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` if set, else 1 s). The folder is
+    never pruned. Returns the folder in use, or None (with a warning) if it cannot be
+    created.
     """
+    if min_compile_s is None:
+        min_compile_s = float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", 1.0))
     if not min_compile_s >= 0:
         raise ValueError(f"min_compile_s must be ≥ 0, got {min_compile_s!r}")
     env = os.environ.get("JAX_COMPILATION_CACHE_DIR")
-    folder = Path(env) if env else Path(path) if path is not None else default_compile_cache()
+    chosen = env or path
+    folder = Path(chosen).expanduser() if chosen else default_compile_cache()
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         warnings.warn(f"use_compile_cache: cannot use {folder} ({e})", stacklevel=2)
         return None
+    from jax.experimental.compilation_cache import compilation_cache
+
+    if jax.config.jax_compilation_cache_dir != str(folder):
+        compilation_cache.reset_cache()  # JAX sets its cache up once; start it again
+    jax.config.update("jax_enable_compilation_cache", True)
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_s))
     return folder
+
+
+def no_compile_cache() -> None:
+    """Compile every program afresh, also when ``JAX_COMPILATION_CACHE_DIR`` is set."""
+    from jax.experimental.compilation_cache import compilation_cache
+
+    jax.config.update("jax_enable_compilation_cache", False)
+    compilation_cache.reset_cache()
 
 
 def _is_count(v) -> bool:
@@ -170,14 +189,19 @@ def _pad_and_place(arrays: Sequence, axes: Sequence, size: int, shards: int) -> 
     one block per device (shared arrays replicated).
 
     Host data (NumPy, or uncommitted CPU arrays, which NumPy views without a copy) are
-    padded on the host and sent in one ``device_put``: 0.9 ms for a batch of 10³ LPs on
-    2 CPU devices, where padding and placing array by array took 4 ms and one jitted
-    program 4 ms too. Other data (a GPU's, or committed) are padded and placed by one
-    small jitted program, so they never pass through the host.
+    padded on the host; for ``shards > 1`` they are sent in one ``device_put`` (0.9 ms
+    for a batch of 10³ LPs on 2 CPU devices, where padding and placing array by array
+    took 4 ms, and one jitted program 4 ms too), for one shard they stay NumPy arrays
+    for the solver's own transfer. Data committed to a device are padded there and
+    moved by ``device_put``. Other data (on a GPU, or a Python scalar among them) are
+    padded and placed by one small jitted program, so GPU data never pass through the
+    host.
     """
     if all(_host_side(a) for a in arrays):
         host = pad_batch([np.asarray(a) for a in arrays], axes, size)
         return tuple(host) if shards == 1 else tuple(jax.device_put(host, _shardings(axes, shards)))
+    if shards > 1 and _committed(arrays):  # a jitted program refuses mixed devices
+        return tuple(jax.device_put(pad_batch(arrays, axes, size), _shardings(axes, shards)))
     return _placer(tuple(axes), size, shards)(tuple(arrays))
 
 

@@ -148,15 +148,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="CPU backend: one JAX device per core, N of them (default: every core this "
         "process may use), so batched solves run on all cores; 1: JAX's single device",
     )
-    p.add_argument(
+    cache = p.add_mutually_exclusive_group()
+    cache.add_argument(
         "--compile-cache",
         default=None,
         metavar="DIR",
         help="keep compiled XLA programs in DIR, so a later run loads them instead of "
-        "compiling (default: ~/.cache/ihm-jax/xla-<jaxlib version>; "
-        "JAX_COMPILATION_CACHE_DIR wins)",
+        "compiling (default: $XDG_CACHE_HOME or ~/.cache, then ihm-jax/xla-<jaxlib "
+        "version>; JAX_COMPILATION_CACHE_DIR wins)",
     )
-    p.add_argument("--no-compile-cache", action="store_true", help="compile every program afresh")
+    cache.add_argument(
+        "--no-compile-cache", action="store_true", help="compile every program afresh"
+    )
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("lp-demo", help="solve a built-in batch of random mechanism-sized LPs")
     d.add_argument("--batch", type=int, default=1000)
@@ -196,17 +199,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def apply_compile_cache(args: argparse.Namespace) -> None:
+    """``--compile-cache DIR`` / ``--no-compile-cache`` (default: the default folder)."""
+    from ._devices import no_compile_cache, use_compile_cache
+
+    if args.no_compile_cache:
+        no_compile_cache()
+    else:
+        use_compile_cache(args.compile_cache)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         if args.cpu_cores is not None and args.cpu_cores < 1:
             raise ValueError(f"--cpu-cores must be ≥ 1, got {args.cpu_cores}")
-        from ._devices import use_compile_cache, use_cpu_cores
+        from ._devices import use_cpu_cores
 
         use_cpu_cores(args.cpu_cores, warn=False)  # before the first JAX computation
-        if not args.no_compile_cache:
-            use_compile_cache(args.compile_cache)
+        apply_compile_cache(args)
         return int(args.func(args))
     except (ValueError, OSError) as e:  # boundary errors: one line, non-zero exit
         print(f"ihm-jax {args.command}: error: {e}", file=sys.stderr)

@@ -9,7 +9,8 @@ share the machine instead of one core.
 Compiled programs go to a persistent compilation cache that the run's processes share:
 a program that several tests compile (after the per-test cache drops below) is compiled
 once and loaded after that. The folder is new for each run, and removed at its end,
-unless ``JAX_COMPILATION_CACHE_DIR`` is set.
+unless ``JAX_COMPILATION_CACHE_DIR`` is set. JAX writes entries without a lock: a worker
+that reads one another is still writing warns and compiles the program itself.
 """
 
 import atexit

@@ -254,6 +254,9 @@ def test_iteration_cap_gives_max_iterations_and_does_not_recompile():
     line = solve_lp(**lp.kwargs(), max_iter=1)
     assert (np.asarray(line.status) == LPStatus.SOLVED).all()
     assert (np.asarray(line.iterations) == 0).all()
+    for bad in (-1, 2**31, 2.5, True):
+        with pytest.raises(ValueError, match="max_iter"):
+            solve_lp(**lp.kwargs(), max_iter=bad)
 
 
 @pytest.mark.parametrize("exact_line", [True, False], ids=["line", "ipm"])

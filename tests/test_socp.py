@@ -386,3 +386,7 @@ def test_validation_names_array_and_index():
         solve_socp(**kw, q=(0,) + g.q)
     with pytest.raises(ValueError, match="A_eq has core shape"):
         solve_socp(c=np.ones(3), A_eq=np.ones((2, 4)), b_eq=np.ones(2))
+    kw["b_eq"][4] = 0.0
+    for bad in (-1, 2**31, 1.5):
+        with pytest.raises(ValueError, match="max_iter"):
+            solve_socp(**kw, q=g.q, max_iter=bad)

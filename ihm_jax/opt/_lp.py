@@ -67,7 +67,7 @@ from jax import Array, lax
 from .. import _devices
 from . import _ipm, _linalg, _lp_line
 from ._status import RUNNING, LPStatus
-from ._validate import prepare
+from ._validate import iteration_cap, prepare
 
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
 CPU_CHUNK = 128  # LPs per vmapped chunk on CPU (docs/benchmarks.md: 1.0–1.3× at 10⁴ LPs)
@@ -985,8 +985,7 @@ def solve_lp(
         validate_lp(c=c, A_eq=A_eq, b_eq=b_eq, G=G, h=h, lb=lb, ub=ub)
     if kkt not in ("auto", "nullspace", "lu"):
         raise ValueError(f"kkt must be 'auto', 'nullspace' or 'lu', got {kkt!r}")
-    if max_iter < 0:
-        raise ValueError(f"max_iter must be ≥ 0, got {max_iter}")
+    cap = iteration_cap(max_iter)  # traced: changing it does not recompile
     opts = LPOptions(
         tol_feas=tol_feas,
         tol_gap=tol_gap,
@@ -997,7 +996,6 @@ def solve_lp(
         exact_line=exact_line,
     )
     chunk = _devices.resolve_chunk(chunk, CPU_CHUNK)
-    cap = np.int32(max_iter)  # traced: changing it does not recompile
     B = int(np.prod(batch_shape)) if batch_shape else 0
     sol = _devices.spread(
         lambda a, shards: _solve_batched(a, cap, opts, tuple(axes), chunk, shards),

@@ -64,7 +64,7 @@ from jax import Array, lax
 from .. import _devices
 from . import _ipm, _linalg
 from ._status import RUNNING, SOCPStatus
-from ._validate import LPInputError, concrete, first_bad, prepare
+from ._validate import LPInputError, concrete, first_bad, iteration_cap, prepare
 
 CPU_CHUNK = 64  # SOCPs per vmapped chunk on CPU (docs/benchmarks.md: 2× at 10⁴ SOCPs)
 
@@ -1008,8 +1008,7 @@ def solve_socp(
     cone = _cone_sizes(l, q, arrays[3].shape[-2])
     if validate:
         validate_socp(c=c, A_eq=A_eq, b_eq=b_eq, G=G, h=h, l=l, q=q)
-    if max_iter < 0:
-        raise ValueError(f"max_iter must be ≥ 0, got {max_iter}")
+    cap = iteration_cap(max_iter)  # traced: changing it does not recompile
     opts = SOCPOptions(
         tol_feas=tol_feas,
         tol_gap=tol_gap,
@@ -1018,7 +1017,6 @@ def solve_socp(
         ruiz_iters=ruiz_iters,
     )
     chunk = _devices.resolve_chunk(chunk, CPU_CHUNK)
-    cap = jnp.asarray(max_iter, jnp.int32)  # traced: changing it does not recompile
     sol = _devices.spread(
         lambda a, shards: _solve_batched(a, cap, cone, opts, tuple(axes), chunk, shards),
         arrays,

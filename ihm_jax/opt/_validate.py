@@ -28,6 +28,15 @@ def concrete(arrays: dict, error: type[ValueError], result: str) -> dict[str, np
     return out
 
 
+def iteration_cap(max_iter) -> np.int32:
+    """``max_iter`` as the traced int32 the solvers take (an integer in [0, 2³¹))."""
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer):
+        raise ValueError(f"max_iter must be an integer, got {max_iter!r}")
+    if not 0 <= max_iter < 2**31:
+        raise ValueError(f"max_iter must be in [0, 2**31), got {max_iter}")
+    return np.int32(max_iter)
+
+
 def first_bad(
     name: str, v: np.ndarray, bad: np.ndarray, error: type[ValueError] = LPInputError, why=""
 ) -> None:
