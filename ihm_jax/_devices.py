@@ -25,6 +25,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental.compilation_cache import compilation_cache
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
@@ -105,8 +106,6 @@ def use_compile_cache(
     except OSError as e:
         warnings.warn(f"use_compile_cache: cannot use {folder} ({e})", stacklevel=2)
         return None
-    from jax.experimental.compilation_cache import compilation_cache
-
     if getattr(jax.config, "jax_compilation_cache_dir", None) != str(folder):
         compilation_cache.reset_cache()  # JAX sets its cache up once; start it again
     jax.config.update("jax_enable_compilation_cache", True)
@@ -117,8 +116,6 @@ def use_compile_cache(
 
 def no_compile_cache() -> None:
     """Compile every program afresh, also when ``JAX_COMPILATION_CACHE_DIR`` is set."""
-    from jax.experimental.compilation_cache import compilation_cache
-
     jax.config.update("jax_enable_compilation_cache", False)
     compilation_cache.reset_cache()
 
@@ -172,16 +169,6 @@ def _committed(leaves: Sequence) -> bool:
 
 def _mesh(shards: int) -> Mesh:
     return Mesh(np.asarray(jax.local_devices()[:shards]), (AXIS,))
-
-
-def put_sharded(arrays: Sequence, axes: Sequence, shards: int) -> tuple[list, int]:
-    """Pad the batched arrays (axis 0, ``axes[i] == 0``) to a multiple of ``shards``
-    with copies of element 0 and place them one block per device; shared arrays
-    (``axes[i] is None``) are replicated. Returns (arrays, padded batch size).
-    """
-    B = next(a.shape[0] for a, ax in zip(arrays, axes) if ax == 0)
-    size = B + (-B % shards)
-    return list(_pad_and_place(arrays, axes, size, shards)), size
 
 
 def _pad_and_place(arrays: Sequence, axes: Sequence, size: int, shards: int) -> tuple:
@@ -258,7 +245,7 @@ def place(arrays: Sequence, axes: Sequence, batch: int, per_shard: int | None, d
     shards = shard_count(arrays, batch, per_shard or 1, devices)
     if shards == 1:
         return tuple(arrays), 1
-    return tuple(put_sharded(arrays, axes, shards)[0]), shards
+    return _pad_and_place(arrays, axes, batch + (-batch % shards), shards), shards
 
 
 BUCKET_MAX = 1 << 16  # batches up to this size are padded to a bucket (bucket_size)
