@@ -75,6 +75,69 @@ def test_line_path_falls_back_to_the_ipm_per_lp():
         np.testing.assert_array_equal(getattr(sol, f)[5:], getattr(clean, f)[5:])
 
 
+def test_one_vmap_gathers_what_the_line_path_leaves_to_the_ipm():
+    """One vmap over a large batch (the GPU default; ``chunk=None`` here) runs the line
+    path on every LP and the IPM in rounds on the LPs it leaves, gathered 256 at a time
+    (``_lp._compacted_raw``): HiGHS's statuses and objectives, gradients that are the
+    solution and duals (shared data: their sums), and a poisoned LP changes no other
+    LP's bits."""
+    from ihm_jax.opt import _lp
+
+    B = 640
+    assert _lp._compact_size(B) == 256  # 300 undecided LPs below: two IPM rounds
+    data = {
+        k: v.copy()
+        for k, v in random_feasible_lp(B, N, P, M, seed=36, nondegenerate=True).kwargs().items()
+    }
+    dup = slice(0, 300)  # redundant equality rows: the line path refuses, the IPM solves
+    data["A_eq"][dup, 1], data["b_eq"][dup, 1] = data["A_eq"][dup, 0], data["b_eq"][dup, 0]
+    pinf = primal_infeasible_lps(20, seed=37)
+    for k in KEYS:
+        data[k][300:320] = pinf[k]
+    one = solve_lp(**data, chunk=None)
+    ref = [highs(*(data[k][i] for k in KEYS)) for i in range(B)]  # (status, objective)
+    expect = np.r_[np.zeros(300), np.ones(20), np.zeros(B - 320)] * LPStatus.PRIMAL_INFEASIBLE
+    np.testing.assert_array_equal(one.status, expect)
+    assert [r[0] for r in ref] == [0] * 300 + [2] * 20 + [0] * (B - 320)
+    its = np.asarray(one.iterations)  # (infeasible LPs may be certified at iteration 0)
+    assert (its[:300] > 0).all() and (its[320:] == 0).all()
+    ok = np.asarray(one.status) == LPStatus.SOLVED
+    f_ref = np.array([r[1] for r in ref])[ok]
+    assert np.abs(np.asarray(one.objective)[ok] - f_ref).max() <= 1e-7 * (1 + np.abs(f_ref)).min()
+
+    # Gradients through the rounds: d(Σ objective)/dc = x and d/dh = −z.
+    def total(c, h, chunk, **shared):
+        sol = solve_lp(**{**data, **shared, "c": c, "h": h}, chunk=chunk)
+        return jnp.sum(jnp.where(sol.status == LPStatus.SOLVED, sol.objective, 0.0)), sol
+
+    grad = jax.grad(total, argnums=(0, 1), has_aux=True)
+    c, h = jnp.asarray(data["c"]), jnp.asarray(data["h"])
+    (gc, gh), sol = grad(c, h, None)
+    np.testing.assert_allclose(np.asarray(gc)[ok], np.asarray(sol.x)[ok], atol=1e-7)
+    # (The IPM's z is exact to its tolerance: 1e-6 apart from the implicit gradient.)
+    np.testing.assert_allclose(np.asarray(gh)[ok], -np.asarray(sol.z)[ok], atol=1e-5)
+    # Data shared by the batch (LP 0's, which only the IPM solves) sum their gradients.
+    shared = {k: data[k][0] for k in ("A_eq", "b_eq", "G", "lb", "ub")}
+    c = jnp.asarray(data["c"][0] + 1e-3 * np.random.default_rng(38).standard_normal((300, N)))
+    (gc, gh), sol = grad(c, jnp.asarray(data["h"][0]), None, **shared)
+    assert (np.asarray(sol.status) == LPStatus.SOLVED).all() and (
+        np.asarray(sol.iterations) > 0
+    ).all()
+    np.testing.assert_allclose(gc, sol.x, atol=1e-7)
+    np.testing.assert_allclose(gh, -np.sum(np.asarray(sol.z), axis=0), rtol=1e-6, atol=1e-4)
+
+    # A poisoned LP is INVALID_INPUT and is not gathered; every other LP keeps its bits.
+    bad = {k: v.copy() for k, v in data.items()}
+    bad["c"][5, 0] = np.nan
+    pois = solve_lp(**bad, chunk=None)
+    assert int(pois.status[5]) == LPStatus.INVALID_INPUT
+    rest = np.arange(B) != 5
+    for f in ("x", "y", "z", "objective", "status", "iterations"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(pois, f))[rest], np.asarray(getattr(one, f))[rest], err_msg=f
+        )
+
+
 def ref_obj(data, i):
     return highs(*(data[k][i] for k in KEYS))[1]
 

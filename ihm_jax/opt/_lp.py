@@ -72,6 +72,7 @@ from ._validate import iteration_cap, prepare
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
 CPU_CHUNK = 128  # LPs per vmapped chunk on CPU (docs/benchmarks.md: 1.0–1.3× at 10⁴ LPs)
 _BATCH_AXIS = "lp_batch"  # solve_lp's vmap, over which _begin and _advance pick KKT paths
+COMPACT_MIN = 256  # one-vmap batches above this gather the line path's leftovers (_compacted)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -903,6 +904,77 @@ def _orig_from_data(c, A, b, G, h, lb, ub):
 
 
 # ----------------------------------------------------------------------------
+# One vmap over a large batch: the line path on all, the IPM on the gathered rest
+
+
+def _compact_size(B: int) -> int:
+    """LPs per IPM round of :func:`_compacted_raw`: B/64, at least min(B, COMPACT_MIN)."""
+    return max(min(B, COMPACT_MIN), -(-B // 64))
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _compacted_raw(arrays, max_iter, opts: LPOptions, axes):
+    return _compacted_fwd(arrays, max_iter, opts, axes)[0]
+
+
+def _compacted_fwd(arrays, max_iter, opts: LPOptions, axes):
+    """The line path on the whole batch (B,), then IPM rounds of S = ``_compact_size(B)``
+    LPs, each gathering the next S it left undecided, until none is left.
+
+    In one vmap (the GPU default) a single LP the line path does not decide would
+    otherwise make the whole batch run the IPM: 4 × 10⁶ LPs at 2.2 × 10⁶ LPs/s
+    against 1.8 × 10⁷ at 10⁶ with none (docs/benchmarks.md). Each LP is solved by the
+    same path as in :func:`_solve_one`; only its neighbours in the IPM's vmap differ.
+    """
+    t = opts.resolved(arrays[0].dtype)
+    orig, valid = jax.vmap(_orig_from_data, in_axes=axes)(*arrays)
+    line, decided = jax.vmap(lambda o, v: _line_result(o, v, t))(orig, valid)
+    B = decided.shape[0]
+    S = _compact_size(B)
+
+    def ipm(keep, c, A, b, G, h, lb, ub):
+        raw, _ = _solve_ipm(c, A, b, G, h, lb, ub, max_iter, opts, _BATCH_AXIS, skip=~keep)
+        return raw
+
+    def round_(state):
+        raw, todo = state
+        idx = jnp.nonzero(todo, size=S, fill_value=B)[0]  # B: an empty slot
+        safe = jnp.minimum(idx, B - 1)
+        data = tuple(a[safe] if ax == 0 else a for a, ax in zip(arrays, axes))
+        sub = jax.vmap(ipm, in_axes=(0, *axes), axis_name=_BATCH_AXIS)(idx < B, *data)
+        raw = jax.tree.map(lambda r, u: r.at[idx].set(u, mode="drop"), raw, sub)
+        return raw, todo.at[idx].set(False, mode="drop")
+
+    raw, _ = lax.while_loop(lambda s: jnp.any(s[1]), round_, (line, ~decided))
+    return raw, (raw, orig)
+
+
+def _compacted_bwd(opts: LPOptions, axes, res, g):
+    raw, orig = res
+    grads = jax.vmap(lambda r, o, gi: _solve_diff_bwd(opts, None, (r, o), gi))(raw, orig, g)
+    shared = lambda a, ax: a if ax == 0 else jnp.sum(a, axis=0)  # noqa: E731
+    return tuple(shared(a, ax) for a, ax in zip(grads[:7], axes)), None
+
+
+_compacted_raw.defvjp(_compacted_fwd, _compacted_bwd)
+
+
+def _solve_compacted(arrays, max_iter, opts: LPOptions, axes) -> LPSolution:
+    raw = _compacted_raw(arrays, max_iter, opts, axes)
+    orig, _ = jax.vmap(_orig_from_data, in_axes=axes)(*arrays)
+    return jax.vmap(lambda r, o: _finish(r, o, opts))(raw, orig)
+
+
+def _compacts(arrays, axes, chunk) -> bool:
+    """Whether a batch takes :func:`_solve_compacted` (one vmap of over COMPACT_MIN
+    LPs of the line path's shape)."""
+    if chunk is not None or all(ax is None for ax in axes):
+        return False
+    n, p = arrays[0].shape[-1], arrays[1].shape[-2]
+    return _lp_line.applies(n, p) and _ipm.batch_size(arrays, axes) > COMPACT_MIN
+
+
+# ----------------------------------------------------------------------------
 # Public entry point
 
 
@@ -913,6 +985,10 @@ def _solve_batched(arrays, max_iter, opts: LPOptions, axes, chunk, shards):
         # No phases (_ipm.map_phased): mechanism-sized LPs take 5–8 iterations, so a
         # chunk's slowest element costs little, and keeping each chunk's whole solve in
         # cache measured faster (docs/benchmarks.md).
+        if opts.exact_line and _compacts(arrays, axes, chunk):
+            return _devices.over_shards(
+                lambda *a: _solve_compacted(a, max_iter, opts, axes), arrays, axes, shards
+            )
         name = _BATCH_AXIS if any(ax == 0 for ax in axes) else None
         return _ipm.map_batch(
             functools.partial(_solve_single, max_iter=max_iter, opts=opts, batch_axis=name),
