@@ -312,16 +312,19 @@ def test_vmap_equals_loop_and_leading_axes():
 def test_chunked_batch_agrees_with_one_vmap(planted):
     """The CPU default runs the batch in padded lax.map chunks; one vmap gives the same."""
     lp, sol, exact_line = planted  # chunked by the default
-    sub = {k: v[:300] for k, v in lp.kwargs().items()}
-    whole = solve_lp(**sub, chunk=None, exact_line=exact_line)
-    np.testing.assert_array_equal(np.asarray(whole.status), np.asarray(sol.status)[:300])
-    np.testing.assert_allclose(whole.x, np.asarray(sol.x)[:300], rtol=1e-9, atol=1e-9)
+    # (One vmap of more than _lp.COMPACT_MIN = 256 LPs gathers the IPM's LPs instead:
+    # tests/test_lp_paths.py.)
+    one = {k: v[:256] for k, v in lp.kwargs().items()}
+    whole = solve_lp(**one, chunk=None, exact_line=exact_line)
+    np.testing.assert_array_equal(np.asarray(whole.status), np.asarray(sol.status)[:256])
+    np.testing.assert_allclose(whole.x, np.asarray(sol.x)[:256], rtol=1e-9, atol=1e-9)
     # Gradients flow through the chunks: d(Σ objective)/dc = x, per element (300 = 2
     # chunks of 128 and a padded third).
+    sub = {k: v[:300] for k, v in lp.kwargs().items()}
     g = jax.grad(
         lambda c: jnp.sum(solve_lp(**{**sub, "c": c}, chunk=128, exact_line=exact_line).objective)
     )(jnp.asarray(sub["c"]))
-    np.testing.assert_allclose(g, whole.x, atol=1e-8)
+    np.testing.assert_allclose(g, np.asarray(sol.x)[:300], atol=1e-8)
     with pytest.raises(ValueError, match="chunk"):
         solve_lp(**sub, chunk=0)
 
