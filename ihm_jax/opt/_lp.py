@@ -965,10 +965,10 @@ def _solve_compacted(arrays, max_iter, opts: LPOptions, axes) -> LPSolution:
     return jax.vmap(lambda r, o: _finish(r, o, opts))(raw, orig)
 
 
-def _compacts(arrays, axes, chunk) -> bool:
-    """Whether a batch takes :func:`_solve_compacted` (one vmap of over COMPACT_MIN
-    LPs of the line path's shape)."""
-    if chunk is not None or all(ax is None for ax in axes):
+def _compacts(arrays, axes, chunk, opts: LPOptions) -> bool:
+    """Whether a batch takes :func:`_solve_compacted` (the line path on, and one vmap
+    of over COMPACT_MIN LPs of its shape)."""
+    if not opts.exact_line or chunk is not None or all(ax is None for ax in axes):
         return False
     n, p = arrays[0].shape[-1], arrays[1].shape[-2]
     return _lp_line.applies(n, p) and _ipm.batch_size(arrays, axes) > COMPACT_MIN
@@ -982,13 +982,13 @@ def _compacts(arrays, axes, chunk) -> bool:
 def _solve_batched(arrays, max_iter, opts: LPOptions, axes, chunk, shards):
     # Full-precision products: float32 tolerances do not survive TF32 matrix units.
     with jax.default_matmul_precision("highest"):
-        # No phases (_ipm.map_phased): mechanism-sized LPs take 5–8 iterations, so a
-        # chunk's slowest element costs little, and keeping each chunk's whole solve in
-        # cache measured faster (docs/benchmarks.md).
-        if opts.exact_line and _compacts(arrays, axes, chunk):
+        if _compacts(arrays, axes, chunk, opts):
             return _devices.over_shards(
                 lambda *a: _solve_compacted(a, max_iter, opts, axes), arrays, axes, shards
             )
+        # No phases (_ipm.map_phased): mechanism-sized LPs take 5–8 iterations, so a
+        # chunk's slowest element costs little, and keeping each chunk's whole solve in
+        # cache measured faster (docs/benchmarks.md).
         name = _BATCH_AXIS if any(ax == 0 for ax in axes) else None
         return _ipm.map_batch(
             functools.partial(_solve_single, max_iter=max_iter, opts=opts, batch_axis=name),
