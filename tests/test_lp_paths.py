@@ -75,16 +75,17 @@ def test_line_path_falls_back_to_the_ipm_per_lp():
         np.testing.assert_array_equal(getattr(sol, f)[5:], getattr(clean, f)[5:])
 
 
-def test_one_vmap_gathers_what_the_line_path_leaves_to_the_ipm():
-    """One vmap over a large batch (the GPU default; ``chunk=None`` here) runs the line
-    path on every LP and the IPM in rounds on the LPs it leaves, gathered 256 at a time
-    (``_lp._compacted_raw``): HiGHS's statuses and objectives, gradients that are the
-    solution and duals (shared data: their sums), and a poisoned LP changes no other
-    LP's bits."""
+def test_the_ipm_runs_on_what_the_line_path_leaves_gathered():
+    """A batch of several chunks (the CPU default) or one large vmap (the GPU default)
+    runs the line path on every LP and the IPM in rounds on the LPs it leaves, gathered
+    a chunk (one vmap: 256) at a time (``_lp._gathered``): HiGHS's statuses and
+    objectives, the same in both, gradients that are the solution and duals (shared
+    data: their sums), and a poisoned LP changes no other LP's bits."""
     from ihm_jax.opt import _lp
 
     B = 640
-    assert _lp._compact_size(B) == 256  # 300 undecided LPs below: two IPM rounds
+    assert _lp._round_size(B, None) == 256  # 300 undecided LPs below: two IPM rounds
+    assert _lp._round_size(B, _lp.CPU_CHUNK) == 128  # and three in chunks
     data = {
         k: v.copy()
         for k, v in random_feasible_lp(B, N, P, M, seed=36, nondegenerate=True).kwargs().items()
@@ -94,16 +95,19 @@ def test_one_vmap_gathers_what_the_line_path_leaves_to_the_ipm():
     pinf = primal_infeasible_lps(20, seed=37)
     for k in KEYS:
         data[k][300:320] = pinf[k]
-    one = solve_lp(**data, chunk=None)
     ref = [highs(*(data[k][i] for k in KEYS)) for i in range(B)]  # (status, objective)
-    expect = np.r_[np.zeros(300), np.ones(20), np.zeros(B - 320)] * LPStatus.PRIMAL_INFEASIBLE
-    np.testing.assert_array_equal(one.status, expect)
     assert [r[0] for r in ref] == [0] * 300 + [2] * 20 + [0] * (B - 320)
-    its = np.asarray(one.iterations)  # (infeasible LPs may be certified at iteration 0)
-    assert (its[:300] > 0).all() and (its[320:] == 0).all()
-    ok = np.asarray(one.status) == LPStatus.SOLVED
+    expect = np.r_[np.zeros(300), np.ones(20), np.zeros(B - 320)] * LPStatus.PRIMAL_INFEASIBLE
+    ok = expect == LPStatus.SOLVED
     f_ref = np.array([r[1] for r in ref])[ok]
-    assert np.abs(np.asarray(one.objective)[ok] - f_ref).max() <= 1e-7 * (1 + np.abs(f_ref)).min()
+    sols = {chunk: solve_lp(**data, chunk=chunk) for chunk in (None, -1)}
+    for one in sols.values():
+        np.testing.assert_array_equal(one.status, expect)
+        its = np.asarray(one.iterations)  # (infeasible LPs may be certified at iteration 0)
+        assert (its[:300] > 0).all() and (its[320:] == 0).all()
+        err = np.abs(np.asarray(one.objective)[ok] - f_ref).max()
+        assert err <= 1e-7 * (1 + np.abs(f_ref)).min()
+    np.testing.assert_allclose(sols[None].x, sols[-1].x, rtol=1e-9, atol=1e-9)
 
     # Gradients through the rounds: d(Σ objective)/dc = x and d/dh = −z.
     def total(c, h, chunk, **shared):
@@ -112,7 +116,7 @@ def test_one_vmap_gathers_what_the_line_path_leaves_to_the_ipm():
 
     grad = jax.grad(total, argnums=(0, 1), has_aux=True)
     c, h = jnp.asarray(data["c"]), jnp.asarray(data["h"])
-    (gc, gh), sol = grad(c, h, None)
+    (gc, gh), sol = grad(c, h, -1)
     np.testing.assert_allclose(np.asarray(gc)[ok], np.asarray(sol.x)[ok], atol=1e-7)
     # (The IPM's z is exact to its tolerance: 1e-6 apart from the implicit gradient.)
     np.testing.assert_allclose(np.asarray(gh)[ok], -np.asarray(sol.z)[ok], atol=1e-5)
@@ -134,7 +138,7 @@ def test_one_vmap_gathers_what_the_line_path_leaves_to_the_ipm():
     rest = np.arange(B) != 5
     for f in ("x", "y", "z", "objective", "status", "iterations"):
         np.testing.assert_array_equal(
-            np.asarray(getattr(pois, f))[rest], np.asarray(getattr(one, f))[rest], err_msg=f
+            np.asarray(getattr(pois, f))[rest], np.asarray(getattr(sols[None], f))[rest], err_msg=f
         )
 
 

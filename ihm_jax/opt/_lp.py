@@ -72,7 +72,7 @@ from ._validate import iteration_cap, prepare
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
 CPU_CHUNK = 128  # LPs per vmapped chunk on CPU (docs/benchmarks.md: 1.0–1.3× at 10⁴ LPs)
 _BATCH_AXIS = "lp_batch"  # solve_lp's vmap, over which _begin and _advance pick KKT paths
-COMPACT_MIN = 256  # one-vmap batches above this gather the line path's leftovers (_compacted)
+COMPACT_MIN = 256  # one-vmap batches above this gather the line path's leftovers (_gathered)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -904,74 +904,113 @@ def _orig_from_data(c, A, b, G, h, lb, ub):
 
 
 # ----------------------------------------------------------------------------
-# One vmap over a large batch: the line path on all, the IPM on the gathered rest
+# A batch of several chunks (or one large vmap): the line path on all, the IPM on the
+# gathered rest
 
 
-def _compact_size(B: int) -> int:
-    """LPs per IPM round of :func:`_compacted_raw`: B/64, at least min(B, COMPACT_MIN)."""
+def _round_size(B: int, chunk: int | None) -> int:
+    """LPs per IPM round of :func:`_gathered`: the chunk; for one vmap B/64, at least
+    min(B, COMPACT_MIN)."""
+    if chunk is not None:
+        return min(B, chunk)
     return max(min(B, COMPACT_MIN), -(-B // 64))
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
-def _compacted_raw(arrays, max_iter, opts: LPOptions, axes):
-    return _compacted_fwd(arrays, max_iter, opts, axes)[0]
+_FLOATS = ("x", "y", "z", "z_lower", "z_upper", "objective")  # the differentiable outputs
 
 
-def _compacted_fwd(arrays, max_iter, opts: LPOptions, axes):
-    """The line path on the whole batch (B,), then IPM rounds of S = ``_compact_size(B)``
-    LPs, each gathering the next S it left undecided, until none is left.
+def _line_solution(opts: LPOptions, *data) -> tuple[_Raw, Array, LPSolution]:
+    """One LP's line-path result, whether it is decided, and its finished solution."""
+    orig, valid = _orig_from_data(*data)
+    raw, decided = _line_result(orig, valid, opts.resolved(data[0].dtype))
+    return raw, decided, _finish(raw, orig, opts)
 
-    In one vmap (the GPU default) a single LP the line path does not decide would
-    otherwise make the whole batch run the IPM: 4 × 10⁶ LPs at 2.2 × 10⁶ LPs/s
-    against 1.8 × 10⁷ at 10⁶ with none (docs/benchmarks.md). Each LP is solved by the
-    same path as in :func:`_solve_one`; only its neighbours in the IPM's vmap differ.
+
+def _ipm_solution(max_iter, opts: LPOptions, keep, *data) -> tuple[_Raw, LPSolution]:
+    """One LP's IPM result (``keep`` False: an empty slot of the round, not iterated)."""
+    raw, orig = _solve_ipm(*data, max_iter, opts, _BATCH_AXIS, skip=~keep)
+    return raw, _finish(raw, orig, opts)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3, 4))
+def _gathered(arrays, max_iter, opts: LPOptions, axes, chunk):
+    return _gathered_fwd(arrays, max_iter, opts, axes, chunk)[0]
+
+
+def _gathered_fwd(arrays, max_iter, opts: LPOptions, axes, chunk):
+    """The line path on the whole batch (B,) in chunks, then IPM rounds of S =
+    ``_round_size(B, chunk)`` LPs, each on the next S it left undecided, until none is
+    left.
+
+    Running the IPM in the chunk (or the vmap) that holds an undecided LP would make
+    the whole chunk iterate: on the CPU, with 1.1 % of float32 LPs failing the line
+    re-check, most chunks of 128; on the GPU, one LP made all 4 × 10⁶ run the IPM
+    (docs/benchmarks.md). Each LP is solved by the same path as in :func:`_solve_one`;
+    only its neighbours in the IPM's vmap differ.
     """
-    t = opts.resolved(arrays[0].dtype)
-    orig, valid = jax.vmap(_orig_from_data, in_axes=axes)(*arrays)
-    line, decided = jax.vmap(lambda o, v: _line_result(o, v, t))(orig, valid)
+    line, decided, sol = _ipm.map_chunks(
+        functools.partial(_line_solution, opts), arrays, axes, chunk
+    )
     B = decided.shape[0]
-    S = _compact_size(B)
-
-    def ipm(keep, c, A, b, G, h, lb, ub):
-        raw, _ = _solve_ipm(c, A, b, G, h, lb, ub, max_iter, opts, _BATCH_AXIS, skip=~keep)
-        return raw
+    S = _round_size(B, chunk)
+    order = jnp.nonzero(~decided, size=B + S, fill_value=B)[0]  # B: an empty slot
+    count = jnp.sum(~decided)
+    ipm = jax.vmap(
+        functools.partial(_ipm_solution, max_iter, opts),
+        in_axes=(0, *axes),
+        axis_name=_BATCH_AXIS,
+    )
 
     def round_(state):
-        raw, todo = state
-        idx = jnp.nonzero(todo, size=S, fill_value=B)[0]  # B: an empty slot
+        r, raw, sol = state
+        idx = lax.dynamic_slice(order, (r * S,), (S,))
         safe = jnp.minimum(idx, B - 1)
         data = tuple(a[safe] if ax == 0 else a for a, ax in zip(arrays, axes))
-        sub = jax.vmap(ipm, in_axes=(0, *axes), axis_name=_BATCH_AXIS)(idx < B, *data)
-        raw = jax.tree.map(lambda r, u: r.at[idx].set(u, mode="drop"), raw, sub)
-        return raw, todo.at[idx].set(False, mode="drop")
+        put = lambda full, part: full.at[idx].set(part, mode="drop")  # noqa: E731
+        return r + 1, *jax.tree.map(put, (raw, sol), ipm(idx < B, *data))
 
-    raw, _ = lax.while_loop(lambda s: jnp.any(s[1]), round_, (line, ~decided))
-    return raw, (raw, orig)
+    _, raw, sol = lax.while_loop(lambda s: s[0] * S < count, round_, (jnp.int32(0), line, sol))
+    return sol, (raw, arrays)
 
 
-def _compacted_bwd(opts: LPOptions, axes, res, g):
-    raw, orig = res
-    grads = jax.vmap(lambda r, o, gi: _solve_diff_bwd(opts, None, (r, o), gi))(raw, orig, g)
+def _gathered_bwd(opts: LPOptions, axes, chunk, res, g):
+    """Per LP: the cotangent through :func:`_finish` (explicit in x and the data), then
+    the implicit-differentiation backward (:func:`_solve_diff_bwd`) for the rest;
+    data shared by the batch sum their gradients."""
+    raw, arrays = res
+
+    def one(r, g_floats, *data):
+        def floats(xyzs, data):
+            out = _finish(r._replace(x=xyzs[0], y=xyzs[1], zhat=xyzs[2]), _orig(data), opts)
+            return tuple(getattr(out, f) for f in _FLOATS)
+
+        _, pull = jax.vjp(floats, (r.x, r.y, r.zhat), data)
+        (gx, gy, gz), g_direct = pull(g_floats)
+        g_raw = r._replace(x=gx, y=gy, zhat=gz)
+        g_implicit = _solve_diff_bwd(opts, None, (r, _orig(data)), g_raw)[:7]
+        return tuple(u + v for u, v in zip(g_implicit, g_direct))
+
+    g_floats = tuple(getattr(g, f) for f in _FLOATS)
+    grads = _ipm.map_chunks(one, (raw, g_floats, *arrays), (0, 0, *axes), chunk)
     shared = lambda a, ax: a if ax == 0 else jnp.sum(a, axis=0)  # noqa: E731
-    return tuple(shared(a, ax) for a, ax in zip(grads[:7], axes)), None
+    return tuple(shared(a, ax) for a, ax in zip(grads, axes)), None
 
 
-_compacted_raw.defvjp(_compacted_fwd, _compacted_bwd)
+_gathered.defvjp(_gathered_fwd, _gathered_bwd)
 
 
-def _solve_compacted(arrays, max_iter, opts: LPOptions, axes) -> LPSolution:
-    raw = _compacted_raw(arrays, max_iter, opts, axes)
-    orig, _ = jax.vmap(_orig_from_data, in_axes=axes)(*arrays)
-    return jax.vmap(lambda r, o: _finish(r, o, opts))(raw, orig)
+def _orig(data):
+    return _orig_from_data(*data)[0]
 
 
-def _compacts(arrays, axes, chunk, opts: LPOptions) -> bool:
-    """Whether a batch takes :func:`_solve_compacted` (the line path on, and one vmap
-    of over COMPACT_MIN LPs of its shape)."""
-    if not opts.exact_line or chunk is not None or all(ax is None for ax in axes):
+def _gathers(arrays, axes, chunk, opts: LPOptions) -> bool:
+    """Whether a batch takes :func:`_gathered`: the line path on, LPs of its shape, and
+    more than one chunk (one vmap: more than COMPACT_MIN LPs)."""
+    if not opts.exact_line or all(ax is None for ax in axes):
         return False
     n, p = arrays[0].shape[-1], arrays[1].shape[-2]
-    return _lp_line.applies(n, p) and _ipm.batch_size(arrays, axes) > COMPACT_MIN
+    least = COMPACT_MIN if chunk is None else chunk
+    return _lp_line.applies(n, p) and _ipm.batch_size(arrays, axes) > least
 
 
 # ----------------------------------------------------------------------------
@@ -982,9 +1021,9 @@ def _compacts(arrays, axes, chunk, opts: LPOptions) -> bool:
 def _solve_batched(arrays, max_iter, opts: LPOptions, axes, chunk, shards):
     # Full-precision products: float32 tolerances do not survive TF32 matrix units.
     with jax.default_matmul_precision("highest"):
-        if _compacts(arrays, axes, chunk, opts):
+        if _gathers(arrays, axes, chunk, opts):
             return _devices.over_shards(
-                lambda *a: _solve_compacted(a, max_iter, opts, axes), arrays, axes, shards
+                lambda *a: _gathered(a, max_iter, opts, axes, chunk), arrays, axes, shards
             )
         # No phases (_ipm.map_phased): mechanism-sized LPs take 5–8 iterations, so a
         # chunk's slowest element costs little, and keeping each chunk's whole solve in
