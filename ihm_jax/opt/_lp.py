@@ -916,7 +916,7 @@ def _round_size(B: int, chunk: int | None) -> int:
     return max(min(B, COMPACT_MIN), -(-B // 64))
 
 
-_FLOATS = ("x", "y", "z", "z_lower", "z_upper", "objective")  # the differentiable outputs
+_FLOATS = tuple(f for f in LPSolution._fields if f not in ("status", "iterations"))
 
 
 def _line_solution(opts: LPOptions, *data) -> tuple[_Raw, Array, LPSolution]:
@@ -928,7 +928,8 @@ def _line_solution(opts: LPOptions, *data) -> tuple[_Raw, Array, LPSolution]:
 
 def _ipm_solution(max_iter, opts: LPOptions, keep, *data) -> tuple[_Raw, LPSolution]:
     """One LP's IPM result (``keep`` False: an empty slot of the round, not iterated)."""
-    raw, orig = _solve_ipm(*data, max_iter, opts, _BATCH_AXIS, skip=~keep)
+    c, A, b, G, h, lb, ub = data
+    raw, orig = _solve_ipm(c, A, b, G, h, lb, ub, max_iter, opts, _BATCH_AXIS, skip=~keep)
     return raw, _finish(raw, orig, opts)
 
 
