@@ -206,10 +206,11 @@ def test_structured_case_matches_highs(name):
 
 @pytest.mark.parametrize("scale", [1e-6, 1e6])
 def test_badly_scaled_never_false_solved(scale):
-    lp = random_feasible_lp(300, N, P, M, seed=21)
+    B = 1000  # the batch bucket of the poisoned and infeasible batches: one program
+    lp = random_feasible_lp(B, N, P, M, seed=21)
     rng = np.random.default_rng(0)
-    col = 10.0 ** rng.uniform(-6, 6, (300, 1, N)) * (scale**0)
-    row = 10.0 ** rng.uniform(-3, 3, (300, M, 1))
+    col = 10.0 ** rng.uniform(-6, 6, (B, 1, N)) * (scale**0)
+    row = 10.0 ** rng.uniform(-3, 3, (B, M, 1))
     G = lp.G * col * row
     A = lp.A_eq * col
     c = lp.c * col[:, 0] * scale
@@ -336,8 +337,9 @@ def test_user_jit_and_vmap_compose():
 
 
 def test_second_call_same_shapes_does_not_recompile():
-    a = random_feasible_lp(16, N, P, M, seed=9)
-    b = random_feasible_lp(16, N, P, M, seed=10)
+    # (8 LPs: the program other tests here compile, loaded from the suite's cache.)
+    a = random_feasible_lp(8, N, P, M, seed=9)
+    b = random_feasible_lp(8, N, P, M, seed=10)
     solve_lp(**a.kwargs())
     before = _lp._solve_batched._cache_size()
     solve_lp(**b.kwargs())
@@ -362,7 +364,7 @@ def test_float32_accuracy():
     r = lp.objective
     rel = np.abs(np.asarray(sol.objective, np.float64) - r) / (1 + np.abs(r))
     # The README's statement: 99.9 % within 5e-5, all within 1e-3 (a rare ill-conditioned
-    # LP is SOLVED at float32's limit: the worst of 20,000 measured 1.05e-4).
+    # LP is SOLVED at float32's limit: the worst of 20,000 measured 7.0e-5).
     assert np.quantile(rel[ok], 0.999) <= 5e-5, np.quantile(rel[ok], 0.999)
     assert rel[ok].max() <= 1e-3, rel[ok].max()
 

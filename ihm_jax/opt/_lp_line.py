@@ -1,8 +1,9 @@
 r"""solve_lp's exact path: LPs whose equality rows leave at most one free direction.
 
 When A (p, n) has full row rank p ≥ n − 1 (the one-DoF mechanism LPs: n = 10, p = 9),
-its solutions are the line (or point) :math:`x(t) = x_0 + t\,u`, with :math:`x_0` the
-minimum-norm solution and u a unit null vector, both from one Householder QR of Aᵀ. Each
+its solutions are the line (or point) :math:`x(t) = x_0 + t\,u`, with :math:`x_0` one
+solution and u a unit null vector, both from one Householder QR of
+:math:`(D_r A D_c)^\top` (rows, then columns, scaled to unit ∞-norm). Each
 row of :math:`\hat G x \le \hat h` (G, then the finite bounds as −x ≤ −l and x ≤ u)
 becomes :math:`a_k t \le r_k`, with :math:`a = \hat G u`, :math:`r = \hat h - \hat G x_0`,
 so the feasible set is an interval and the LP
@@ -81,18 +82,24 @@ def line_candidate(orig, valid: Array, feas: float, rank_tol: float, tiny: float
     m = G.shape[0]
     dt = c.dtype
     eps = jnp.finfo(dt).eps
-    # Rows of A scaled to unit ∞-norm (y is scaled back), then Ãᵀ = Q_r T.
+    # Rows of A scaled to unit ∞-norm, then its columns (Ã = D_r A D_c; x and y are
+    # scaled back: with columns of very different sizes an unscaled QR left x0 off by
+    # 2e-7 componentwise, and the objective by 3e-6), then Ãᵀ = Q_r T.
     amax = jnp.max(jnp.abs(A), axis=1) if n else jnp.zeros(p, dt)
     ra = 1.0 / jnp.where(amax > 0, amax, 1.0)
     As, bs = A * ra[:, None], b * ra
+    cmax = jnp.max(jnp.abs(As), axis=0, initial=0.0)
+    ca = 1.0 / jnp.where(cmax > 0, cmax, 1.0)
+    As = As * ca
     Q, T = _linalg.householder_qr(As.T)
     diag = jnp.abs(jnp.diagonal(T))
     full = jnp.all(diag > rank_tol * jnp.sqrt(n)) & jnp.all(amax > 0)
     T = jnp.where(full, T, jnp.eye(p, dtype=dt))  # any nonsingular T where not full rank
     Qr = Q[:, :p]
     x0 = Qr @ _linalg.solve_lower(T.T, bs)
-    x0 = x0 + Qr @ _linalg.solve_lower(T.T, bs - As @ x0)  # one refinement pass
-    u = Q[:, p] if n > p else jnp.zeros(n, dt)
+    x0 = ca * (x0 + Qr @ _linalg.solve_lower(T.T, bs - As @ x0))  # one refinement pass
+    u = ca * Q[:, p] if n > p else jnp.zeros(n, dt)
+    u = u / jnp.maximum(jnp.linalg.norm(u), tiny)  # a unit direction, as the tolerances ask
 
     # The rows along the line: a t ≤ r (masked rows: a = 0, r = 1).
     on_row = jnp.concatenate([g_on, has_lb, has_ub])
@@ -130,7 +137,7 @@ def line_candidate(orig, valid: Array, feas: float, rank_tol: float, tiny: float
     binding = e == jnp.where(d < 0, j, k)
     lam = jnp.where(bounded & binding & on_row, -d / jnp.where(binding, a, 1.0), 0.0)
     # Aᵀy = −(c + Ĝᵀλ), whose right-hand side is on range(Aᵀ): its part along u is 0.
-    y = ra * _linalg.solve_upper(T, Qr.T @ -(c + rows_t(orig, lam)))
+    y = ra * _linalg.solve_upper(T, Qr.T @ (ca * -(c + rows_t(orig, lam))))
 
     status = jnp.select(
         [~valid, full & feasible & (bounded | flat_cost)],
