@@ -982,13 +982,14 @@ def _gathered_bwd(opts: LPOptions, axes, chunk, res, g):
 
     def one(r, g_floats, *data):
         def floats(xyzs, data):
-            out = _finish(r._replace(x=xyzs[0], y=xyzs[1], zhat=xyzs[2]), _orig(data), opts)
-            return tuple(getattr(out, f) for f in _FLOATS)
+            orig, _ = _orig_from_data(*data)
+            out = _finish(r._replace(x=xyzs[0], y=xyzs[1], zhat=xyzs[2]), orig, opts)
+            return tuple(getattr(out, f) for f in _FLOATS), orig
 
-        _, pull = jax.vjp(floats, (r.x, r.y, r.zhat), data)
+        _, pull, orig = jax.vjp(floats, (r.x, r.y, r.zhat), data, has_aux=True)
         (gx, gy, gz), g_direct = pull(g_floats)
         g_raw = r._replace(x=gx, y=gy, zhat=gz)
-        g_implicit = _solve_diff_bwd(opts, None, (r, _orig(data)), g_raw)[:7]
+        g_implicit = _solve_diff_bwd(opts, None, (r, orig), g_raw)[:7]
         return tuple(u + v for u, v in zip(g_implicit, g_direct))
 
     g_floats = tuple(getattr(g, f) for f in _FLOATS)
@@ -998,10 +999,6 @@ def _gathered_bwd(opts: LPOptions, axes, chunk, res, g):
 
 
 _gathered.defvjp(_gathered_fwd, _gathered_bwd)
-
-
-def _orig(data):
-    return _orig_from_data(*data)[0]
 
 
 def _gathers(arrays, axes, chunk, opts: LPOptions) -> bool:
