@@ -15,8 +15,10 @@ truncated as MJX's.
 Agreement: the largest object-position difference between MJX and C over the
 subset, at every plan step.
 
-MJX settings (chosen, not defaults): only the two explicit contact pairs (fingertip–
-object: 1 contact, object–ground: 4), ``--cone`` (elliptic, the reference, or
+MJX settings (chosen, not defaults): only the explicit contact pairs (fingertip–
+object: 1 contact; object–ground: the box against the plane, 4 contacts, or with
+``--ground-contact planar`` its two bottom edges in the finger's plane, 2 contacts;
+the C loop uses the same model), ``--cone``  (elliptic, the reference, or
 pyramidal: 3× faster in MJX, and at 8 iterations it matches the C engine's 50 on
 the same cones to 0.1 mm over 10 plan steps, where elliptic cones at 8 do not
 converge in every world; docs/benchmarks.md),
@@ -44,6 +46,13 @@ def main(argv=None) -> int:
     ap.add_argument("--iterations", type=int, default=8)
     ap.add_argument("--ls-iterations", type=int, default=8)
     ap.add_argument("--cone", choices=("elliptic", "pyramidal"), default="elliptic")
+    ap.add_argument(
+        "--ground-contact",
+        choices=("solid", "planar"),
+        default="solid",
+        help="object–ground contacts (SimOptions.ground_contact): the box's geom, 4 "
+        "contacts, or its two bottom edges in the finger's plane, 2",
+    )
     ap.add_argument("--float64", action="store_true", help="default: float32 (GPU practice)")
     ap.add_argument(
         "--matmul-precision",
@@ -82,11 +91,17 @@ def main(argv=None) -> int:
 
     prim, opts = preset("sliding")
     sopts = SimOptions(
-        iterations=a.iterations, ls_iterations=a.ls_iterations, tolerance=1e-8, cone=a.cone
+        iterations=a.iterations,
+        ls_iterations=a.ls_iterations,
+        tolerance=1e-8,
+        cone=a.cone,
+        ground_contact=a.ground_contact,
     )
     sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
     # C reference: the same model (same cone), the reference solver settings.
-    sm_ref = build_model(prim.scene, opts.kind, opts.elbow, SimOptions(cone=a.cone))
+    sm_ref = build_model(
+        prim.scene, opts.kind, opts.elbow, SimOptions(cone=a.cone, ground_contact=a.ground_contact)
+    )
     sub = round(opts.dt / sopts.timestep)
     t0 = time.perf_counter()
     p = plan_batch(
@@ -141,7 +156,9 @@ def main(argv=None) -> int:
             "ls_iterations": a.ls_iterations,
             "cone": a.cone,
             "matmul_precision": a.matmul_precision,
-            "contact_pairs": 2,
+            "ground_contact": a.ground_contact,
+            "contact_pairs": sm.model.npair,
+            "contacts": int(mjx.make_data(mx)._impl.ncon),  # MJX's static contact slots
             "timestep": sopts.timestep,
         },
         "plan_seconds": round(t_plan, 3),

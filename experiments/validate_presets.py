@@ -1,6 +1,7 @@
 """The three thesis presets simulated open loop and closed loop in MuJoCo's C engine.
 
     python -m experiments.validate_presets --out results/validate_presets [--figures DIR]
+        [--ground-contact solid|planar]
 
 Writes validate_presets.json (one metrics dict per preset and mode) and a markdown
 table; with --figures, the closed-loop sliding position/error figure and the three
@@ -18,6 +19,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True)
     ap.add_argument("--figures", default=None)
+    ap.add_argument(
+        "--ground-contact",
+        choices=("solid", "planar"),
+        default="solid",
+        help="object–ground contacts (SimOptions.ground_contact; solid: the reference)",
+    )
     a = ap.parse_args(argv)
     import jax
 
@@ -27,7 +34,7 @@ def main(argv=None) -> int:
     from ihm_jax.plots import write_bytes
     from ihm_jax.presets import PRESETS, preset
     from ihm_jax.sim.control import ClosedLoopOptions
-    from ihm_jax.sim.model import build_model
+    from ihm_jax.sim.model import SimOptions, build_model
     from ihm_jax.sim.rollout import closed_loop, open_loop, tracking_metrics
 
     results = {}
@@ -39,7 +46,8 @@ def main(argv=None) -> int:
     for name in PRESETS:
         prim, opts = preset(name)
         p = plan(prim, opts)
-        sm = build_model(prim.scene, opts.kind, opts.elbow)
+        sopts = SimOptions(ground_contact=a.ground_contact)
+        sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
         for mode in ("open_loop", "closed_loop"):
             if mode == "open_loop":
                 r = open_loop(sm, p)

@@ -155,9 +155,14 @@ def test_infeasible_plan_is_refused_not_simulated(tmp_path):
     assert not out.exists()
 
 
-def test_open_loop_records_consistent_contacts(sliding):
-    """Over the first 0.1 s the C engine's contact forces balance the object's weight."""
-    prim, _opts, p, sm = sliding
+@pytest.mark.parametrize("ground_contact", ["solid", "planar"])
+def test_open_loop_records_consistent_contacts(sliding, ground_contact):
+    """Over the first 0.1 s the C engine's contact forces balance the object's weight
+    (the box's own geom on the ground, or its two bottom edges in the plane)."""
+    prim, opts, p, sm = sliding
+    if ground_contact == "planar":
+        sopts = SimOptions(ground_contact="planar")
+        sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
     n = 11
     r = open_loop(sm, p._replace(**{k: getattr(p, k)[:n] for k in p._fields}))
     m = tracking_metrics(r, p._replace(**{k: getattr(p, k)[:n] for k in p._fields}), sm)
@@ -268,9 +273,51 @@ def test_pyramidal_cone_normal_force_is_the_facet_sum(sliding):
         np.testing.assert_allclose(d.efc_force[a : a + 4].sum(), f6[0], rtol=1e-10)
 
 
+@pytest.mark.parametrize("name", PRESETS)
+def test_planar_ground_contact_is_the_section_in_the_plane(name):
+    """A box touches the ground at its two bottom edges, a cylinder at its lowest line:
+    at t = 0 each stand-in touches the plane there, in the finger's plane, with μ_ground."""
+    cfg = preset_config(name)
+    prim, opts = preset(name)
+    sm = build_model(prim.scene, opts.kind, opts.elbow, SimOptions(ground_contact="planar"))
+    m = sm.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = sm.qpos0
+    mujoco.mj_forward(m, d)
+    ground = m.geom("ground").id
+    obj = m.body("object").id
+    touching = [d.contact[i] for i in range(d.ncon) if ground in d.contact[i].geom]
+    assert all(m.geom_bodyid[g] == obj for c in touching for g in c.geom if g != ground)
+    pairs = [m.pair(i) for i in range(m.npair) if m.pair(i).name.startswith("object_ground")]
+    for pr in pairs:
+        np.testing.assert_allclose(pr.friction[:2], [cfg.contact.mu_ground] * 2)
+    x0 = float(np.asarray(prim.scene.start)[0])
+    w = float(np.asarray(prim.scene.size)[0])
+    xs = sorted(float(c.pos[0]) for c in touching)
+    if cfg.object.shape == "box":
+        r = sm.options.edge_radius
+        assert len(pairs) == 2 and len(touching) == 2
+        np.testing.assert_allclose(xs, [x0 - w / 2 + r, x0 + w / 2 - r], atol=1e-9)
+    else:
+        assert len(pairs) == 1 and len(touching) == 1
+        np.testing.assert_allclose(xs, [x0], atol=1e-9)
+    for c in touching:
+        assert abs(c.dist) <= 1e-9 and abs(c.pos[1]) <= 1e-12  # on the plane, in y = 0
+        np.testing.assert_allclose(c.pos[2], sm.ground_y, atol=1e-9)
+
+
 def test_sim_options_validated():
     with pytest.raises(ValueError, match="timestep"):
         SimOptions(timestep=-1.0)
+    with pytest.raises(ValueError, match="ground_contact"):
+        SimOptions(ground_contact="mesh")
+    with pytest.raises(ValueError, match="edge_radius"):
+        SimOptions(edge_radius=0.0)
+    prim, opts = preset("sliding")
+    with pytest.raises(ValueError, match="edge_radius"):
+        build_model(
+            prim.scene, opts.kind, opts.elbow, SimOptions(ground_contact="planar", edge_radius=0.02)
+        )
     with pytest.raises(ValueError, match="solref"):
         SimOptions(timestep=0.01)
     with pytest.raises(ValueError, match="cone"):

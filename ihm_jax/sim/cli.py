@@ -45,7 +45,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     _cfg, prim, opts = _load(args)
     p = plan(prim, opts)
     check_plan(p)  # an infeasible plan is refused, never simulated as if valid
-    sopts = SimOptions(timestep=args.timestep)
+    sopts = SimOptions(timestep=args.timestep, ground_contact=args.ground_contact)
     sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
     cl = ClosedLoopOptions(period=opts.dt)
     out = Path(args.out)
@@ -134,6 +134,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         cone=args.cone,
         iterations=args.iterations,
         ls_iterations=args.ls_iterations,
+        ground_contact=args.ground_contact,
     )
     sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
     prims = randomize(
@@ -175,6 +176,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
             "iterations": sopts.iterations,
             "ls_iterations": sopts.ls_iterations,
             "timestep": sopts.timestep,
+            "ground_contact": sopts.ground_contact,
         },
         "verdicts": counts,
         "counts_add_up": sum(counts.values()) == args.n,
@@ -209,6 +211,13 @@ def add_subcommands(sub) -> None:
     )
     s.add_argument("--engine", choices=("mujoco", "mjx"), default="mujoco")
     s.add_argument("--timestep", type=float, default=5e-4)
+    s.add_argument(
+        "--ground-contact",
+        choices=("solid", "planar"),
+        default="solid",
+        help="object–ground contacts: the object's geom (solid, the reference) or its "
+        "section in the finger's plane (planar: a box's two bottom edges; fewer contacts)",
+    )
     s.add_argument("--no-figures", action="store_true")
     s.set_defaults(func=cmd_simulate)
     v = sub.add_parser("validate", help="simulate a batch of perturbed plans on MJX")
@@ -226,6 +235,13 @@ def add_subcommands(sub) -> None:
         choices=("elliptic", "pyramidal"),
         default="elliptic",
         help="friction cone (pyramidal: ~3× faster on MJX, see docs/benchmarks.md)",
+    )
+    v.add_argument(
+        "--ground-contact",
+        choices=("solid", "planar"),
+        default="solid",
+        help="object–ground contacts: the object's geom (solid, the reference) or its "
+        "section in the finger's plane (planar: a box's two bottom edges; fewer contacts)",
     )
     v.add_argument("--iterations", type=int, default=50, help="Newton iterations")
     v.add_argument("--ls-iterations", type=int, default=20, help="line-search iterations")

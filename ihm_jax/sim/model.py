@@ -20,9 +20,17 @@ to it, which the planar joints never excite). The object is a box (sliding, tipp
 or a cylinder lying on its side (rolling), with the configured mass and planar
 inertia. The ground is a plane through the object's lowest point at t = 0.
 
-Contacts. Only two explicit pairs exist (every geom has contype = conaffinity = 0):
+Contacts. Only explicit pairs exist (every geom has contype = conaffinity = 0):
 fingertip–object with μ_finger and object–ground with μ_ground, condim 3, elliptic cones
-(pyramidal on request, ``SimOptions.cone``). The finger's links never collide (the base
+(pyramidal on request, ``SimOptions.cone``). The object–ground pair is the object's own
+geom against the plane (``ground_contact="solid"``: a box gives 4 corner contacts, a
+cylinder 3), or, with ``ground_contact="planar"``, its section in the finger's plane:
+a box's two bottom edges as spheres of radius ``edge_radius`` (their surfaces at the
+box's bottom face and sides), a cylinder's circle as a sphere of its radius. The
+motion is planar, so the solid geom's contacts at ±depth/2 only duplicate each other;
+the planar pairs are 2 (box) or 1 (cylinder) contacts, the rows MJX's solver iterates
+over (docs/benchmarks.md), and the object may tilt by less than 90° before a face
+other than its bottom one would need a contact. The finger's links never collide (the base
 sits on the ground line). The fingertip is a sphere of radius ρ
 (``SimOptions.fingertip_radius``) fixed to link 2 so that its surface point along the
 t = 0 contact normal is the link's end (L2 from joint 2): at t = 0 the planner's point tip
@@ -78,6 +86,10 @@ class SimOptions:
       integrator: "implicitfast" (reference: it damped the contact chatter that "Euler"
         showed between the 0.5 kg link and the 0.05 kg box) or "Euler".
       fingertip_radius: ρ of the spherical fingertip [m].
+      ground_contact: "solid" (reference: the object's geom against the plane) or
+        "planar" (its section in the finger's plane: fewer contacts, faster in MJX).
+      edge_radius: radius of the edge spheres of a box with ``ground_contact="planar"``
+        [m].
       depth: the object's extent along the out-of-plane axis [m].
       link_radius: drawn radius of the finger links (no collision) [m].
       actuation: "two" (T1, T2 motors) or "single" (one motor, constant c = T1/T2).
@@ -95,6 +107,8 @@ class SimOptions:
     tolerance: float = 1e-10
     integrator: str = "implicitfast"
     fingertip_radius: float = 1e-3
+    ground_contact: str = "solid"
+    edge_radius: float = 1e-4
     depth: float = 0.02
     link_radius: float = 0.004
     actuation: str = "two"
@@ -105,6 +119,7 @@ class SimOptions:
             "timestep": self.timestep,
             "impratio": self.impratio,
             "fingertip_radius": self.fingertip_radius,
+            "edge_radius": self.edge_radius,
             "depth": self.depth,
             "link_radius": self.link_radius,
         }
@@ -120,6 +135,11 @@ class SimOptions:
         if self.integrator not in ("Euler", "implicitfast"):
             raise ValueError(
                 f"SimOptions.integrator must be 'Euler' or 'implicitfast', got {self.integrator!r}"
+            )
+        if self.ground_contact not in ("solid", "planar"):
+            raise ValueError(
+                "SimOptions.ground_contact must be 'solid' or 'planar', got "
+                f"{self.ground_contact!r}"
             )
         if self.actuation not in ("two", "single"):
             raise ValueError(
@@ -206,6 +226,33 @@ def _check_scene(scene: Scene) -> dict[str, float]:
     return out
 
 
+def _ground_contact(kind: str, w: float, h: float, opts: SimOptions, attrs: str):
+    """(object geoms to add, the object–ground pairs) for ``opts.ground_contact``."""
+    if opts.ground_contact == "solid":
+        return "", f'<pair name="object_ground" geom1="ground" geom2="object" {attrs}/>'
+    if _SHAPES[kind] == "box":
+        r = opts.edge_radius
+        if not r < 0.5 * min(w, h):
+            raise ValueError(
+                f"SimOptions.edge_radius = {r} must be < half the box's smaller side "
+                f"({0.5 * min(w, h)})"
+            )
+        # Sphere surfaces touch the bottom face and the sides: the edges at (±w/2, −h/2).
+        at = [[sx * (0.5 * w - r), 0.0, r - 0.5 * h] for sx in (-1.0, 1.0)]
+        geoms = "".join(
+            f'\n      <geom name="ground_edge{i}" type="sphere" size="{_f(r)}" '
+            f'pos="{_f(pos)}" mass="0" rgba=".2 .6 .9 1"/>'
+            for i, pos in enumerate(at)
+        )
+        pairs = "\n    ".join(
+            f'<pair name="object_ground{i}" geom1="ground" geom2="ground_edge{i}" {attrs}/>'
+            for i in range(2)
+        )
+        return geoms, pairs
+    geoms = f'\n      <geom name="ground_section" type="sphere" size="{_f(0.5 * w)}" mass="0"/>'
+    return geoms, f'<pair name="object_ground" geom1="ground" geom2="ground_section" {attrs}/>'
+
+
 def build_mjcf(scene: Scene, kind: str, elbow: str = "up", opts: SimOptions = SimOptions()):
     """MJCF text and the initial state of one primitive's scene.
 
@@ -265,6 +312,11 @@ def build_mjcf(scene: Scene, kind: str, elbow: str = "up", opts: SimOptions = Si
             'quat="0.7071067811865476 0.7071067811865476 0 0"'
         )
     solref, solimp = _f(opts.solref), _f(opts.solimp)
+    ground_pair = (
+        f'condim="3" friction="{_f([mu_g, mu_g, 0.005, 1e-4, 1e-4])}" '
+        f'solref="{solref}" solimp="{solimp}"'
+    )
+    ground_geoms, ground_pairs = _ground_contact(kind, w, h, opts, ground_pair)
     if opts.actuation == "two":
         actuators = (
             '<motor name="T1" joint="q1" gear="1"/>\n    <motor name="T2" joint="q2" gear="1"/>'
@@ -311,15 +363,14 @@ def build_mjcf(scene: Scene, kind: str, elbow: str = "up", opts: SimOptions = Si
       <joint name="obj_y" type="slide" axis="0 0 1"/>
       <joint name="obj_theta" type="hinge" axis="0 -1 0"/>
       <inertial pos="0 0 0" mass="{_f(p["mass"])}" diaginertia="{inertia3(p["inertia"])}"/>
-      {obj_geom} mass="0" rgba=".2 .6 .9 .6"/>
+      {obj_geom} mass="0" rgba=".2 .6 .9 .6"/>{ground_geoms}
       <site name="contact" pos="{_f([scene.contact[0], 0.0, scene.contact[1]])}" size="0.0005"/>
     </body>
   </worldbody>
   <contact>
     <pair name="finger_object" geom1="fingertip" geom2="object" condim="3"
           friction="{_f([mu_f, mu_f, 0.005, 1e-4, 1e-4])}" solref="{solref}" solimp="{solimp}"/>
-    <pair name="object_ground" geom1="ground" geom2="object" condim="3"
-          friction="{_f([mu_g, mu_g, 0.005, 1e-4, 1e-4])}" solref="{solref}" solimp="{solimp}"/>
+    {ground_pairs}
   </contact>
   {tendon}
   <actuator>

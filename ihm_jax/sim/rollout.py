@@ -133,6 +133,8 @@ class _Recorder:
         self.ground_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
         self.link2 = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "link2")
         self.obj_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
+        # The object's geoms: its own, and the planar ground-contact stand-ins.
+        self.obj_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] == self.obj_body}
         self.f6 = np.zeros(6)
         self.jac2 = np.zeros((3, m.nv))
         self.jac3 = np.zeros((3, m.nv))
@@ -179,7 +181,7 @@ class _Recorder:
             mujoco.mj_contactForce(m, d, i, self.f6)
             frame = c.frame.reshape(3, 3)
             f_on_geom2 = frame.T @ self.f6[:3]
-            sign = 1.0 if int(c.geom[1]) == self.obj_geom else -1.0
+            sign = 1.0 if int(c.geom[1]) in self.obj_geoms else -1.0
             f_obj = sign * f_on_geom2  # force on the object
             depth = max(0.0, -float(c.dist))
             if geoms == {self.tip_geom, self.obj_geom}:
@@ -191,7 +193,7 @@ class _Recorder:
                 dv = (self.jac2 - self.jac3) @ d.qvel
                 n = frame[0]
                 slip = max(slip, float(np.linalg.norm(dv - (dv @ n) * n)))
-            elif geoms == {self.ground_geom, self.obj_geom}:
+            elif self.ground_geom in geoms and geoms & self.obj_geoms:
                 F34 += f_obj[[0, 2]]
                 gdepth = max(gdepth, depth)
         self.rows.append(
