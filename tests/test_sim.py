@@ -306,6 +306,48 @@ def test_planar_ground_contact_is_the_section_in_the_plane(name):
         np.testing.assert_allclose(c.pos[2], sm.ground_y, atol=1e-9)
 
 
+def test_mjx_agrees_with_c_engine_on_planar_ground_contacts():
+    """The tipping preset's first 4 plan steps (80 physics steps, torques held per step)
+    on the planar model, float64: MJX's step against the C engine's, state by state.
+
+    The ground contacts are sphere–plane, analytic in both engines, so the position
+    bound is 10× tighter than for the solid box (test above); the box must be tipping
+    by then, or the check would compare two boxes at rest.
+    """
+    import jax
+    from mujoco import mjx
+
+    prim, opts = preset("tipping")
+    p = plan(prim, opts)
+    sm = build_model(prim.scene, opts.kind, opts.elbow, SimOptions(ground_contact="planar"))
+    m = sm.model
+    ctrl = np.repeat(np.asarray(p.tau)[:4], 20, axis=0)
+    d = mujoco.MjData(m)
+    d.qpos[:] = sm.qpos0
+    mujoco.mj_forward(m, d)
+    c_pose = []
+    for u in ctrl:
+        d.ctrl[:] = u
+        mujoco.mj_step(m, d)
+        c_pose.append(d.qpos[2:5].copy())
+    mx = mjx.put_model(m)
+
+    @jax.jit
+    def roll(ctrl):
+        def body(dx, u):
+            dx = mjx.step(mx, dx.replace(ctrl=u))
+            return dx, dx.qpos[2:5]
+
+        dx = mjx.forward(mx, mjx.make_data(mx).replace(qpos=jnp.asarray(sm.qpos0)))
+        return jax.lax.scan(body, dx, ctrl)[1]
+
+    c_pose = np.array(c_pose)
+    diff = np.abs(np.asarray(roll(jnp.asarray(ctrl))) - c_pose)
+    assert c_pose[-1, 2] > 1e-3  # tipping
+    assert np.max(diff[:, :2]) <= 1e-5
+    assert np.max(diff[:, 2]) <= 1e-4
+
+
 def test_sim_options_validated():
     with pytest.raises(ValueError, match="timestep"):
         SimOptions(timestep=-1.0)
