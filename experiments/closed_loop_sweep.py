@@ -1,10 +1,14 @@
-"""Robustness of the re-planning loop: success over randomised sliding primitives.
+"""Robustness of the re-planning loop: success over randomised primitives.
 
 For each (observer gain, minimum horizon) pair, the closed loop (C engine) runs on
-``--n`` random variants of the sliding preset (:func:`ihm_jax.presets.randomized`);
-a run succeeds when it ends within the goal tolerance with every step planned.
+``--n`` random variants of a preset (``--kind``, default sliding;
+:func:`ihm_jax.presets.randomized`). A run succeeds when it ends within the goal
+tolerance (position; tipping: tilt) with every step planned. "kept contact" also asks
+that the finger touched the object on at least 95 % of the recorded steps: a tipping box
+pushed away flat ends at θ = 0, the goal, without ever tipping.
 
     python -m experiments.closed_loop_sweep --n 8 --out results/closed_loop_sweep
+        [--ground-contact planar]
 """
 
 from __future__ import annotations
@@ -24,12 +28,13 @@ from ihm_jax.io import write_json  # noqa: E402
 from ihm_jax.planner import StepStatus, plan  # noqa: E402
 from ihm_jax.presets import randomized  # noqa: E402
 from ihm_jax.sim.control import ClosedLoopOptions  # noqa: E402
-from ihm_jax.sim.model import build_model  # noqa: E402
+from ihm_jax.sim.model import SimOptions, build_model  # noqa: E402
 from ihm_jax.sim.rollout import closed_loop, tracking_metrics  # noqa: E402
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--kind", choices=("sliding", "rolling", "tipping"), default="sliding")
     ap.add_argument("--n", type=int, default=8, help="random variants")
     ap.add_argument("--spread", type=float, default=0.2)
     ap.add_argument("--gains", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3])
@@ -45,17 +50,25 @@ def main(argv=None) -> int:
         action="store_true",
         help="keep re-planning for the whole settling time after the goal is reached",
     )
+    ap.add_argument(
+        "--ground-contact",
+        choices=("solid", "planar"),
+        default="solid",
+        help="object–ground contacts (SimOptions.ground_contact)",
+    )
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--out", default="results/closed_loop_sweep")
     args = ap.parse_args(argv)
-    prims, opts = randomized("sliding", args.n, seed=args.seed, spread=args.spread)
+    prims, opts = randomized(args.kind, args.n, seed=args.seed, spread=args.spread)
+    error = "final_angle_error_rad" if args.kind == "tipping" else "final_position_error_m"
     cases = []
     for i in range(args.n):
         prim = jax.tree.map(lambda a, i=i: a[i], prims)
         p = plan(prim, opts)
         if not bool(np.all(np.asarray(p.status)[np.asarray(p.valid)] == StepStatus.OK)):
             continue  # an infeasible plan is not simulated
-        cases.append((prim, p, build_model(prim.scene, opts.kind, opts.elbow)))
+        sopts = SimOptions(ground_contact=args.ground_contact)
+        cases.append((prim, p, build_model(prim.scene, opts.kind, opts.elbow, sopts)))
     rows = []
     t0 = time.perf_counter()
     for k, (gain, horizon) in enumerate(itertools.product(args.gains, args.horizons)):
@@ -68,37 +81,47 @@ def main(argv=None) -> int:
             rest_velocity=args.rest_velocity,
             rest_acceleration=args.rest_acceleration,
         )
-        finals, ok = [], 0
+        finals, ok, kept = [], 0, 0
         for prim, p, sm in cases:
             r = closed_loop(sm, prim, opts, cl, p, stop_at_goal=not args.hold)
-            m = tracking_metrics(r, p, sm)
-            final = m["final_position_error_m"] if m["finite"] else float("inf")
+            m = tracking_metrics(r, p, sm, scene=prim.scene)
+            final = m[error] if m["finite"] else float("inf")
             finals.append(final)
-            ok += int(final <= cl.goal_tolerance and bool(np.all(np.asarray(r.status) == 0)))
+            good = final <= cl.goal_tolerance and bool(np.all(np.asarray(r.status) == 0))
+            ok += int(good)
+            kept += int(good and m["contact_loss_fraction"] <= 0.05)
         rows.append(
             {
                 "observer_gain": gain,
                 "min_horizon": horizon,
                 "success": ok,
+                "success_kept_contact": kept,
                 "runs": len(cases),
-                "median_final_error_m": float(np.median(finals)),
+                "median_final_error": float(np.median(finals)),
             }
         )
         n_all = len(args.gains) * len(args.horizons)
         print(
             f"[sweep {k + 1}/{n_all}] k_d={gain} T_min={horizon}: {ok}/{len(cases)} reach the "
-            f"goal ({time.perf_counter() - t0:.0f} s)",
+            f"goal, {kept} keeping contact ({time.perf_counter() - t0:.0f} s)",
             file=sys.stderr,
             flush=True,
         )
-    lines = ["| k_d | T_min [s] | reach goal | median final error [m] |", "|---|---|---|---|"]
+    unit = "rad" if args.kind == "tipping" else "m"
+    lines = [
+        f"| k_d | T_min [s] | reach goal | and kept contact | median final error [{unit}] |",
+        "|---|---|---|---|---|",
+    ]
     for r in rows:
         lines.append(
             f"| {r['observer_gain']} | {r['min_horizon']} | {r['success']}/{r['runs']} | "
-            f"{r['median_final_error_m']:.2g} |"
+            f"{r['success_kept_contact']}/{r['runs']} | {r['median_final_error']:.2g} |"
         )
     print("\n".join(lines))
-    write_json(os.path.join(args.out, "closed_loop_sweep.json"), {"rows": rows})
+    write_json(
+        os.path.join(args.out, "closed_loop_sweep.json"),
+        {"kind": args.kind, "ground_contact": args.ground_contact, "rows": rows},
+    )
     return 0
 
 
