@@ -22,21 +22,21 @@ inertia. The ground is a plane through the object's lowest point at t = 0.
 
 Contacts. Only explicit pairs exist (every geom has contype = conaffinity = 0):
 fingertip–object with μ_finger and object–ground with μ_ground, condim 3, elliptic cones
-(pyramidal on request, ``SimOptions.cone``). The object–ground pair is the object's own
-geom against the plane (``ground_contact="solid"``: a box gives 4 corner contacts, a
-cylinder 3), or, with ``ground_contact="planar"``, its section in the finger's plane:
-a box's two bottom edges as spheres of radius ``edge_radius`` (their surfaces at the
-box's bottom face and sides), a cylinder's circle as a sphere of its radius. The
-motion is planar, so the solid geom's contacts at ±depth/2 only duplicate each other;
-the planar pairs are 2 (box) or 1 (cylinder) contacts, the rows MJX's solver iterates
-over (docs/benchmarks.md), and the object may tilt by less than 90° before a face
-other than its bottom one would need a contact. The finger's links never collide (the base
-sits on the ground line). The fingertip is a sphere of radius ρ
-(``SimOptions.fingertip_radius``) fixed to link 2 so that its surface point along the
-t = 0 contact normal is the link's end (L2 from joint 2): at t = 0 the planner's point tip
-is exactly on the contact point. As the finger turns relative to the object the sphere
-rolls and the contact point moves by at most ρ |Δθ₂| from the link end (a documented
-difference from the point contact).
+(pyramidal on request, ``SimOptions.cone``). The finger's links never collide (the base
+sits on the ground line). The object–ground pair is the object's own geom against the
+plane (``ground_contact="solid"``: a box gives 4 corner contacts, a cylinder 3) or, with
+``ground_contact="planar"``, its section in the finger's plane: a box's two bottom edges
+as spheres of radius ``edge_radius`` (their surfaces on the bottom face and the sides),
+a cylinder's circle as a sphere of its radius. The motion is planar, so the solid geom's
+contacts at ±depth/2 only duplicate each other; the planar pairs give 2 (box) or 1
+(cylinder) contacts, fewer rows for MJX's solver (docs/benchmarks.md). They hold while
+the object tilts by less than 90°, before a face other than the bottom one touches.
+
+The fingertip is a sphere of radius ρ (``SimOptions.fingertip_radius``) fixed to link 2
+so that its surface point along the t = 0 contact normal is the link's end (L2 from
+joint 2): at t = 0 the planner's point tip is exactly on the contact point. As the
+finger turns relative to the object the sphere rolls and the contact point moves by at
+most ρ |Δθ₂| from the link end (a documented difference from the point contact).
 
 Actuation. ``"two"``: a torque motor on each joint, ctrl = (T1, T2).
 ``"single"``: one motor on a fixed tendon :math:`\ell = c\,q_1 + q_2`, whose
