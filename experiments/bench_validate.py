@@ -179,7 +179,8 @@ def main(argv=None) -> int:
         "| engine | plans | physics steps/s | seconds | note |",
         "|---|---|---|---|---|",
         f"| MJX ({summary['backend']}, {summary['dtype']}) | {a.n} | {mjx_rate:.3g} | "
-        f"{t_mjx:.3g} | compile {t_compile:.1f} s; {shards} device(s) |",
+        f"{t_mjx:.3g} | compile {t_compile:.1f} s; {shards} device(s); "
+        f"{a.ground_contact} ground contact, {summary['solver']['contacts']} contacts |",
         f"| MuJoCo C loop | {k} of {a.n} | {c_rate:.3g} | {t_c:.3g} | rate extrapolated |",
         "",
         f"ratio MJX/C = {mjx_rate / c_rate:.3g}; agreement over the C subset: max position "
