@@ -18,7 +18,7 @@ subset, at every plan step.
 MJX settings (chosen, not defaults): only the explicit contact pairs (fingertip–
 object: 1 contact; object–ground: the box against the plane, 4 contacts, or with
 ``--ground-contact planar`` its two bottom edges in the finger's plane, 2 contacts;
-the C loop uses the same model), ``--cone``  (elliptic, the reference, or
+the C loop uses the same model), ``--cone`` (elliptic, the reference, or
 pyramidal: 3× faster in MJX, and at 8 iterations it matches the C engine's 50 on
 the same cones to 0.1 mm over 10 plan steps, where elliptic cones at 8 do not
 converge in every world; docs/benchmarks.md),
