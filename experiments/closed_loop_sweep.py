@@ -61,13 +61,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     prims, opts = randomized(args.kind, args.n, seed=args.seed, spread=args.spread)
     error = "final_angle_error_rad" if args.kind == "tipping" else "final_position_error_m"
+    sopts = SimOptions(ground_contact=args.ground_contact)
     cases = []
     for i in range(args.n):
         prim = jax.tree.map(lambda a, i=i: a[i], prims)
         p = plan(prim, opts)
         if not bool(np.all(np.asarray(p.status)[np.asarray(p.valid)] == StepStatus.OK)):
             continue  # an infeasible plan is not simulated
-        sopts = SimOptions(ground_contact=args.ground_contact)
         cases.append((prim, p, build_model(prim.scene, opts.kind, opts.elbow, sopts)))
     rows = []
     t0 = time.perf_counter()
