@@ -11,12 +11,25 @@ a program that several tests compile (after the per-test cache drops below) is c
 once and loaded after that. The folder is new for each run, and removed at its end,
 unless ``JAX_COMPILATION_CACHE_DIR`` is set. JAX writes entries without a lock: a worker
 that reads one another is still writing warns and compiles the program itself.
+
+The suite is bound by XLA's compile time, so the tests compile with the CPU backend's
+code optimisation off (``--xla_backend_optimization_level=0``, appended to
+``XLA_FLAGS``): the whole suite takes about 60 % of the time. The programs, and so the
+results, are the same up to rounding (``tests/test_devices.py`` checks one solver batch
+against the default level in a fresh process). ``IHM_JAX_TEST_XLA_OPT=default`` runs
+the suite at XLA's default level instead.
 """
 
 import atexit
 import os
 import shutil
 import tempfile
+
+OPT_FLAG = "--xla_backend_optimization_level=0"
+if os.environ.get("IHM_JAX_TEST_XLA_OPT", "0") != "default":
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_backend_optimization_level" not in flags:  # the controller (workers inherit it)
+        os.environ["XLA_FLAGS"] = f"{flags} {OPT_FLAG}".strip()
 
 if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # the controller (workers inherit it)
     _cache = tempfile.mkdtemp(prefix="ihm-jax-test-xla-")

@@ -6,6 +6,7 @@ same call kept on one device.
 """
 
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -19,6 +20,7 @@ import pytest
 
 from ihm_jax import _devices, use_cpu_cores
 from ihm_jax.opt import solve_lp
+from ihm_jax.opt.problems import random_feasible_lp
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -160,13 +162,63 @@ SPREAD = textwrap.dedent(
 
 
 def test_two_cpu_devices_agree_with_one():
-    env = dict(os.environ)
-    env.pop("XLA_FLAGS", None)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     r = subprocess.run(
-        [sys.executable, "-c", SPREAD], env=env, capture_output=True, text=True, timeout=900
+        [sys.executable, "-c", SPREAD],
+        env=_env(r"--xla_force_host_platform_device_count=\S*"),
+        capture_output=True,
+        text=True,
+        timeout=900,
     )
     assert r.returncode == 0 and r.stdout.strip().endswith("OK"), r.stderr[-3000:]
+
+
+def _env(drop: str) -> dict:
+    """This process's environment for a fresh interpreter, with the XLA flags matching
+    ``drop`` removed."""
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = re.sub(drop, "", env.get("XLA_FLAGS", "")).strip()
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+DEFAULT_LEVEL = textwrap.dedent(
+    """
+    import sys
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    from ihm_jax.opt import solve_lp
+    from ihm_jax.opt.problems import random_feasible_lp
+    kw = random_feasible_lp(300, n=10, p=9, m=10, seed=5).kwargs()
+    kw["b_eq"][7] += 1e3  # one infeasible LP
+    sol = solve_lp(**kw)
+    np.savez(sys.argv[1], **{f: np.asarray(getattr(sol, f)) for f in ("x", "objective", "status")})
+    """
+)
+
+
+def test_tests_compile_level_gives_the_default_levels_results(tmp_path):
+    """The suite compiles with XLA's backend optimisation off (tests/conftest.py). The
+    same batch, solved in a fresh process at XLA's default level, gives the same
+    statuses, and solutions equal up to rounding."""
+    out = tmp_path / "default.npz"
+    r = subprocess.run(
+        [sys.executable, "-c", DEFAULT_LEVEL, str(out)],
+        env=_env(r"--xla_backend_optimization_level=\S*"),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    ref = np.load(out)
+    kw = random_feasible_lp(300, n=10, p=9, m=10, seed=5).kwargs()
+    kw["b_eq"][7] += 1e3
+    sol = solve_lp(**kw)
+    np.testing.assert_array_equal(np.asarray(sol.status), ref["status"])
+    assert int(ref["status"][7]) != 0 and (ref["status"] == 0).sum() >= 295
+    ok = ref["status"] == 0
+    np.testing.assert_allclose(np.asarray(sol.x)[ok], ref["x"][ok], rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(sol.objective)[ok], ref["objective"][ok], rtol=1e-11)
 
 
 def test_default_compile_cache_follows_xdg_and_jaxlib(monkeypatch, tmp_path):
@@ -207,9 +259,8 @@ CACHED = textwrap.dedent(
 def test_compile_cache_is_written_and_loads_the_same_program(tmp_path):
     """Two processes with one cache folder: the first writes the program, the second
     gives the same bits (loaded where the host accepts the stored program)."""
-    env = dict(os.environ)
+    env = _env("")
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     folder = tmp_path / "xla"
     runs = [
         subprocess.run(

@@ -209,7 +209,7 @@ def test_badly_scaled_never_false_solved(scale):
     B = 1000  # the batch bucket of the poisoned and infeasible batches: one program
     lp = random_feasible_lp(B, N, P, M, seed=21)
     rng = np.random.default_rng(0)
-    col = 10.0 ** rng.uniform(-6, 6, (B, 1, N)) * (scale**0)
+    col = 10.0 ** rng.uniform(-6, 6, (B, 1, N))
     row = 10.0 ** rng.uniform(-3, 3, (B, M, 1))
     G = lp.G * col * row
     A = lp.A_eq * col
