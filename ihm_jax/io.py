@@ -13,7 +13,7 @@ import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -54,7 +54,8 @@ def write_json(path: str | os.PathLike, obj: Any) -> None:
 
 
 def write_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
-    _atomic(Path(path), lambda f: np.savez(f, **arrays))
+    # cast: every keyword is an array (none is savez's allow_pickle flag)
+    _atomic(Path(path), lambda f: np.savez(f, **cast(dict[str, Any], arrays)))
 
 
 def save_figure(fig, path: str | os.PathLike, **kw) -> None:

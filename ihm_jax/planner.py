@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import functools
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +19,13 @@ from jax import Array
 
 from . import _devices
 from .dynamics import mechanism as mech
-from .dynamics.finger import forward_kinematics, inverse_kinematics, joint_rates, link_kinematics
+from .dynamics.finger import (
+    Elbow,
+    forward_kinematics,
+    inverse_kinematics,
+    joint_rates,
+    link_kinematics,
+)
 from .dynamics.objects import body_point_kinematics
 from .opt import LPStatus, solve_line_lp, solve_lp
 from .trajectory import sample_svaj, svaj_coefficients, time_grid
@@ -62,7 +68,7 @@ class PlanOptions:
     derivatives: str = "analytic"
     objective: str = "sum"
     cone: str = "world"
-    elbow: str = "up"
+    elbow: Elbow = "up"
     actuation: str = "either"
     solver: str = "exact"
     dt: float = 0.01
@@ -141,8 +147,8 @@ class Plan(NamedTuple):
 
 def _central_diff(y: Array, dt: float) -> tuple[Array, Array]:
     """First and second derivatives along axis 0: central inside, one-sided at the ends."""
-    v = jnp.gradient(y, dt, axis=0)
-    a = jnp.gradient(v, dt, axis=0)
+    v = cast(Array, jnp.gradient(y, dt, axis=0))  # one axis: one array, not a list
+    a = cast(Array, jnp.gradient(v, dt, axis=0))
     return v, a
 
 

@@ -13,6 +13,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 
 def _log(msg: str) -> None:
@@ -198,7 +199,9 @@ def _simulate(prim0, prim1, opts, p0, p1, min_horizon: float | None) -> dict:
     cl = ClosedLoopOptions(period=opts.dt)
     if min_horizon is not None:
         cl = dataclasses.replace(cl, min_horizon=min_horizon)
-    out = {"closed_loop_options": {"period": cl.period, "min_horizon": cl.min_horizon}}
+    out: dict[str, Any] = {
+        "closed_loop_options": {"period": cl.period, "min_horizon": cl.min_horizon}
+    }
     for label, prim, p in (("before", prim0, p0), ("after", prim1, p1)):
         sm = build_model(prim.scene, opts.kind, opts.elbow)
         runs = {

@@ -238,8 +238,8 @@ def tune(
     return TuneResult(
         durations=T,
         initial_durations=T0,
-        before=PlanMetrics(*(np.asarray(a) for a in before)),
-        after=PlanMetrics(*(np.asarray(a) for a in after)),
+        before=PlanMetrics._make(np.asarray(a) for a in before),
+        after=PlanMetrics._make(np.asarray(a) for a in after),
         objective_before=hist[0],
         objective_after=np.asarray(state[5]),
         history=hist,

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -359,7 +359,7 @@ def assemble(
     scene: Scene,
     *,
     actuation: float,
-    **kinematics: Array,
+    **kinematics: Any,
 ) -> StepLP:
     """Newton–Euler rows and the friction/sign/transmission/limit rows of one step.
 

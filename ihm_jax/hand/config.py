@@ -224,7 +224,7 @@ class HandConfig(Section):
         R = np.asarray(rotation_rpy(jnp.asarray(f.base_rpy)))
         g3 = R @ np.array([0.0, g2[0], g2[1]])
         want = np.asarray(self.hand.gravity)
-        if np.linalg.norm(g3 - want) > 1e-6 * max(1.0, np.linalg.norm(want)):
+        if np.linalg.norm(g3 - want) > 1e-6 * max(1.0, float(np.linalg.norm(want))):
             raise ConfigError(
                 f"hand.gravity {list(self.hand.gravity)} differs from the primitive's gravity "
                 f"placed in hand.fingers.{i}'s plane ({np.round(g3, 9).tolist()}); turn the "
@@ -242,6 +242,7 @@ def _primitive(cfg: HandConfig, here: Path | None) -> Config:
     ref = cfg.primitive
     if ref.preset is not None:
         return preset_config(ref.preset)
+    assert ref.config is not None  # PrimitiveRef holds exactly one of the two
     path = Path(ref.config)
     if not path.is_absolute() and here is not None:
         path = here / path

@@ -163,7 +163,8 @@ def solve_support(
     return jax.tree.map(lambda a: a.reshape(batch + a.shape[1:]), out)
 
 
-_CORE = SupportProblem(p=2, Q=3, mu=1, wrench=1, plane_normal=2)
+# Core rank of each field (p, Q, mu, wrench, plane_normal): ints in the Array slots.
+_CORE = SupportProblem._make((2, 3, 1, 1, 2))
 
 
 def support_status(socp_status: Array) -> Array:

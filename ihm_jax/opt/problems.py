@@ -8,9 +8,21 @@ solver; tests still compare against HiGHS as the independent reference.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, TypedDict
 
 import numpy as np
+
+
+class LPArrays(TypedDict):
+    """The LP arrays of a :class:`RandomLP`, by :func:`ihm_jax.opt.solve_lp`'s argument names."""
+
+    c: np.ndarray
+    A_eq: np.ndarray
+    b_eq: np.ndarray
+    G: np.ndarray
+    h: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
 
 
 class RandomLP(NamedTuple):
@@ -26,7 +38,7 @@ class RandomLP(NamedTuple):
     x_star: np.ndarray  # (B, n)
     objective: np.ndarray  # (B,)
 
-    def kwargs(self) -> dict[str, np.ndarray]:
+    def kwargs(self) -> LPArrays:
         return dict(
             c=self.c, A_eq=self.A_eq, b_eq=self.b_eq, G=self.G, h=self.h, lb=self.lb, ub=self.ub
         )

@@ -21,6 +21,7 @@ import json
 import shutil
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -83,7 +84,7 @@ def write_docs_figures(dest: str | Path = "docs/figures") -> dict:
 
     dest = Path(dest)
     numbers: dict = {}
-    variants = {
+    variants: dict[str, dict[str, Any]] = {
         "finite_difference": dict(derivatives="finite_difference"),
         "ipm": dict(solver="ipm"),
         "contact_cone": dict(cone="contact"),

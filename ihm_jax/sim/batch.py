@@ -238,13 +238,13 @@ def make_batch_rollout(
                 acc = health(d_next, acc)
                 return (d_next, acc, cs, done), observe(d_next)
 
-            carry0 = (
+            loop0 = (
                 d0,
                 (jnp.asarray(True), jnp.zeros((), dtype)),
                 initial_control_state(dtype),
                 jnp.asarray(False),
             )
-            (_, (finite, vmax), _, _), obs = jax.lax.scan(period, carry0, jnp.arange(n_periods))
+            (_, (finite, vmax), _, _), obs = jax.lax.scan(period, loop0, jnp.arange(n_periods))
         pose0 = jnp.concatenate([start, jnp.zeros(1, start.dtype)]).astype(dtype)
         poses = jnp.concatenate([pose0[None], obs[0]])
         fn = jnp.concatenate([jnp.full((1,), jnp.inf, dtype), obs[1]])

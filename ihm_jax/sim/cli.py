@@ -11,6 +11,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 
 def _load(args):
@@ -56,7 +57,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             if args.closed_loop
             else open_loop(sm, p)
         )
-        metrics = tracking_metrics(r, p, sm, scene=prim.scene)
+        metrics: dict[str, Any] = tracking_metrics(r, p, sm, scene=prim.scene)
         arrays = {k: np.asarray(v) for k, v in r._asdict().items()}
     else:
         from mujoco import mjx

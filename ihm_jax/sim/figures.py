@@ -92,9 +92,9 @@ def simulation_figures(r, p, scene, kind: str, out, label: str = "simulation") -
         axes[0].set_ylabel("torque [N m]")
         T1, T2 = s["tau"][:, 0], s["tau"][:, 1]
         ok = np.abs(T2) > 1e-9 + 1e-6 * np.abs(T1)
-        c = np.where(ok, T1 / np.where(ok, T2, 1.0), np.nan)
+        ratio = np.where(ok, T1 / np.where(ok, T2, 1.0), np.nan)
         axes[1].plot(pl["t"], pl["c"], "k--", lw=1, label="plan c")
-        axes[1].plot(t, c, lw=1, label=f"{label} c = T1/T2")
+        axes[1].plot(t, ratio, lw=1, label=f"{label} c = T1/T2")
         axes[1].set_ylabel("c [-]")
 
     files.append(

@@ -53,7 +53,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from ..dynamics.finger import forward_kinematics, inverse_kinematics
+from ..dynamics.finger import Elbow, forward_kinematics, inverse_kinematics
 from ..dynamics.mechanism import Scene
 
 __all__ = ["SimModel", "SimOptions", "build_mjcf", "build_model", "contact_point"]
@@ -253,7 +253,7 @@ def _ground_contact(kind: str, w: float, h: float, opts: SimOptions, attrs: str)
     return geoms, f'<pair name="object_ground" geom1="ground" geom2="ground_section" {attrs}/>'
 
 
-def build_mjcf(scene: Scene, kind: str, elbow: str = "up", opts: SimOptions = SimOptions()):
+def build_mjcf(scene: Scene, kind: str, elbow: Elbow = "up", opts: SimOptions = SimOptions()):
     """MJCF text and the initial state of one primitive's scene.
 
     Args:
@@ -279,8 +279,8 @@ def build_mjcf(scene: Scene, kind: str, elbow: str = "up", opts: SimOptions = Si
     start = np.asarray(scene.start, float)
     ground_y = float(start[1] - 0.5 * h)
     tip0 = contact_point(scene, [start[0], start[1], 0.0])
-    q0, reachable = inverse_kinematics(f, np.asarray(tip0), elbow)
-    q0 = np.asarray(q0, float)
+    q, reachable = inverse_kinematics(f, np.asarray(tip0), elbow)
+    q0 = np.asarray(q, float)
     if not bool(reachable):
         raise ValueError(
             f"the contact point {tip0.tolist()} at t = 0 is outside the finger's workspace "
@@ -383,7 +383,7 @@ def build_mjcf(scene: Scene, kind: str, elbow: str = "up", opts: SimOptions = Si
 
 
 def build_model(
-    scene: Scene, kind: str, elbow: str = "up", opts: SimOptions = SimOptions()
+    scene: Scene, kind: str, elbow: Elbow = "up", opts: SimOptions = SimOptions()
 ) -> SimModel:
     """Compile :func:`build_mjcf` and check the t = 0 placement.
 

@@ -25,7 +25,7 @@ def _distributed(args) -> None:
     given = [x is not None for x in (coord, nproc, pid)]
     if not any(given):
         return
-    if not all(given):
+    if coord is None or nproc is None or pid is None:
         raise ValueError("multi-process runs need --coordinator, --num-processes and --process-id")
     nproc, pid = int(nproc), int(pid)
     if not (nproc >= 1 and 0 <= pid < nproc):

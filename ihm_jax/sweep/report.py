@@ -62,7 +62,9 @@ def _field_edges(r: FieldRule) -> tuple[np.ndarray, bool]:
     """Bin edges of a field's values, and whether they are grid points."""
     if r.is_grid:
         return np.asarray(sorted(set(r.grid()))), True
-    lo, hi = r.uniform or r.log_uniform
+    span = r.uniform or r.log_uniform
+    assert span is not None  # a random rule is uniform or log_uniform
+    lo, hi = span
     if r.log_uniform is not None:
         return np.geomspace(lo, hi, _FIELD_BINS + 1), False
     return np.linspace(lo, hi, _FIELD_BINS + 1), False
@@ -115,10 +117,10 @@ def summarize(path: str | Path) -> dict:
             hists[k] += np.histogram(np.arcsinh(v.astype(np.float64)), bins=_BINS, range=rng)[0]
     stats = {}
     for k in METRICS:
-        cnt, tot, lo, hi = acc[k]
+        cnt, total, lo, hi = acc[k]
         row: dict = {"count": cnt}
         if cnt:
-            row |= {"mean": tot / cnt, "min": lo, "max": hi}
+            row |= {"mean": total / cnt, "min": lo, "max": hi}
             for q in (5, 50, 95):
                 row[f"p{q:02d}"] = _quantile(hists[k], lo, hi, q / 100)
         stats[k] = row

@@ -146,7 +146,8 @@ def _barrier(name: str) -> None:
 
 def _planner(spec: SweepSpec, opts: PlanOptions, layout: Layout, devices) -> Callable:
     fn = jax.jit(jax.vmap(lambda i: plan_variant(spec, opts, i)))
-    index_dtype = np.int64 if jax.config.jax_enable_x64 else np.int32
+    # jax's Config stub does not declare the flags read as attributes
+    index_dtype = np.int64 if jax.config.jax_enable_x64 else np.int32  # type: ignore[attr-defined]
     per_chunk = layout.chunk // layout.micro
     warm = np.zeros(layout.micro, index_dtype)
     with ThreadPoolExecutor(len(devices)) as pool:  # compile for every device at once
@@ -201,7 +202,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, options: RunOptions = RunOptions
         if options.devices > len(devices):
             raise SpecError(f"--devices {options.devices}: only {len(devices)} local device(s)")
         devices = devices[: options.devices]
-    x64 = bool(jax.config.jax_enable_x64)
+    # jax's Config stub does not declare the flags read as attributes
+    x64 = bool(jax.config.jax_enable_x64)  # type: ignore[attr-defined]
     if not x64 and spec.n_variants > MAX_VARIANTS_X32:
         raise SpecError(
             f"{spec.n_variants:,} variants: float32 mode indexes at most {MAX_VARIANTS_X32:,}"
@@ -213,6 +215,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, options: RunOptions = RunOptions
     micro, chunk = _sizes(spec, options, stored, len(devices))
     dtype = "float64" if x64 else "float32"
     opts = sweep_options(spec)
+    assert opts.n_steps is not None  # sweep_options sets the grid
     layout = Layout(spec, opts.n_steps, chunk, micro, dtype)
     if pid == 0 and stored is None:
         t = None
@@ -242,6 +245,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, options: RunOptions = RunOptions
     pending = None
     with ThreadPoolExecutor(8) as pool:
         for j in todo:
+            assert run is not None  # built whenever todo is not empty
             res = run(j)  # dispatched asynchronously: plans while the previous one is written
             if pending is not None:
                 _write(arrays, pool, layout, *pending)

@@ -25,6 +25,7 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -154,7 +155,7 @@ def create_store(path: Path, layout: Layout, t: np.ndarray | None = None):
         raise
 
 
-def open_store(path: Path, layout: Layout | None = None, mode: str = "r+"):
+def open_store(path: Path, layout: Layout | None = None, mode: Literal["r", "r+"] = "r+"):
     """Open a sweep store; with ``layout``, refuse one written by a different sweep."""
     import zarr
 
