@@ -50,7 +50,7 @@ if hasattr(os, "sched_setaffinity"):
     except OSError:
         pass
 
-import jax
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
