@@ -14,7 +14,7 @@ that reads one another is still writing warns and compiles the program itself.
 
 The suite is bound by XLA's compile time, so the tests compile with the CPU backend's
 code optimisation off (``--xla_backend_optimization_level=0``, appended to
-``XLA_FLAGS``): the whole suite takes about 60 % of the time. The programs, and so the
+``XLA_FLAGS``): the whole suite takes about two thirds of the time. The programs, and the
 results, are the same up to rounding (``tests/test_devices.py`` checks one solver batch
 against the default level in a fresh process). ``IHM_JAX_TEST_XLA_OPT=default`` runs
 the suite at XLA's default level instead.
