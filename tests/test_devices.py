@@ -188,11 +188,8 @@ DEFAULT_LEVEL = textwrap.dedent(
     jax.config.update("jax_enable_x64", True)
     import numpy as np
     from ihm_jax.opt import solve_lp
-    from ihm_jax.opt.problems import random_feasible_lp
-    kw = random_feasible_lp(300, n=10, p=9, m=10, seed=5).kwargs()
-    kw["b_eq"][7] += 1e3  # one infeasible LP
-    sol = solve_lp(**kw)
-    np.savez(sys.argv[1], **{f: np.asarray(getattr(sol, f)) for f in ("x", "objective", "status")})
+    sol = solve_lp(**np.load(sys.argv[1]))
+    np.savez(sys.argv[2], **{f: np.asarray(getattr(sol, f)) for f in ("x", "objective", "status")})
     """
 )
 
@@ -201,9 +198,12 @@ def test_tests_compile_level_gives_the_default_levels_results(tmp_path):
     """The suite compiles with XLA's backend optimisation off (tests/conftest.py). The
     same batch, solved in a fresh process at XLA's default level, gives the same
     statuses, and solutions equal up to rounding."""
-    out = tmp_path / "default.npz"
+    kw = random_feasible_lp(300, n=10, p=9, m=10, seed=5).kwargs()
+    kw["b_eq"][7] += 1e3  # one infeasible LP
+    data, out = tmp_path / "lps.npz", tmp_path / "default.npz"
+    np.savez(data, **kw)
     r = subprocess.run(
-        [sys.executable, "-c", DEFAULT_LEVEL, str(out)],
+        [sys.executable, "-c", DEFAULT_LEVEL, str(data), str(out)],
         env=_env(r"--xla_backend_optimization_level=\S*"),
         capture_output=True,
         text=True,
@@ -211,8 +211,6 @@ def test_tests_compile_level_gives_the_default_levels_results(tmp_path):
     )
     assert r.returncode == 0, r.stderr[-3000:]
     ref = np.load(out)
-    kw = random_feasible_lp(300, n=10, p=9, m=10, seed=5).kwargs()
-    kw["b_eq"][7] += 1e3
     sol = solve_lp(**kw)
     np.testing.assert_array_equal(np.asarray(sol.status), ref["status"])
     assert int(ref["status"][7]) != 0 and (ref["status"] == 0).sum() >= 295
