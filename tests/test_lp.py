@@ -13,6 +13,7 @@ from ihm_jax.opt import LPInputError, LPStatus, _lp, solve_lp, validate_lp
 from ihm_jax.opt.problems import random_feasible_lp
 
 from .lp_reference import (
+    KEYS,
     M,
     N,
     P,
@@ -29,28 +30,33 @@ def _batch(lp, keys=("c", "A_eq", "b_eq", "G", "h", "lb", "ub")):
     return {k: getattr(lp, k) for k in keys}
 
 
-@pytest.fixture(scope="module", params=[True, False], ids=["line", "ipm"])
-def planted(request):
-    """10,000 mechanism LPs (n − p = 1): by the exact line path (the default), and by the
-    interior-point method alone."""
+@pytest.fixture(scope="module")
+def planted_lps():
+    """10,000 mechanism LPs (n − p = 1) and HiGHS's objectives, computed once for both
+    paths."""
     lp = random_feasible_lp(10_000, N, P, M, seed=11)
+    ref = [highs(*(getattr(lp, k)[i] for k in KEYS)) for i in range(lp.c.shape[0])]
+    assert all(status == 0 for status, _ in ref)
+    return lp, np.array([obj for _, obj in ref])
+
+
+@pytest.fixture(scope="module", params=[True, False], ids=["line", "ipm"])
+def planted(request, planted_lps):
+    """The planted LPs solved by the exact line path (the default), and by the
+    interior-point method alone."""
+    lp, _ = planted_lps
     return lp, solve_lp(**lp.kwargs(), exact_line=request.param), request.param
 
 
-def test_planted_all_solved_and_match_highs(planted):
+def test_planted_all_solved_and_match_highs(planted, planted_lps):
     lp, sol, _ = planted
+    ref = planted_lps[1]
     status = np.asarray(sol.status)
     assert (status == LPStatus.SOLVED).all(), np.bincount(status)
     # The line path decides every one of them (0 iterations); the IPM iterates.
     iters = np.asarray(sol.iterations)
     assert (iters == 0).all() or (iters > 0).all()
     obj = np.asarray(sol.objective)
-    ref = np.array(
-        [
-            highs(*(getattr(lp, k)[i] for k in ("c", "A_eq", "b_eq", "G", "h", "lb", "ub")))[1]
-            for i in range(len(obj))
-        ]
-    )
     rel = np.abs(obj - ref) / (1 + np.abs(ref))
     assert rel.max() <= 1e-7, rel.max()
     # The planted value is a second, solver-free reference.

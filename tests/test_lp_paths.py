@@ -221,19 +221,23 @@ def test_gradient_matches_finite_differences(p):
         )
 
 
-def test_objective_gradients_are_the_duals():
-    lp = random_feasible_lp(1, N, P, M, seed=13, nondegenerate=True)
-    data = {k: jnp.asarray(v[0]) for k, v in lp.kwargs().items()}
-    sol = solve_lp(**data)
-    gc, gb, gh = jax.grad(
-        lambda c, b, h: solve_lp(**{**data, "c": c, "b_eq": b, "h": h}).objective, argnums=(0, 1, 2)
-    )(data["c"], data["b_eq"], data["h"])
-    np.testing.assert_allclose(gc, sol.x, atol=1e-8)
-    np.testing.assert_allclose(gb, -sol.y, atol=1e-8)
-    np.testing.assert_allclose(gh, -sol.z, atol=1e-8)
+def test_objective_gradients_are_the_duals_and_zero_where_infeasible():
+    """d objective/d(c, b_eq, h) = (x, −y, −z) for a solved LP; an infeasible LP beside
+    it in the batch has zero gradients (here of Σx)."""
+    feas = random_feasible_lp(1, N, P, M, seed=13, nondegenerate=True).kwargs()
+    infeas = primal_infeasible_lps(1, seed=14)
+    data = {k: jnp.asarray(np.concatenate([feas[k], infeas[k]])) for k in KEYS}
 
+    def loss(c, b, h):
+        sol = solve_lp(**{**data, "c": c, "b_eq": b, "h": h})
+        return sol.objective[0] + jnp.sum(sol.x[1]), sol
 
-def test_infeasible_element_has_zero_gradient():
-    data = {k: jnp.asarray(v[0]) for k, v in primal_infeasible_lps(1, seed=14).items()}
-    g = jax.grad(lambda c: jnp.sum(solve_lp(**{**data, "c": c}).x))(data["c"])
-    assert np.all(np.asarray(g) == 0)
+    (gc, gb, gh), sol = jax.grad(loss, argnums=(0, 1, 2), has_aux=True)(
+        data["c"], data["b_eq"], data["h"]
+    )
+    assert [int(s) for s in sol.status] == [LPStatus.SOLVED, LPStatus.PRIMAL_INFEASIBLE]
+    np.testing.assert_allclose(gc[0], sol.x[0], atol=1e-8)
+    np.testing.assert_allclose(gb[0], -sol.y[0], atol=1e-8)
+    np.testing.assert_allclose(gh[0], -sol.z[0], atol=1e-8)
+    for g in (gc, gb, gh):
+        assert np.all(np.asarray(g[1]) == 0)

@@ -46,27 +46,6 @@ def test_cones_and_signs_hold(planned):
     assert float(jnp.min(p.ground_margin)) >= -1e-9
 
 
-def test_exact_path_equals_ipm_and_highs(planned):
-    prim, opts, p = planned
-    q = plan(prim, dataclasses.replace(opts, solver="ipm"))
-    assert (np.asarray(q.status) == StepStatus.OK).all()
-    np.testing.assert_allclose(q.objective, p.objective, rtol=0, atol=1e-9)
-    # HiGHS on the same per-step LPs, rebuilt from the plan's kinematics.
-    from ihm_jax.dynamics import mechanism as mech
-    from ihm_jax.planner import _ipm_data, step_lp
-
-    for k in range(0, p.t.shape[0], 17):
-        motion = mech.ObjectMotion(p.object_pose[k], p.object_vel[k], p.object_acc[k])
-        best = np.inf
-        for sa in (1.0, -1.0):
-            lp = step_lp(prim.scene, opts, p.q[k], p.qd[k], p.qdd[k], motion, sa)
-            d = {k2: np.asarray(v) for k2, v in _ipm_data(lp, opts.objective).items()}
-            status, obj = highs(d["c"], d["A_eq"], d["b_eq"], d["G"], d["h"], d["lb"], d["ub"])
-            if status == 0:
-                best = min(best, obj)
-        assert abs(best - float(p.objective[k])) <= 1e-7 * (1 + abs(best))
-
-
 def test_finite_difference_kinematics_converge_at_second_order():
     prim, opts = preset("tipping")
     errs = []
@@ -129,7 +108,8 @@ def test_bad_options_rejected():
 
 
 def _constrained_variants(prims):
-    """Variant 0 free; 1 and 2 with a transmission range; 3 with tight torque limits."""
+    """Variant 0 (the preset) free; 1 and 2 with a transmission range; 3 with tight torque
+    limits."""
     c_range = np.array([[-np.inf, np.inf], [0.5, 2.0], [-3.0, -0.2], [-np.inf, np.inf]])
     limits = np.full((4, 2), np.inf)
     limits[3] = 0.05
@@ -141,13 +121,16 @@ def _constrained_variants(prims):
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0]}-{c[1]}")
 def test_random_primitives_exact_equals_ipm_and_highs(case):
-    """Randomised (non-preset) primitives, with transmission ranges and torque limits."""
+    """The preset and randomised variants of it, with transmission ranges and torque
+    limits: the exact path, the IPM and HiGHS agree."""
     from ihm_jax.dynamics import mechanism as mech
     from ihm_jax.planner import _ipm_data, step_lp
     from ihm_jax.presets import randomized
 
     name, ground = case
-    prims, opts = randomized(name, 4, seed=11, spread=0.3)
+    prim0, _ = preset(name)
+    prims, opts = randomized(name, 3, seed=11, spread=0.3)
+    prims = jax.tree.map(lambda a, b: jnp.concatenate([jnp.asarray(a)[None], b]), prim0, prims)
     opts = dataclasses.replace(opts, ground_model=ground)
     prims = _constrained_variants(prims)
     p = plan_batch(prims, opts)

@@ -111,15 +111,20 @@ def _contact_slots(mx, sm: SimModel):
     """Index of the finger contact and its first efc row (static, from the MJX layout)."""
     from mujoco import mjx
 
-    d = mjx.forward(mx, mjx.make_data(mx).replace(qpos=jnp.asarray(sm.qpos0)))
-    geom = np.asarray(d._impl.contact.geom)  # the slots are static; ids fill in forward
+    def layout(mx):
+        d = mjx.forward(mx, mjx.make_data(mx).replace(qpos=jnp.asarray(sm.qpos0)))
+        return d._impl.contact.geom, d._impl.contact.efc_address
+
+    # One compiled program, pruned to the contact layout: run op by op, forward
+    # compiled about a thousand small programs (25 s on one core).
+    geom, efc = (np.asarray(a) for a in jax.jit(layout)(mx))  # static slots; ids from forward
     tip = sm.model.geom("fingertip").id
     obj = sm.model.geom("object").id
     idx = [i for i in range(geom.shape[0]) if {int(geom[i, 0]), int(geom[i, 1])} == {tip, obj}]
     if not idx:
         raise ValueError("no fingertip–object contact slot in the MJX model")
     i = idx[0]
-    return i, int(np.asarray(d._impl.contact.efc_address)[i])
+    return i, int(efc[i])
 
 
 def make_batch_rollout(
