@@ -116,7 +116,7 @@ def _contact_slots(mx, sm: SimModel):
         return d._impl.contact.geom, d._impl.contact.efc_address
 
     # One compiled program, pruned to the contact layout: run op by op, forward
-    # compiled about a thousand small programs (25 s on one core).
+    # compiled about a thousand small programs (28 s on one core).
     geom, efc = (np.asarray(a) for a in jax.jit(layout)(mx))  # static slots; ids from forward
     tip = sm.model.geom("fingertip").id
     obj = sm.model.geom("object").id
