@@ -31,6 +31,49 @@ from jax.sharding import PartitionSpec as P
 
 AXIS = "batch"
 
+# XLA options for the top-level programs of the batched solvers and planners. XLA:CPU's
+# YNNPACK fusions run these programs' tiny batched products slower than its own
+# emitters (docs/benchmarks.md: 1.1–1.4× faster without them). GPUs ignore the option.
+CPU_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+
+@functools.cache
+def _options_known() -> bool:
+    """The installed XLA knows :data:`CPU_COMPILER_OPTIONS` (else they are left out)."""
+    try:
+        jax.jit(lambda x: x, compiler_options=CPU_COMPILER_OPTIONS).lower(np.float32(0)).compile()
+    except Exception:  # an XLA without the option: "No such compile option"
+        return False
+    return True
+
+
+class TunedJit:
+    """``jax.jit(fun, **jit_kwargs)`` whose own programs compile with
+    :data:`CPU_COMPILER_OPTIONS` where XLA knows them. Called inside a caller's ``jit``,
+    it is part of the caller's program and takes the caller's options."""
+
+    def __init__(self, fun: Callable, **jit_kwargs):
+        self.tuned = jax.jit(fun, compiler_options=CPU_COMPILER_OPTIONS, **jit_kwargs)
+        self.plain = jax.jit(fun, **jit_kwargs)
+        functools.update_wrapper(self, fun)
+
+    def _jitted(self):
+        return self.tuned if _options_known() else self.plain
+
+    def __call__(self, *args, **kwargs):
+        return self._jitted()(*args, **kwargs)
+
+    def lower(self, *args, **kwargs):
+        return self._jitted().lower(*args, **kwargs)
+
+    def _cache_size(self) -> int:
+        return self._jitted()._cache_size()
+
+
+def tuned_jit(**jit_kwargs) -> Callable[[Callable], TunedJit]:
+    """Decorator form of :class:`TunedJit`."""
+    return lambda fun: TunedJit(fun, **jit_kwargs)
+
 
 def use_cpu_cores(n: int | None = None, *, warn: bool = True) -> int:
     """Expose ``n`` CPU devices to JAX (default: the cores this process may run on).

@@ -467,7 +467,7 @@ def _n_steps(prim: Primitive, opts: PlanOptions) -> int:
     return grid_size(float(total), opts.dt)
 
 
-_plan_jit = jax.jit(_plan_arrays, static_argnames=("opts", "n_steps"))
+_plan_jit = _devices.TunedJit(_plan_arrays, static_argnames=("opts", "n_steps"))
 
 
 def _plan_chunks(
@@ -484,7 +484,7 @@ def _plan_chunks(
     return _devices.over_shards(block, leaves, (0,) * len(leaves), shards)
 
 
-_plan_batch_jit = jax.jit(
+_plan_batch_jit = _devices.TunedJit(
     _plan_chunks, static_argnames=("tree", "opts", "n_steps", "chunk", "shards")
 )
 

@@ -300,3 +300,23 @@ def test_cli_compile_cache_flags(tmp_path, monkeypatch):
         jax.config.update("jax_enable_compilation_cache", before[0])
         jax.config.update("jax_compilation_cache_dir", before[1])
         compilation_cache.reset_cache()
+
+
+def test_tuned_programs_fall_back_where_xla_lacks_the_option(monkeypatch):
+    """The solvers' programs compile with the CPU options where the installed XLA knows
+    them (this one does), and without them where it does not."""
+    from ihm_jax import _devices
+
+    f = _devices.TunedJit(lambda x: x @ x + 1.0)
+    x = np.arange(9.0).reshape(3, 3)
+    assert _devices._options_known() and f._jitted() is f.tuned
+    np.testing.assert_array_equal(f(x), x @ x + 1.0)
+    monkeypatch.setattr(_devices, "CPU_COMPILER_OPTIONS", {"xla_no_such_option": 1})
+    _devices._options_known.cache_clear()
+    try:
+        assert not _devices._options_known() and f._jitted() is f.plain
+        np.testing.assert_array_equal(f(x), x @ x + 1.0)
+    finally:
+        monkeypatch.undo()
+        _devices._options_known.cache_clear()
+    assert _devices._options_known()

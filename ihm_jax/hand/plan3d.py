@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from .. import _devices
 from ..dynamics.finger import inverse_dynamics, inverse_kinematics, joint_rates
 from .model import PLANE, Grasp, Hand, finger_jacobian, finger_params, plane_normal, point_to_plane
 from .placement import WRENCH_MODELS, PlacedPrimitive, place_primitive
@@ -174,8 +175,8 @@ def _support_plan_batch(plan, scene, hand, grasps, opts):
     return jax.vmap(lambda g, p, k, s: _finish(plan, hand, g, p, k, s))(grasps, placed, kin, sol)
 
 
-_jit = jax.jit(_support_plan, static_argnames=("opts",))
-_jit_batch = jax.jit(_support_plan_batch, static_argnames=("opts",))
+_jit = _devices.TunedJit(_support_plan, static_argnames=("opts",))
+_jit_batch = _devices.TunedJit(_support_plan_batch, static_argnames=("opts",))
 
 
 def support_plan(plan, scene, hand: Hand, grasp: Grasp, opts=SupportOptions()) -> SupportPlan:

@@ -1015,7 +1015,7 @@ def _gathers(arrays, axes, chunk, opts: LPOptions) -> bool:
 # Public entry point
 
 
-@functools.partial(jax.jit, static_argnames=("opts", "axes", "chunk", "shards"))
+@_devices.tuned_jit(static_argnames=("opts", "axes", "chunk", "shards"))
 def _solve_batched(arrays, max_iter, opts: LPOptions, axes, chunk, shards):
     # Full-precision products: float32 tolerances do not survive TF32 matrix units.
     with jax.default_matmul_precision("highest"):

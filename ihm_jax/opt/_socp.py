@@ -939,7 +939,7 @@ def _solve_phased_bwd(K: _Cone, opts: SOCPOptions, axes, chunk, res, g):
 _solve_phased.defvjp(_solve_phased_fwd, _solve_phased_bwd)
 
 
-@functools.partial(jax.jit, static_argnames=("cone", "opts", "axes", "chunk", "shards"))
+@_devices.tuned_jit(static_argnames=("cone", "opts", "axes", "chunk", "shards"))
 def _solve_batched(arrays, max_iter, cone: _Cone, opts: SOCPOptions, axes, chunk, shards):
     with jax.default_matmul_precision("highest"):  # as solve_lp: no TF32 products
         return _ipm.solve_batch(

@@ -33,6 +33,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from .. import _devices
 from ..planner import PlanOptions
 from .expand import VariantSummary, plan_variant, sweep_options
 from .spec import MAX_VARIANTS_X32, SpecError, SweepSpec
@@ -145,7 +146,7 @@ def _barrier(name: str) -> None:
 
 
 def _planner(spec: SweepSpec, opts: PlanOptions, layout: Layout, devices) -> Callable:
-    fn = jax.jit(jax.vmap(lambda i: plan_variant(spec, opts, i)))
+    fn = _devices.TunedJit(jax.vmap(lambda i: plan_variant(spec, opts, i)))
     # jax's Config stub does not declare the flags read as attributes
     index_dtype = np.int64 if jax.config.jax_enable_x64 else np.int32  # type: ignore[attr-defined]
     per_chunk = layout.chunk // layout.micro
