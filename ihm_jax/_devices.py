@@ -49,22 +49,23 @@ def _options_known() -> bool:
 
 class TunedJit:
     """``jax.jit(fun, **jit_kwargs)`` whose own programs compile with
-    :data:`CPU_COMPILER_OPTIONS` where XLA knows them. Called inside a caller's ``jit``,
-    it is part of the caller's program and takes the caller's options."""
+    :data:`CPU_COMPILER_OPTIONS` where XLA knows them. Called inside a caller's
+    transformation, it is part of the caller's program and takes the caller's options."""
 
     def __init__(self, fun: Callable, **jit_kwargs):
         self.tuned = jax.jit(fun, compiler_options=CPU_COMPILER_OPTIONS, **jit_kwargs)
         self.plain = jax.jit(fun, **jit_kwargs)
         functools.update_wrapper(self, fun)
 
-    def _jitted(self):
-        return self.tuned if _options_known() else self.plain
+    def _jitted(self, args=(), kwargs=None):
+        nested = _tracing(jax.tree.leaves((args, kwargs)))  # JAX refuses options there
+        return self.plain if nested or not _options_known() else self.tuned
 
     def __call__(self, *args, **kwargs):
-        return self._jitted()(*args, **kwargs)
+        return self._jitted(args, kwargs)(*args, **kwargs)
 
     def lower(self, *args, **kwargs):
-        return self._jitted().lower(*args, **kwargs)
+        return self._jitted(args, kwargs).lower(*args, **kwargs)
 
     def _cache_size(self) -> int:
         return self._jitted()._cache_size()

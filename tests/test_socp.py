@@ -90,11 +90,13 @@ def test_wrench_balance_on_solved(grasps):
     ok = np.asarray(sol.status) == SOCPStatus.SOLVED
     resid = np.einsum("bmn,bn->bm", data["A_eq"], x) - data["b_eq"]
     assert np.abs(resid[ok]).max() <= 1e-9
-    # Every contact force inside its friction cone (to the solver tolerance).
+    # Every contact force inside its friction cone, to the solver's tolerance, which is
+    # relative: the margin against the force's size (forces reach about 10 here).
     mu = np.concatenate([grasps[0].mu, *(g.mu for g in grasps[1])])
     f = x[:, :-1].reshape(len(x), -1, 3)
     margin = mu * f[..., 2] - np.linalg.norm(f[..., :2], axis=-1)
-    assert margin[ok].min() >= -1e-8
+    size = 1.0 + np.linalg.norm(f, axis=-1)
+    assert (margin / size)[ok].min() >= -1e-8
 
 
 def test_infeasible_grasps_flagged_never_solved(grasps):
