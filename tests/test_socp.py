@@ -91,7 +91,7 @@ def test_wrench_balance_on_solved(grasps):
     resid = np.einsum("bmn,bn->bm", data["A_eq"], x) - data["b_eq"]
     assert np.abs(resid[ok]).max() <= 1e-9
     # Every contact force inside its friction cone, to the solver's tolerance, which is
-    # relative: the margin against the force's size (forces reach about 10 here).
+    # relative: the margin against the force's size (a few newtons here).
     mu = np.concatenate([grasps[0].mu, *(g.mu for g in grasps[1])])
     f = x[:, :-1].reshape(len(x), -1, 3)
     margin = mu * f[..., 2] - np.linalg.norm(f[..., :2], axis=-1)
