@@ -107,17 +107,21 @@ class BatchResult(NamedTuple):
     verdict: Array
 
 
-def _contact_slots(mx, sm: SimModel):
-    """Index of the finger contact and its first efc row (static, from the MJX layout)."""
+@jax.jit
+def _contact_layout(mx, qpos):
+    """The contacts' geom pairs and efc addresses after ``mjx.forward`` at ``qpos``: one
+    program pruned to them (op by op, forward compiled about a thousand small programs,
+    28 s on one core), shared by every rollout of the same model."""
     from mujoco import mjx
 
-    def layout(mx):
-        d = mjx.forward(mx, mjx.make_data(mx).replace(qpos=jnp.asarray(sm.qpos0)))
-        return d._impl.contact.geom, d._impl.contact.efc_address
+    d = mjx.forward(mx, mjx.make_data(mx).replace(qpos=qpos))
+    return d._impl.contact.geom, d._impl.contact.efc_address
 
-    # One compiled program, pruned to the contact layout: run op by op, forward
-    # compiled about a thousand small programs (28 s on one core).
-    geom, efc = (np.asarray(a) for a in jax.jit(layout)(mx))  # static slots; ids from forward
+
+def _contact_slots(mx, sm: SimModel):
+    """Index of the finger contact and its first efc row (static, from the MJX layout)."""
+    # The slots are static; the geom ids fill in during forward.
+    geom, efc = (np.asarray(a) for a in _contact_layout(mx, jnp.asarray(sm.qpos0)))
     tip = sm.model.geom("fingertip").id
     obj = sm.model.geom("object").id
     idx = [i for i in range(geom.shape[0]) if {int(geom[i, 0]), int(geom[i, 1])} == {tip, obj}]
