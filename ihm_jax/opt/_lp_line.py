@@ -112,15 +112,18 @@ def line_candidate(orig, valid: Array, feas: float, rank_tol: float, tiny: float
     ratio = r / jnp.where(pos | neg, a, 1.0)
     hi_all = jnp.where(pos, ratio, jnp.inf)
     lo_all = jnp.where(neg, ratio, -jnp.inf)
-    j, k = jnp.argmin(hi_all), jnp.argmax(lo_all)
-    t_hi, t_lo = hi_all[j], lo_all[k]
-    flat_r = jnp.where(pos | neg, jnp.inf, r)
-    f = jnp.argmin(flat_r)
+    # The ends and their rows (the first on a tie) by plain min/max reductions: XLA
+    # vectorises those, not the (value, index) reduction of argmin.
+    e = jnp.arange(a.shape[0])
+    t_hi, t_lo = jnp.min(hi_all), jnp.max(lo_all)
+    at_j = e == jnp.min(jnp.where(hi_all == t_hi, e, e.shape[0] - 1))
+    at_k = e == jnp.min(jnp.where(lo_all == t_lo, e, e.shape[0] - 1))
     rnorm = jnp.max(jnp.abs(jnp.concatenate([hhat * on_row, b, jnp.zeros(1, dt)])))
-    flat_ok = flat_r[f] >= -feas * (1.0 + rnorm)
+    flat_ok = jnp.min(jnp.where(pos | neg, jnp.inf, r)) >= -feas * (1.0 + rnorm)
     # Ends apart by less than what the tolerance allows count as touching (a tie at a
     # vertex rounds either way); the re-check decides.
-    gap_tol = feas * (1.0 + rnorm) / jnp.maximum(jnp.abs(a[j]) + jnp.abs(a[k]), tiny)
+    a_jk = jnp.sum(jnp.where(at_j, jnp.abs(a), 0.0)) + jnp.sum(jnp.where(at_k, jnp.abs(a), 0.0))
+    gap_tol = feas * (1.0 + rnorm) / jnp.maximum(a_jk, tiny)
     feasible = flat_ok & (t_lo <= t_hi + gap_tol)
 
     d = c @ u
@@ -133,8 +136,7 @@ def line_candidate(orig, valid: Array, feas: float, rank_tol: float, tiny: float
         jnp.where(t_lo <= t_hi, end, 0.5 * (t_lo + t_hi)),
         jnp.clip(0.0, t_lo, jnp.maximum(t_lo, t_hi)),
     )
-    e = jnp.arange(a.shape[0])
-    binding = e == jnp.where(d < 0, j, k)
+    binding = jnp.where(d < 0, at_j, at_k)
     lam = jnp.where(bounded & binding & on_row, -d / jnp.where(binding, a, 1.0), 0.0)
     # Aᵀy = −(c + Ĝᵀλ), whose right-hand side is on range(Aᵀ): its part along u is 0.
     y = ra * _linalg.solve_upper(T, Qr.T @ (ca * -(c + rows_t(orig, lam))))
