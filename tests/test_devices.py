@@ -139,6 +139,17 @@ SPREAD = textwrap.dedent(
     assert captured.devices() == {d1}
     assert np.abs(np.asarray(captured) - 1 - np.asarray(one.objective))[ok].max() <= 1e-8
 
+    # Host data placed block by block equal the padded batch, also where a block holds
+    # padding only; shared arrays are replicated.
+    from ihm_jax import _devices
+    for rows, size in ((3, 8), (5, 8), (8, 8)):
+        a, s = np.arange(rows * 2.0).reshape(rows, 2), np.arange(3.0)
+        got = _devices._host_blocks([a, s], (0, None), size, 2)
+        want = _devices.pad_batch([a, s], (0, None), size)
+        for g, w in zip(got, want):
+            assert len(g.sharding.device_set) == 2
+            np.testing.assert_array_equal(np.asarray(g), w)
+
     # SOCPs, 2 shards of 64: min cᵀx s.t. ‖x‖ ≤ 1, optimum −‖c‖.
     c = np.random.default_rng(1).standard_normal((130, 2))
     G = np.array([[0.0, 0.0], [-1.0, 0.0], [0.0, -1.0]])
