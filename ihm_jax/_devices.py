@@ -242,7 +242,7 @@ def _host_blocks(host: Sequence, axes: Sequence, size: int, shards: int) -> tupl
     """Host arrays as arrays of ``size`` split one block per device, sent in one
     ``device_put``. A block the batch fills is a view of the host data; only the block
     where the batch ends is padded (as :func:`pad_batch`), so at most one block is copied
-    (10⁴ LPs on 2 CPU devices: 2.0 ms, against 4.5 ms for padding the whole batch)."""
+    (10⁴ LPs on 2 CPU devices: 2.2 ms, against 4.4 ms for padding the whole batch)."""
     devices = jax.local_devices()[:shards]
     per = size // shards
     pieces, targets = [], []
