@@ -223,10 +223,10 @@ def _pad_and_place(arrays: Sequence, axes: Sequence, size: int, shards: int) -> 
     padded on the host; for ``shards > 1`` they are sent block by block in one
     ``device_put`` (:func:`_host_blocks`; padding and placing array by array took 4 ms
     for 10³ LPs on 2 CPU devices, and one jitted program 4 ms too), for one shard they
-    stay NumPy arrays for the solver's own transfer. Data committed to a device are padded there and
-    moved by ``device_put``. Other data (on a GPU, or a Python scalar among them) are
-    padded and placed by one small jitted program, so GPU data never pass through the
-    host.
+    stay NumPy arrays for the solver's own transfer. Data committed to a device are
+    padded there and moved by ``device_put``. Other data (on a GPU, or a Python scalar
+    among them) are padded and placed by one small jitted program, so GPU data never
+    pass through the host.
     """
     if all(_host_side(a) for a in arrays):
         host = [np.asarray(a) for a in arrays]
