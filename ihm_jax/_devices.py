@@ -243,18 +243,17 @@ def _host_blocks(host: Sequence, axes: Sequence, size: int, shards: int) -> tupl
     ``device_put``. A block the batch fills is a view of the host data; only the block
     where the batch ends is padded (as :func:`pad_batch`), so at most one block is copied
     (10⁴ LPs on 2 CPU devices: 2.2 ms, against 4.4 ms for padding the whole batch)."""
-    devices = jax.local_devices()[:shards]
     per = size // shards
-    pieces, targets = [], []
-    for a, ax in zip(host, axes):
-        for k, d in enumerate(devices):
-            block = a if ax != 0 else a[k * per : (k + 1) * per]
-            if ax == 0 and block.shape[0] < per:  # copies of element 0, as pad_batch
-                fill = np.broadcast_to(a[:1], (per - block.shape[0], *a.shape[1:]))
-                block = np.concatenate([block, fill])
-            pieces.append(block)
-            targets.append(d)
-    bufs = jax.device_put(pieces, targets)
+
+    def block(a, k):
+        b = a[k * per : (k + 1) * per]
+        if b.shape[0] == per:
+            return b
+        fill = np.broadcast_to(a[:1], (per - b.shape[0], *a.shape[1:]))  # as pad_batch
+        return np.concatenate([b, fill])
+
+    pieces = [a if ax != 0 else block(a, k) for a, ax in zip(host, axes) for k in range(shards)]
+    bufs = jax.device_put(pieces, jax.local_devices()[:shards] * len(host))
     return tuple(
         jax.make_array_from_single_device_arrays(
             (size, *a.shape[1:]) if ax == 0 else a.shape, sh, bufs[i * shards : (i + 1) * shards]
