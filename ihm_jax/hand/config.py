@@ -94,6 +94,7 @@ class SupportSection(Section):
     wrench: Literal["newton_euler", "static"] = "newton_euler"
     out_of_plane: Literal["load", "zero"] = "load"
     plane_tol: Pos = 1e-6
+    solver: Literal["auto", "socp"] = "auto"
 
 
 class TransmissionSection(Section):
@@ -136,7 +137,9 @@ class HandConfig(Section):
 
     def options(self) -> SupportOptions:
         s = self.support
-        return SupportOptions(wrench=s.wrench, out_of_plane=s.out_of_plane, plane_tol=s.plane_tol)
+        return SupportOptions(
+            wrench=s.wrench, out_of_plane=s.out_of_plane, plane_tol=s.plane_tol, solver=s.solver
+        )
 
     def hand_arrays(self) -> Hand:
         fs = self.hand.fingers

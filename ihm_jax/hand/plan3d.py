@@ -28,7 +28,14 @@ from .. import _devices
 from ..dynamics.finger import inverse_dynamics, inverse_kinematics, joint_rates
 from .model import PLANE, Grasp, Hand, finger_jacobian, finger_params, plane_normal, point_to_plane
 from .placement import WRENCH_MODELS, PlacedPrimitive, place_primitive
-from .support import OUT_OF_PLANE, SupportProblem, SupportStatus, solve_support, support_status
+from .support import (
+    OUT_OF_PLANE,
+    SOLVERS,
+    SupportProblem,
+    SupportStatus,
+    solve_support,
+    support_status,
+)
 
 __all__ = ["SupportOptions", "SupportPlan", "support_plan", "support_plan_batch"]
 
@@ -43,17 +50,23 @@ class SupportOptions:
         manipulating finger only).
       out_of_plane: "load" (structural, reported) or "zero" (constrained).
       plane_tol: largest distance [m] of a support contact from its finger's plane.
+      solver: "auto" (two supports with the out-of-plane load free in closed form, the
+        SOCP where that leaves an instance undecided) or "socp" (the SOCP throughout);
+        see :func:`~ihm_jax.hand.support.solve_support`.
     """
 
     wrench: str = "newton_euler"
     out_of_plane: str = "load"
     plane_tol: float = 1e-6
+    solver: str = "auto"
 
     def __post_init__(self):
         if self.wrench not in WRENCH_MODELS:
             raise ValueError(f"SupportOptions.wrench must be one of {WRENCH_MODELS}")
         if self.out_of_plane not in OUT_OF_PLANE:
             raise ValueError(f"SupportOptions.out_of_plane must be one of {OUT_OF_PLANE}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"SupportOptions.solver must be one of {SOLVERS}")
         if not self.plane_tol > 0:
             raise ValueError(f"SupportOptions.plane_tol must be > 0, got {self.plane_tol}")
 
@@ -165,13 +178,13 @@ def _finish(plan, hand: Hand, grasp: Grasp, placed, kin, sol) -> SupportPlan:
 
 def _support_plan(plan, scene, hand, grasp, opts):
     placed, kin, pr = _problem(plan, scene, hand, grasp, opts)
-    sol = solve_support(pr, opts.out_of_plane)
+    sol = solve_support(pr, opts.out_of_plane, solver=opts.solver)
     return _finish(plan, hand, grasp, placed, kin, sol)
 
 
 def _support_plan_batch(plan, scene, hand, grasps, opts):
     placed, kin, pr = jax.vmap(lambda g: _problem(plan, scene, hand, g, opts))(grasps)
-    sol = solve_support(pr, opts.out_of_plane)  # one call over (grasps, steps)
+    sol = solve_support(pr, opts.out_of_plane, solver=opts.solver)  # one call over (grasps, steps)
     return jax.vmap(lambda g, p, k, s: _finish(plan, hand, g, p, k, s))(grasps, placed, kin, sol)
 
 

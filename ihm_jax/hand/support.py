@@ -30,6 +30,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..opt import SOCPStatus, solve_socp
+from ._two_contact import two_contact
 from .rigid import contact_matrix
 
 __all__ = [
@@ -43,6 +44,7 @@ __all__ = [
 ]
 
 OUT_OF_PLANE = ("load", "zero")
+SOLVERS = ("auto", "socp")
 
 
 class SupportStatus(enum.IntEnum):
@@ -122,34 +124,55 @@ def _measure(pr: SupportProblem, f: Array) -> tuple:
 
 
 def solve_support(
-    pr: SupportProblem, out_of_plane: str = "load", *, tol: float | None = None, **socp
+    pr: SupportProblem,
+    out_of_plane: str = "load",
+    *,
+    tol: float | None = None,
+    solver: str = "auto",
+    **socp,
 ) -> SupportForces:
-    """Minimise the largest contact-force norm for every instance, in one ``solve_socp`` call.
+    """Minimise the largest contact-force norm for every instance, in one batched call.
 
     Args:
       pr: :class:`SupportProblem` with any leading axes (steps, grasps, …), M static.
       out_of_plane: "load" (the force component normal to a support finger's plane is
         carried by its joint bearings: unconstrained, reported) or "zero" (constrained
         to vanish).
-      tol: feasibility and gap tolerance passed to ``solve_socp`` (default 1e-11 in
-        float64, so that the wrench balance holds to ≲ 1e-10 N; the solver's own default
-        in float32).
+      tol: feasibility and gap tolerance (default 1e-11 in float64, so that the wrench
+        balance holds to ≲ 1e-10 N; ``solve_socp``'s own default, 1e-4, in float32).
+      solver: "auto": two contacts with the out-of-plane load free are solved in closed
+        form (:mod:`ihm_jax.hand._two_contact`: the squeeze along the line through the
+        contacts is the one free parameter), and only the instances it leaves
+        undecided go to ``solve_socp``; any other problem goes to ``solve_socp``.
+        "socp": ``solve_socp`` for every instance.
       **socp: further ``solve_socp`` options (``max_iter``, …).
 
     Returns:
-      :class:`SupportForces`. Nothing raises inside jit/vmap: read ``socp_status``.
+      :class:`SupportForces` (``iterations`` 0 where the closed form decided). Nothing
+      raises inside jit/vmap: read ``socp_status``.
     """
     if out_of_plane not in OUT_OF_PLANE:
         raise ValueError(f"out_of_plane must be one of {OUT_OF_PLANE}, got {out_of_plane!r}")
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     batch = pr.wrench.shape[:-1]
     M = pr.mu.shape[-1]
-    flat = jax.tree.map(lambda a, k: a.reshape((-1,) + a.shape[a.ndim - k :]), pr, _CORE)
-    data = jax.vmap(lambda x: support_socp(x, out_of_plane))(SupportProblem(*flat))
+    flat = SupportProblem(
+        *jax.tree.map(lambda a, k: a.reshape((-1,) + a.shape[a.ndim - k :]), pr, _CORE)
+    )
     if tol is None and pr.wrench.dtype == jnp.float64:
         tol = 1e-11
-    sol = solve_socp(**data, q=(3,) * M + (4,) * M, tol_feas=tol, tol_gap=tol, **socp)
-    f = sol.x[:, : 3 * M].reshape(-1, M, 3)
-    fw, margin, oop, resid = jax.vmap(_measure)(SupportProblem(*flat), f)
+
+    def ipm(_=None):
+        data = jax.vmap(lambda x: support_socp(x, out_of_plane))(flat)
+        sol = solve_socp(**data, q=(3,) * M + (4,) * M, tol_feas=tol, tol_gap=tol, **socp)
+        return sol.x[:, : 3 * M].reshape(-1, M, 3), sol.status, sol.iterations
+
+    if solver == "socp" or M != 2 or out_of_plane != "load":
+        f, status, iterations = ipm()
+    else:
+        f, status, iterations = _closed_form_first(flat, 1e-4 if tol is None else tol, ipm)
+    fw, margin, oop, resid = jax.vmap(_measure)(flat, f)
     out = SupportForces(
         f_local=f,
         f_world=fw,
@@ -157,10 +180,54 @@ def solve_support(
         cone_margin=margin,
         out_of_plane=oop,
         wrench_residual=resid,
-        socp_status=sol.status,
-        iterations=sol.iterations,
+        socp_status=status,
+        iterations=iterations,
     )
     return jax.tree.map(lambda a: a.reshape(batch + a.shape[1:]), out)
+
+
+def _closed_form_first(flat: SupportProblem, tol: float, ipm):
+    """(f, status, iterations) of a flat batch of two-contact problems: the closed form
+    where it decides, ``ipm()`` (the whole batch, run only if some instance is left
+    undecided) elsewhere. Outside a transformation the test is made on the host, so
+    the SOCP program is neither traced nor run when nothing needs it."""
+    tc = _closed_form(flat, tol)
+    status = jnp.where(tc.solved, SOCPStatus.SOLVED, SOCPStatus.PRIMAL_INFEASIBLE).astype(jnp.int32)
+    decided = tc.solved | tc.infeasible
+    zero = jnp.zeros(status.shape, jnp.int32)
+    if not isinstance(decided, jax.core.Tracer):
+        if bool(jnp.all(decided)):
+            return tc.f_local, status, zero
+        f_i, st_i, it_i = ipm()
+    else:
+
+        def skip(_):
+            return jnp.zeros_like(tc.f_local), zero, zero
+
+        f_i, st_i, it_i = jax.lax.cond(jnp.all(decided), skip, ipm, None)
+    keep = decided[:, None, None]
+    return (
+        jnp.where(keep, tc.f_local, f_i),
+        jnp.where(decided, status, st_i),
+        jnp.where(decided, zero, it_i),
+    )
+
+
+@jax.jit
+def _closed_form_jit(flat: SupportProblem, tol):
+    return _closed_form_traced(flat, tol)
+
+
+def _closed_form_traced(flat: SupportProblem, tol):
+    return jax.vmap(lambda p, Q, mu, w: two_contact(p, Q, mu, w, tol))(
+        flat.p, flat.Q, flat.mu, flat.wrench
+    )
+
+
+def _closed_form(flat: SupportProblem, tol: float):
+    if isinstance(flat.wrench, jax.core.Tracer):
+        return _closed_form_traced(flat, tol)
+    return _closed_form_jit(flat, tol)
 
 
 # Core rank of each field (p, Q, mu, wrench, plane_normal): ints in the Array slots.

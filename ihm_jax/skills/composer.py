@@ -747,7 +747,7 @@ def _static_holds(hand, grasps, mass, supports, R, sopts):
             jnp.stack([plane_normal(hand.bases[i]) for i in supports]), (n_roles, len(supports), 3)
         ),
     )
-    sol = solve_support(pr, sopts.out_of_plane)
+    sol = solve_support(pr, sopts.out_of_plane, solver=sopts.solver)
     st = np.asarray(support_status(sol.socp_status))
     return [(int(st[r]), float(sol.max_force[r])) for r in range(n_roles)]
 
