@@ -6,6 +6,16 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
+
+from ._argtypes import positive_int
+
+DESCRIPTION = (
+    "Plan in-hand manipulation with underactuated fingers: joint torques and the "
+    "transmission coefficient of a primitive (plan), its check in MuJoCo (simulate, "
+    "validate), support fingers on a hand (support), gradient tuning and design studies "
+    "(tune, design-study), sweeps (batch) and skills (skill, score)."
+)
 
 
 def _cmd_lp_demo(args: argparse.Namespace) -> int:
@@ -44,7 +54,6 @@ def _cmd_lp_demo(args: argparse.Namespace) -> int:
 def _cmd_plan(args: argparse.Namespace) -> int:
     """Plan a built-in thesis primitive; write plan.npz, summary.json and figures."""
     import dataclasses
-    from pathlib import Path
 
     import jax
 
@@ -135,11 +144,20 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         f"wrote {out}/plan.npz, summary.json" + ("" if args.no_figures else " and figures"),
         file=sys.stderr,
     )
+    if not summary["feasible"]:
+        counts = ", ".join(
+            f"{k} {v}" for k, v in summary["status_counts"].items() if v and k != "OK"
+        )
+        print(
+            f"not feasible: {int((~ok).sum())} of {status.size} steps are not OK ({counts}); "
+            "see status in plan.npz and the figures (exit status 1)",
+            file=sys.stderr,
+        )
     return 0 if summary["feasible"] else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="ihm-jax", description=__doc__)
+    p = argparse.ArgumentParser(prog="ihm-jax", description=DESCRIPTION)
     p.add_argument(
         "--cpu-cores",
         type=int,
@@ -162,7 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("lp-demo", help="solve a built-in batch of random mechanism-sized LPs")
-    d.add_argument("--batch", type=int, default=1000)
+    d.add_argument("--batch", type=positive_int, default=1000)
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_cmd_lp_demo)
     pl = sub.add_parser("plan", help="plan a thesis primitive and write its results")
@@ -209,10 +227,23 @@ def apply_compile_cache(args: argparse.Namespace) -> None:
         use_compile_cache(args.compile_cache)
 
 
+def _check_out(out) -> None:
+    """``--out`` must be a folder or a path that can become one: said before the work."""
+    if out is None:
+        return
+    path = Path(out)
+    for q in (path, *path.parents):
+        if q.exists():
+            if not q.is_dir():
+                raise ValueError(f"--out {out}: {q} exists and is not a folder")
+            return
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _check_out(getattr(args, "out", None))
         if args.cpu_cores is not None and args.cpu_cores < 1:
             raise ValueError(f"--cpu-cores must be ≥ 1, got {args.cpu_cores}")
         from ._devices import use_cpu_cores

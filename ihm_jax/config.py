@@ -160,7 +160,32 @@ class Config(Section):
             raise ValueError("primitive.kind = 'rolling' needs object.shape = 'disk'")
         if p.kind in ("sliding", "tipping") and self.object.shape != "box":
             raise ValueError(f"primitive.kind = '{p.kind}' needs object.shape = 'box'")
+        self._contact_on_surface()
         return self
+
+    def _contact_on_surface(self) -> None:
+        """The fingertip touches the object: the contact point lies on its boundary
+        (within 1e-6 of its size), else the plan would push on air."""
+        o, c = self.object, self.contact
+        x, y = c.position
+        if o.shape == "box":
+            w, h = o.size[0] / 2, o.size[1] / 2
+            y = y - h if c.frame == "bottom_center" else y
+            tol = 1e-6 * max(w, h)
+            inside = abs(x) <= w + tol and abs(y) <= h + tol
+            on = inside and (abs(abs(x) - w) <= tol or abs(abs(y) - h) <= tol)
+            where = f"a face of the {2 * w:g} × {2 * h:g} m box (|x| = {w:g} or |y| = {h:g})"
+        else:
+            r = o.size[0]
+            y = y - r if c.frame == "bottom_center" else y
+            tol = 1e-6 * r
+            on = abs(math.hypot(x, y) - r) <= tol
+            where = f"the disk's rim (radius {r:g} m)"
+        if not on:
+            raise ValueError(
+                f"contact.position {list(c.position)} ({c.frame} frame) is not on the "
+                f"object's surface: it must lie on {where}, in the COM frame"
+            )
 
     def options(self, n_steps: int | None = None) -> PlanOptions:
         s = self.solver

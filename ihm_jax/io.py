@@ -50,7 +50,20 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> None:
-    _atomic(Path(path), lambda f: f.write(json.dumps(obj, indent=2).encode() + b"\n"))
+    """Strict JSON: a NaN or ±inf (a quantity that does not exist, such as the time of a
+    divergence that did not happen) is written as null."""
+    text = json.dumps(_strict(obj), indent=2, allow_nan=False)
+    _atomic(Path(path), lambda f: f.write(text.encode() + b"\n"))
+
+
+def _strict(obj: Any) -> Any:
+    if isinstance(obj, float | np.floating):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_strict(v) for v in obj]
+    return obj
 
 
 def write_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:

@@ -38,6 +38,9 @@ def test_repo_configs_equal_builtin_presets(name):
         (("finger", "colour"), "red", r"finger\.colour.*Extra inputs"),
         (("limits", "c_range"), [2.0, 1.0], r"c_min ≤ c_max"),
         (("object", "position"), [0.07, 0.015], r"object\.position\[0\] .* must equal"),
+        (("contact", "position"), [0.0, 0.05], r"contact\.position .* not on the object's surface"),
+        (("contact", "position"), [0.0, 0.0], r"not on the object's surface"),  # the COM
+        (("contact", "position"), [0.03, 0.015], r"not on the object's surface"),  # beyond
     ],
 )
 def test_bad_values_name_the_field(path, value, match):
@@ -81,6 +84,30 @@ def test_cli_bad_config_exits_nonzero_and_writes_nothing(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "finger.link_lengths" in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_contact_on_any_face_or_the_rim_is_accepted():
+    for pos in ([0.0, 0.015], [0.025, 0.0], [-0.01, -0.015], [0.025, 0.015]):  # faces, corner
+        data = _cfg()
+        data["contact"]["position"] = pos
+        parse_config(data)
+    data = _cfg("rolling")
+    r = data["object"]["size"][0]
+    data["contact"]["position"] = [r * 0.6, r * 0.8]
+    parse_config(data)
+    data["contact"]["position"] = [r * 0.6, r * 0.7]
+    with pytest.raises(ConfigError, match="rim"):
+        parse_config(data)
+
+
+def test_cli_checks_out_before_the_work_and_numbers_at_parse(tmp_path, capsys):
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    assert main(["plan", "--preset", "sliding", "--out", str(f / "sub")]) == 2
+    assert "exists and is not a folder" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["lp-demo", "--batch", "0"])
+    assert "must be ≥ 1" in capsys.readouterr().err
 
 
 def test_cli_unreachable_geometry_exits_nonzero_and_writes_nothing(tmp_path, capsys):

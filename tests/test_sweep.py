@@ -195,6 +195,17 @@ def test_grid_order_and_random_ranges(spec):
     assert all(float(one[f]) == float(vals[f][37]) for f in spec.fields)
 
 
+def test_float32_and_float64_sweeps_sample_the_same_variants(spec):
+    idx = jnp.arange(spec.n_variants)
+    v64 = jax.vmap(lambda i: field_values(spec, i))(idx)
+    with jax.enable_x64(False):
+        v32 = jax.vmap(lambda i: field_values(spec, i))(jnp.arange(spec.n_variants))
+        v32 = {f: np.asarray(v) for f, v in v32.items()}
+    for f in spec.fields:
+        assert v32[f].dtype == np.float32 and np.asarray(v64[f]).dtype == np.float64
+        np.testing.assert_allclose(v32[f], np.asarray(v64[f]), rtol=3e-7, atol=0)
+
+
 def test_overrides_match_the_config_path(spec):
     """Traced overrides give the primitive that a re-validated config gives."""
     i = jnp.asarray(53)

@@ -63,6 +63,7 @@ def _figure(before, after, labels, path):
     import numpy as np
 
     from ..io import save_figure
+    from ..plots import tidy_ylim
 
     fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=False)
     for p, lab, ls in ((before, labels[0], "--"), (after, labels[1], "-")):
@@ -74,6 +75,7 @@ def _figure(before, after, labels, path):
         ax[1].plot(t, np.asarray(p.c)[v], ls, color="C2", label=f"c {lab}")
         ax[2].plot(t, np.asarray(p.finger_margin)[v], ls, color="C3", label=f"finger {lab}")
         ax[2].plot(t, np.asarray(p.ground_margin)[v], ls, color="C4", label=f"ground {lab}")
+    tidy_ylim(ax[1], [line.get_ydata() for line in ax[1].get_lines()])
     for a, y in zip(ax, ("torque [N m]", "c = T1/T2", "friction margin [N]")):
         a.set_ylabel(y)
         a.set_xlabel("t [s]")

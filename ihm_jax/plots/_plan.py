@@ -37,6 +37,7 @@ import numpy as np
 from matplotlib import animation
 
 from ..io import save_figure
+from ._axes import tidy_ylim
 from ._files import atomic_target
 
 __all__ = ["infer_kind", "plan_figures", "svaj_curves"]
@@ -243,16 +244,6 @@ def _shade_bad(ax, t: np.ndarray, status: np.ndarray, label: bool = True) -> Non
         )
 
 
-def _tidy_ylim(ax, ys, floor: float = 1e-9) -> None:
-    """Give an (all but) constant panel a ±1 range, so rounding noise reads as a constant."""
-    y = np.concatenate([np.ravel(v) for v in ys])
-    y = y[np.isfinite(y)]
-    if y.size and np.ptp(y) < floor * max(1.0, float(np.max(np.abs(y)))):
-        mid = float(np.mean(y))
-        mid = 0.0 if abs(mid) < floor else mid
-        ax.set_ylim(mid - 1.0, mid + 1.0)
-
-
 def _panels(d, kind, i, title, panels, path: Path, ncols: int = 1, note: str = ""):
     """A column (or grid) of time plots sharing t; panels = [(ylabel, [(label, y, kw)])]."""
     t, status = d["t"], d["status"]
@@ -268,7 +259,7 @@ def _panels(d, kind, i, title, panels, path: Path, ncols: int = 1, note: str = "
         for label, y, kw in series:
             ax.plot(t, y, label=label, **kw)
         _shade_bad(ax, t, status)
-        _tidy_ylim(ax, [y for _, y, _ in series])
+        tidy_ylim(ax, [y for _, y, _ in series])
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         if ncols == 1:  # legends beside the axes, never over the curves
@@ -560,7 +551,7 @@ def _fig_transmission(d, kind, path: Path) -> Path:
     )
     ax.plot(t, cm, color="tab:purple", marker=".", ms=3, lw=1, label="c = T1/T2 (Eq 2.32)")
     _shade_bad(ax, t, d["status"])
-    _tidy_ylim(ax, [cm])
+    tidy_ylim(ax, [cm])
     ax.set_ylabel("c [–]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)

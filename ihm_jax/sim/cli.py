@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from .._argtypes import positive_float, positive_int
+
 
 def _load(args):
     from ..config import load_config
@@ -172,6 +174,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     summary = {
         "config": str(args.config) if args.config else f"preset:{args.preset}",
         "n": args.n,
+        "mode": "open loop: the planned torques applied without feedback (docs/validation.md)",
         "solver": {
             "cone": sopts.cone,
             "iterations": sopts.iterations,
@@ -193,7 +196,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
         **allres,
     )
     write_json(out / "summary.json", summary)
-    print(json.dumps({k: summary[k] for k in ("n", "verdicts", "median_final_error_m")}, indent=2))
+    print(
+        json.dumps(
+            {k: summary[k] for k in ("n", "mode", "verdicts", "median_final_error_m")}, indent=2
+        )
+    )
     return 0
 
 
@@ -225,15 +232,19 @@ def add_subcommands(sub) -> None:
     _add_ground_contact(s)
     s.add_argument("--no-figures", action="store_true")
     s.set_defaults(func=cmd_simulate)
-    v = sub.add_parser("validate", help="simulate a batch of perturbed plans on MJX")
+    v = sub.add_parser(
+        "validate", help="simulate a batch of perturbed plans on MJX, open loop (no re-planning)"
+    )
     v.add_argument("config", nargs="?", help="TOML config of the base primitive")
     v.add_argument("--preset", choices=presets, default=None)
     v.add_argument("--out", default="out/validate")
-    v.add_argument("--n", type=int, default=64, help="number of plans")
-    v.add_argument("--chunk", type=int, default=64, help="plans per jitted call")
+    v.add_argument("--n", type=positive_int, default=64, help="number of plans")
+    v.add_argument("--chunk", type=positive_int, default=64, help="plans per jitted call")
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--spread", type=float, default=0.3)
-    v.add_argument("--tolerance", type=float, default=2e-3, help="final error tolerance [m]")
+    v.add_argument(
+        "--tolerance", type=positive_float, default=2e-3, help="final error tolerance [m]"
+    )
     v.add_argument("--timestep", type=float, default=5e-4)
     v.add_argument(
         "--cone",
@@ -242,7 +253,7 @@ def add_subcommands(sub) -> None:
         help="friction cone (pyramidal: ~3× faster on MJX, see docs/benchmarks.md)",
     )
     _add_ground_contact(v)
-    v.add_argument("--iterations", type=int, default=50, help="Newton iterations")
-    v.add_argument("--ls-iterations", type=int, default=20, help="line-search iterations")
+    v.add_argument("--iterations", type=positive_int, default=50, help="Newton iterations")
+    v.add_argument("--ls-iterations", type=positive_int, default=20, help="line-search iterations")
     v.add_argument("--float32", action="store_true")
     v.set_defaults(func=cmd_validate)

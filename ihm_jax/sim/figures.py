@@ -27,6 +27,7 @@ import numpy as np
 from matplotlib import animation
 
 from ..io import save_figure
+from ..plots._axes import tidy_ylim
 from ..plots._files import atomic_target
 
 __all__ = ["simulation_figures"]
@@ -96,6 +97,7 @@ def simulation_figures(r, p, scene, kind: str, out, label: str = "simulation") -
         axes[1].plot(pl["t"], pl["c"], "k--", lw=1, label="plan c")
         axes[1].plot(t, ratio, lw=1, label=f"{label} c = T1/T2")
         axes[1].set_ylabel("c [-]")
+        tidy_ylim(axes[1], [pl["c"], ratio])
 
     files.append(
         _fig(

@@ -12,6 +12,7 @@ import numpy as np
 from matplotlib import animation
 
 from ..io import atomic_target, save_figure
+from ..plots._axes import tidy_ylim
 
 __all__ = [
     "animation_frames",
@@ -50,12 +51,13 @@ def composition_figure(comp, path) -> Path:
     axs[0].legend(fontsize=7, loc="best")
     axs[0].set_title(
         f"{comp.task.name}: {len(comp.primitives)} primitive(s), {r.manipulator} manipulates, "
-        f"{', '.join(r.supports)} support (grey: switches)",
+        f"{', '.join(r.supports)} support\n(grey: switches between primitives)",
         fontsize=9,
     )
     axs[1].set_ylabel("torque [N m]")
     axs[1].legend(fontsize=7)
     axs[2].set_ylabel("c = T1/T2")
+    tidy_ylim(axs[2], [p.plan["c"] for p in comp.primitives])
     axs[3].set_ylabel("support F_max [N]")
     axs[3].set_xlabel("task time [s]")
     fig.tight_layout()

@@ -4,7 +4,8 @@ Variant :math:`i` of a spec with grid shape :math:`(n_1, …, n_G)` and :math:`S
 is grid point :math:`g = \lfloor i / S \rfloor` (unravelled in C order over the axes)
 and draw :math:`s = i \bmod S`. A random field :math:`f` with rule ``uniform = [a, b]``
 takes :math:`a + (b - a)\,u`, ``log_uniform`` takes :math:`a\,(b/a)^u`, with
-:math:`u \sim U[0, 1)` from the threefry key ``fold_in(fold_in(key(seed), crc32(f)), i)``:
+:math:`u \sim U[0, 1)`, a float32 draw (in either precision) from the threefry key
+``fold_in(fold_in(key(seed), crc32(f)), i)``:
 a pure function of the index, so the values do not depend on how variants are chunked
 or on which device plans them.
 """
@@ -69,7 +70,9 @@ def field_values(spec: SweepSpec, i: Array) -> dict[str, Array]:
     for f in spec.random_fields:
         r = spec.rule(f)
         k = jax.random.fold_in(jax.random.fold_in(key, spec.field_key(f)), i.astype(jnp.uint32))
-        u = jax.random.uniform(k, dtype=float)
+        # Drawn in float32 in either precision, so float32 and float64 sweeps sample
+        # the same variants (2⁻²³ resolution).
+        u = jax.random.uniform(k, dtype=jnp.float32).astype(float)
         if r.uniform is not None:
             lo, hi = r.uniform
             out[f] = lo + (hi - lo) * u

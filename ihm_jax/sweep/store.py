@@ -36,6 +36,9 @@ from .spec import SpecError, SweepSpec
 
 __all__ = ["FORMAT", "Layout", "create_store", "open_store"]
 
+# The random draws' version (expand.field_values): 2, float32 uniforms in both precisions.
+SAMPLER = 2
+
 FORMAT = "ihm-jax-sweep/1"
 # Written where a variant has not been planned (never left after a finished run).
 UNWRITTEN = 255
@@ -73,6 +76,7 @@ class Layout:
             "backend": jax.default_backend(),
             "device_kind": jax.local_devices()[0].device_kind,
             "versions": [__version__, jax.__version__, _jaxlib_version()],
+            "sampler": SAMPLER,
         }
         return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
 
