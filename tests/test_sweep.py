@@ -256,6 +256,8 @@ def test_derived_quantities_follow_overrides(frame):
     box["object"].pop("inertia")
     box["finger"].pop("link_inertias")
     box["contact"]["frame"] = frame
+    if frame == "com":  # the same corner, from the COM of the 0.05 × 0.03 m box
+        box["contact"]["position"] = [-0.025, 0.015]
     cfg = parse_config(box)
     p = cfg.primitive_arrays(
         {

@@ -114,7 +114,10 @@ def summarize(path: str | Path) -> dict:
                 continue
             v = s[k][ok & np.isfinite(s[k])]
             rng = (math.asinh(c[2]), math.asinh(c[3]))
-            hists[k] += np.histogram(np.arcsinh(v.astype(np.float64)), bins=_BINS, range=rng)[0]
+            # Clipped: numpy's asinh of the extremes may differ from math's by an ulp,
+            # and np.histogram drops a value past the range (the max, miscounting N).
+            y = np.clip(np.arcsinh(v.astype(np.float64)), *rng)
+            hists[k] += np.histogram(y, bins=_BINS, range=rng)[0]
     stats = {}
     for k in METRICS:
         cnt, total, lo, hi = acc[k]
