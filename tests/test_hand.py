@@ -364,6 +364,10 @@ def test_cli_writes_forces_summary_and_figures(sliding, tmp_path):
     assert main(["support", "--preset", "sliding", "--out", str(out)]) == 0  # same shapes: cached
     s = json.loads((out / "summary.json").read_text())
     assert s["feasible"] and s["status_counts"]["OK"] == s["steps"] == 151
+    tr = s["manipulator_transmission"]  # the default hand's c_range is unbounded (null)
+    assert tr["c_range_config"] == [None, None] and tr["c_within_range"]
+    c = np.asarray(sliding["plan"].c)[np.asarray(sliding["plan"].c_defined)]
+    assert tr["c_range_plan"] == [float(c.min()), float(c.max())]
     z = np.load(out / "support.npz")
     np.testing.assert_allclose(
         z["support_rear_force_world"], np.asarray(sliding["sp"].f_world[:, 0])

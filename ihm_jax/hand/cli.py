@@ -91,9 +91,39 @@ def run_support(cfg, prim_cfg, out: Path, *, figures: bool = True, label: str = 
             "tau_max": d["tau"][ok, j].max(axis=0).tolist() if ok.any() else None,
             "reachable_all_steps": bool(d["reachable"][:, j].all()),
         }
+    # The manipulating finger's transmission ([transmission] of the hand config): can it
+    # produce the plan's c = T1/T2 and torques? Reported; the forces do not depend on it.
+    tr = cfg.transmission
+    pok = np.asarray(p.status) == StepStatus.OK
+    cdef = np.asarray(p.c)[pok & np.asarray(p.c_defined)]
+    tau_m = np.abs(np.asarray(p.tau)[pok])
+    c_lo, c_hi = (float(v) for v in tr.c_range)
+    c_in = bool(((cdef >= c_lo) & (cdef <= c_hi)).all())
+    t_in = tr.torque_limit is None or bool((tau_m <= np.asarray(tr.torque_limit)).all())
+    transmission = {
+        "c_range_config": [c_lo, c_hi],
+        "c_range_plan": [float(cdef.min()), float(cdef.max())] if cdef.size else None,
+        "c_within_range": c_in,
+        "torque_limit": None if tr.torque_limit is None else list(tr.torque_limit),
+        "max_abs_torque_plan": tau_m.max(axis=0).tolist() if tau_m.size else None,
+        "torques_within_limit": t_in,
+    }
+    if not (c_in and t_in):
+        print(
+            f"warning: the manipulating finger's transmission cannot produce this plan: "
+            f"c ∈ {transmission['c_range_plan']} against c_range {[c_lo, c_hi]}"
+            + (
+                ""
+                if t_in
+                else f", |T| up to {transmission['max_abs_torque_plan']} N m "
+                f"against torque_limit {transmission['torque_limit']}"
+            ),
+            file=sys.stderr,
+        )
     summary = {
         "config": label,
         "primitive": popts.kind,
+        "manipulator_transmission": transmission,
         "options": dataclasses.asdict(opts),
         "steps": int(st.size),
         "feasible": bool(ok.all()),

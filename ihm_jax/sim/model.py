@@ -151,8 +151,9 @@ class SimOptions:
             raise ValueError("SimOptions.iterations and ls_iterations must be ≥ 1")
         if self.solref[0] < 2 * self.timestep:
             raise ValueError(
-                f"SimOptions.solref[0] = {self.solref[0]} must be ≥ 2 timestep = "
-                f"{2 * self.timestep} (MuJoCo's stability rule)"
+                f"timestep {self.timestep} s is too large for the contact time constant "
+                f"solref[0] = {self.solref[0]} s: MuJoCo's stability rule needs "
+                f"solref[0] ≥ 2 × timestep; use a timestep ≤ {self.solref[0] / 2:g} s"
             )
 
 
