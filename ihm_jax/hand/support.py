@@ -214,20 +214,11 @@ def _closed_form_first(flat: SupportProblem, tol: float, ipm):
 
 
 @jax.jit
-def _closed_form_jit(flat: SupportProblem, tol):
-    return _closed_form_traced(flat, tol)
-
-
-def _closed_form_traced(flat: SupportProblem, tol):
+def _closed_form(flat: SupportProblem, tol):
+    """:func:`two_contact` over a flat batch (inside a caller's trace: inlined)."""
     return jax.vmap(lambda p, Q, mu, w: two_contact(p, Q, mu, w, tol))(
         flat.p, flat.Q, flat.mu, flat.wrench
     )
-
-
-def _closed_form(flat: SupportProblem, tol: float):
-    if isinstance(flat.wrench, jax.core.Tracer):
-        return _closed_form_traced(flat, tol)
-    return _closed_form_jit(flat, tol)
 
 
 # Core rank of each field (p, Q, mu, wrench, plane_normal): ints in the Array slots.

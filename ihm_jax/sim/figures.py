@@ -27,7 +27,7 @@ import numpy as np
 from matplotlib import animation
 
 from ..io import save_figure
-from ..plots._axes import tidy_ylim
+from ..plots import tidy_ylim
 from ..plots._files import atomic_target
 
 __all__ = ["simulation_figures"]

@@ -12,7 +12,7 @@ import numpy as np
 from matplotlib import animation
 
 from ..io import atomic_target, save_figure
-from ..plots._axes import tidy_ylim
+from ..plots import tidy_ylim
 
 __all__ = [
     "animation_frames",
