@@ -79,7 +79,10 @@ def main(argv=None) -> int:
     use_cpu_cores(a.cpu_devices or None)
     jax.config.update("jax_enable_x64", True)  # plans in float64; MJX cast below
     import numpy as np
-    from mujoco import mjx
+
+    from ihm_jax.sim._mjx import load_mjx
+
+    mjx = load_mjx()
 
     from ihm_jax.io import write_json
     from ihm_jax.planner import plan_batch

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import subprocess
+import sys
 import tomllib
 from importlib import resources
 
@@ -207,7 +209,9 @@ def test_closed_loop_sliding_reaches_goal_within_1mm(sliding):
 @pytest.fixture(scope="module")
 def mjx_batch(sliding):
     """One compiled MJX rollout (float64, 3 plan steps = 60 physics steps) for 4 plans."""
-    from mujoco import mjx
+    from ihm_jax.sim._mjx import load_mjx
+
+    mjx = load_mjx()
 
     _prim, _opts, p, sm = sliding
     n = 4
@@ -315,7 +319,10 @@ def test_mjx_agrees_with_c_engine_on_planar_ground_contacts():
     by then, or the check would compare two boxes at rest.
     """
     import jax
-    from mujoco import mjx
+
+    from ihm_jax.sim._mjx import load_mjx
+
+    mjx = load_mjx()
 
     prim, opts = preset("tipping")
     p = plan(prim, opts)
@@ -374,7 +381,9 @@ def test_sim_options_validated():
 def test_mjx_closed_loop_stops_at_the_goal_like_the_c_loop(sliding):
     """The closed loop in JAX on MJX (float64): it reaches the goal, as the C loop does,
     and a world at its goal is frozen there (the loop stopped)."""
-    from mujoco import mjx
+    from ihm_jax.sim._mjx import load_mjx
+
+    mjx = load_mjx()
 
     prim0, opts, _p, sm = sliding
     prim = dataclasses.replace(prim0, waypoints=jnp.array([0.05, 0.06]), durations=jnp.array([0.3]))
@@ -395,3 +404,12 @@ def test_mjx_closed_loop_stops_at_the_goal_like_the_c_loop(sliding):
     moved = np.flatnonzero(np.diff(x) != 0)
     frozen_from = moved[-1] + 1  # the world's state is constant from here on
     assert 30 <= frozen_from < x.size - 2  # after the motion (30 periods), before the end
+
+
+def test_mjx_loads_without_printing_warp_notices():
+    """MJX prints "Failed to import warp" on stdout when Warp is absent; ihm-jax's
+    loader keeps stdout clean (a CLI's output may be piped)."""
+    code = "from ihm_jax.sim._mjx import load_mjx; load_mjx()"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "Failed to import" not in r.stdout
+    assert r.stdout == ""

@@ -112,7 +112,9 @@ def _contact_layout(mx, qpos):
     """The contacts' geom pairs and efc addresses after ``mjx.forward`` at ``qpos``: one
     program pruned to them (op by op, forward compiled about a thousand small programs,
     28 s on one core), shared by every rollout of the same model."""
-    from mujoco import mjx
+    from ._mjx import load_mjx
+
+    mjx = load_mjx()
 
     d = mjx.forward(mx, mjx.make_data(mx).replace(qpos=qpos))
     return d._impl.contact.geom, d._impl.contact.efc_address
@@ -159,7 +161,9 @@ def make_batch_rollout(
         primitive's time is frozen there, as :func:`ihm_jax.sim.rollout.closed_loop`
         stops.
     """
-    from mujoco import mjx
+    from ._mjx import load_mjx
+
+    mjx = load_mjx()
 
     slot, efc = _contact_slots(mx, sm)
     link2 = sm.model.body("link2").id

@@ -62,9 +62,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         metrics: dict[str, Any] = tracking_metrics(r, p, sm, scene=prim.scene)
         arrays = {k: np.asarray(v) for k, v in r._asdict().items()}
     else:
-        from mujoco import mjx
-
+        from ._mjx import load_mjx
         from .batch import make_batch_rollout, plan_inputs
+
+        mjx = load_mjx()
 
         tau, pose, ok = plan_inputs(p)
         sub = round(opts.dt / sopts.timestep)
@@ -121,7 +122,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
     jax.config.update("jax_enable_x64", not args.float32)
     import numpy as np
-    from mujoco import mjx
+
+    from ._mjx import load_mjx
+
+    mjx = load_mjx()
 
     from ..io import write_json, write_npz
     from ..planner import plan_batch
