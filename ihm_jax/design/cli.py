@@ -298,7 +298,7 @@ def cmd_design_study(args: argparse.Namespace) -> int:
             idx = np.flatnonzero(s)[:k]
             realised = fin[idx] & (r.c_min[idx] >= rec[0]) & (r.c_max[idx] <= rec[1])
             checks[kind] = check_range(sub, opts, rec, realised)
-            _log(f"{kind}: checked the recommended range on {k} primitives with the planner")
+            _log(f"{kind}: checked the free-plan range on {k} primitives with the planner")
     # Exact: every range imposed on the planner (per-step arcs of admissible c).
     fine = np.sinh(np.linspace(np.arcsinh(a_lo), np.arcsinh(b_hi), 8 * spec.grid))
     need = np.concatenate(
@@ -321,7 +321,7 @@ def cmd_design_study(args: argparse.Namespace) -> int:
             realised = need_fine[offset : offset + k, j] <= rec_exact[1]
             checks_exact[kind] = check_range(sub, opts, rec_exact, realised)
             offset += prims.durations.shape[0]
-    _log(f"exact narrowest range for {spec.target:.0%}: {rec_exact}")
+    _log(f"recommended (exact) narrowest range for {spec.target:.0%}: {rec_exact}")
     # Single-actuator fingers: the one fixed c realising the most of the library.
     grid = 1024
     psis = psi_grid(grid)
@@ -344,18 +344,24 @@ def cmd_design_study(args: argparse.Namespace) -> int:
         "spec": dataclasses.asdict(spec),
         "primitives": int(r.feasible.size),
         "feasible_free_plans": int(r.feasible.sum()),
-        "max_coverable_fraction": max_frac,
         "target": spec.target,
-        "recommended_c_range": list(rec) if rec else None,
-        "narrowest_range_by_target": targets,
-        "per_kind": per_kind,
-        "planner_check_of_recommended_range": checks,
+        # The range to build: the narrowest with which the planner, the range imposed,
+        # realises the target fraction (exact). The free-plan one below is only a
+        # sufficient condition, and much wider.
+        "recommended_c_range": list(rec_exact) if rec_exact else None,
         "exact": {
-            "recommended_c_range": list(rec_exact) if rec_exact else None,
+            "narrowest_range": list(rec_exact) if rec_exact else None,
             "narrowest_range_by_target": targets_exact,
             "planner_check_of_recommended_range": checks_exact,
             "max_fraction": float(np.nanmax(frac_exact)),
         },
+        "free_plan_inside": {
+            "narrowest_range": list(rec) if rec else None,
+            "narrowest_range_by_target": targets,
+            "planner_check_of_narrowest_range": checks,
+            "max_coverable_fraction": max_frac,
+        },
+        "per_kind": per_kind,
         "single_actuator_fixed_c": single,
         "seconds": round(time.perf_counter() - t0, 1),
     }
@@ -381,7 +387,14 @@ def cmd_design_study(args: argparse.Namespace) -> int:
     _heatmap(a, b, frac_exact, rec_exact, spec, out / "feasibility_map_exact.png", exact=True)
     _fixed_c_figure(psis, curve_all, curves, single, out / "fixed_c_coverage.png")
     write_json(out / "summary.json", summary)
-    print(json.dumps({k: summary[k] for k in ("primitives", "target", "recommended_c_range")}))
+    print(
+        json.dumps(
+            {
+                **{k: summary[k] for k in ("primitives", "target", "recommended_c_range")},
+                "free_plan_inside_range": summary["free_plan_inside"]["narrowest_range"],
+            }
+        )
+    )
     _log(
         f"wrote {out}/summary.json, c_ranges.npz, feasibility_map.npz/.png, "
         "fixed_c_coverage.npz/.png"
@@ -434,7 +447,8 @@ def _heatmap(a, b, frac, rec, spec, path, exact=False):
     im = ax.pcolormesh(a, b, frac.T, shading="nearest", vmin=0, vmax=1, cmap="viridis")
     fig.colorbar(im, ax=ax, label="fraction of the library realised")
     if rec is not None:
-        ax.plot([rec[0]], [rec[1]], "r*", ms=12, label=f"narrowest for {spec.target:.0%}")
+        what = "recommended: narrowest" if exact else "narrowest (free plan)"
+        ax.plot([rec[0]], [rec[1]], "r*", ms=12, label=f"{what} for {spec.target:.0%}")
         ax.legend(loc="lower right", fontsize=8)
     ax.set_xscale("symlog", linthresh=0.1)
     ax.set_yscale("symlog", linthresh=0.1)
