@@ -61,6 +61,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .config import load_config
+    from .dynamics.clearance import finger_collisions
     from .io import write_json, write_npz
     from .planner import StepStatus, plan
     from .presets import preset_config
@@ -111,6 +112,11 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         ne_residual=d["ne_residual"],
     )
     cd = d["c"][d["c_defined"] & ok]
+    o = cfg.object
+    ground = o.position[1] - (o.size[1] / 2 if o.shape == "box" else o.size[0])
+    hits = finger_collisions(
+        d["q"], d["object_pose"], cfg.finger.link_lengths, o.size, ground, shape=o.shape
+    )
     summary = {
         "config": str(args.config) if args.config else f"preset:{args.preset or 'sliding'}",
         "options": dataclasses.asdict(opts),
@@ -124,6 +130,13 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             (d["finger_margin"][ok] >= -1e-9).all() and (d["ground_margin"][ok] >= -1e-9).all()
         ),
         "max_newton_euler_residual": float(d["ne_residual"].max()),
+        # The LP has no link geometry: links as segments against the object (shrunk by
+        # 0.5 mm) and the ground line, checked here.
+        "link_clearance": {
+            "ok": not hits.any(),
+            "steps_colliding": int(hits.sum()),
+            "first_at_s": float(d["t"][np.argmax(hits)]) if hits.any() else None,
+        },
         "plan_seconds_including_compile": round(elapsed, 3),
     }
     if not args.no_figures:
@@ -144,6 +157,14 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         f"wrote {out}/plan.npz, summary.json" + ("" if args.no_figures else " and figures"),
         file=sys.stderr,
     )
+    if hits.any():
+        print(
+            f"warning: at {int(hits.sum())} of {status.size} steps (first at "
+            f"t = {summary['link_clearance']['first_at_s']:.3f} s) a finger link passes "
+            "through the object or a joint is below the ground line; the LP has no link "
+            "geometry, so move the object or the contact (or flip finger.elbow)",
+            file=sys.stderr,
+        )
     if not summary["feasible"]:
         counts = ", ".join(
             f"{k} {v}" for k, v in summary["status_counts"].items() if v and k != "OK"

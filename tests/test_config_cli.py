@@ -74,6 +74,25 @@ def test_cli_plan_writes_outputs(tmp_path):
     assert s["max_newton_euler_residual"] <= 1e-9
     assert {"mechanism.png", "torques.png", "transmission.png"} <= set(s["figures"])
     assert all((out / f).stat().st_size > 1000 for f in s["figures"])
+    assert s["link_clearance"] == {"ok": True, "steps_colliding": 0, "first_at_s": None}
+
+
+def test_cli_plan_warns_when_a_link_is_below_the_ground(tmp_path, capsys):
+    """Elbow down, the sliding finger's middle joint is below the ground line (the base
+    sits on it): the LP does not see that, the plan says so."""
+    text = (ROOT / "configs/thesis/sliding.toml").read_text()
+    assert 'elbow = "up"' in text
+    cfg = tmp_path / "down.toml"
+    cfg.write_text(text.replace('elbow = "up"', 'elbow = "down"'))
+    out = tmp_path / "down"
+    assert main(["plan", str(cfg), "--out", str(out), "--no-figures"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    d = np.load(out / "plan.npz")
+    j2y = 0.08 * np.sin(d["q"][:, 0])  # the middle joint's height
+    assert load_config(cfg).finger.link_lengths[0] == 0.08
+    assert (j2y < -1e-3).all()
+    assert s["link_clearance"] == {"ok": False, "steps_colliding": s["steps"], "first_at_s": 0.0}
+    assert "below the ground line" in capsys.readouterr().err
 
 
 def test_cli_bad_config_exits_nonzero_and_writes_nothing(tmp_path, capsys):

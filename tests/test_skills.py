@@ -386,38 +386,6 @@ def test_example_configs_are_the_built_in_presets(kind):
     )
 
 
-def test_finger_collisions_against_a_sampled_reference():
-    """Liang–Barsky clipping agrees with dense sampling of the links (random poses)."""
-    from ihm_jax.skills.composer import finger_collisions
-
-    rng = np.random.default_rng(3)
-    n = 400
-    q = rng.uniform([-0.5, -3.0], [3.5, 0.5], (n, 2))
-    pose = np.column_stack(
-        [rng.uniform(-0.05, 0.12, n), rng.uniform(-0.02, 0.08, n), rng.uniform(-1, 1, n)]
-    )
-    lengths, size, ground = (0.08, 0.05), (0.05, 0.03), -1.0  # ground far below
-    got = finger_collisions(q, pose, lengths, size, ground, clearance=0.0)
-    # the support plane: a joint below y = 0 is a collision whatever the box
-    far = np.tile([10.0, 10.0, 0.0], (n, 1))
-    low = finger_collisions(q, far, lengths, size, 0.0, clearance=0.0)
-    j2y = lengths[0] * np.sin(q[:, 0])
-    tipy = j2y + lengths[1] * np.sin(q[:, 0] + q[:, 1])
-    assert np.array_equal(low, (j2y < 0) | (tipy < 0)) and low.any() and (~low).any()
-    s = np.linspace(0, 1, 4001)[:, None, None]
-    j2 = lengths[0] * np.stack([np.cos(q[:, 0]), np.sin(q[:, 0])], -1)
-    a = q[:, 0] + q[:, 1]
-    tip = j2 + lengths[1] * np.stack([np.cos(a), np.sin(a)], -1)
-    pts = np.concatenate([s * j2, j2 + s * (tip - j2)])  # (2S, n, 2)
-    d = pts - pose[:, :2]
-    c, sn = np.cos(pose[:, 2]), np.sin(pose[:, 2])
-    bx, by = c * d[..., 0] + sn * d[..., 1], -sn * d[..., 0] + c * d[..., 1]
-    ref = np.any((np.abs(bx) < size[0] / 2) & (np.abs(by) < size[1] / 2), axis=0)
-    assert got.sum() > 50 and (~got).sum() > 50
-    assert np.mean(got == ref) > 0.99  # differences only for grazing links
-    assert np.all(got[ref])  # a sampled hit is always found
-
-
 def test_primitive_costs_add_up_to_the_composition_cost(setup):
     """With a support-force weight and the spreads in reverse order, every primitive's
     cost is its own role's, and they (plus the switches) sum to the total."""

@@ -62,6 +62,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import Config, parse_config
+from ..dynamics.clearance import finger_collisions
 from ..dynamics.finger import inverse_kinematics
 from ..hand.config import HandConfig
 from ..hand.model import Grasp, Hand, contact_frame, finger_params, plane_normal, point_to_plane
@@ -276,46 +277,6 @@ def _planar_config(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, u0: flo
     if o.inertia is not None:
         data["object"]["inertia"] = o.inertia
     return parse_config(data)
-
-
-def finger_collisions(q, pose, lengths, size, ground, clearance: float = 5e-4) -> np.ndarray:
-    """(…, n) bool: the finger's links cut the box, or a joint is below the ground line.
-
-    Planar links 0 → joint 2 → tip (q (…, n, 2), q1 absolute, q2 relative) against the
-    box at ``pose`` (…, n, 3) shrunk by ``clearance`` on every side (the tip touches its
-    face at the contact point); segment–rectangle test by Liang–Barsky clipping. The
-    planner's LP knows nothing of link geometry, so this is the composer's check.
-    """
-    l1, l2 = lengths
-    a1, a12 = q[..., 0], q[..., 0] + q[..., 1]
-    j2 = np.stack([l1 * np.cos(a1), l1 * np.sin(a1)], -1)
-    tip = j2 + np.stack([l2 * np.cos(a12), l2 * np.sin(a12)], -1)
-    half = np.array(size) / 2 - clearance
-    c, s_ = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-
-    def to_box(p):
-        d = p - pose[..., :2]
-        return np.stack([c * d[..., 0] + s_ * d[..., 1], -s_ * d[..., 0] + c * d[..., 1]], -1)
-
-    def cuts(p0, p1):
-        p0, p1 = to_box(p0), to_box(p1)
-        d = p1 - p0
-        t0, t1 = np.zeros(d.shape[:-1]), np.ones(d.shape[:-1])
-        inside = np.ones(d.shape[:-1], bool)
-        for ax in (0, 1):
-            for sign in (-1.0, 1.0):
-                pk = sign * d[..., ax]
-                qk = half[ax] - sign * p0[..., ax]
-                par = pk == 0
-                inside &= ~(par & (qk < 0))
-                t = np.where(par, 0.0, qk / np.where(par, 1.0, pk))
-                t0 = np.where(~par & (pk < 0), np.maximum(t0, t), t0)
-                t1 = np.where(~par & (pk > 0), np.minimum(t1, t), t1)
-        return inside & (t0 <= t1)
-
-    base = np.zeros_like(j2)
-    below = (j2[..., 1] < ground - clearance) | (tip[..., 1] < ground - clearance)
-    return cuts(base, j2) | cuts(j2, tip) | below
 
 
 def _durations(du: np.ndarray, s: SearchSection) -> np.ndarray:
