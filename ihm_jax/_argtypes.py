@@ -1,5 +1,6 @@
-"""argparse types for the command line: numbers checked where they are parsed, so a bad
-value fails at once with the option's name instead of after the computation."""
+"""argparse types and shared options for the command line: numbers checked where they are
+parsed, so a bad value fails at once with the option's name instead of after the
+computation."""
 
 from __future__ import annotations
 
@@ -26,3 +27,14 @@ def positive_float(text: str) -> float:
     if not (v > 0 and v < float("inf")):
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return v
+
+
+def add_ground_contact_option(parser: argparse.ArgumentParser) -> None:
+    """``--ground-contact solid|planar`` (:class:`ihm_jax.sim.model.SimOptions`)."""
+    parser.add_argument(
+        "--ground-contact",
+        choices=("solid", "planar"),
+        default="solid",
+        help="object–ground contacts: the object's geom (solid, the reference) or its "
+        "section in the finger's plane (planar: a box's two bottom edges; fewer contacts)",
+    )

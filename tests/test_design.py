@@ -339,3 +339,22 @@ def test_cli_tune_simulates_both_plans(tmp_path):
             m = sim[label][mode]
             assert m["finite"] and np.isfinite(m["final_position_error_m"])
             assert 0 <= m["contact_loss_fraction"] <= 1
+
+
+def test_cli_tune_simulates_on_planar_ground_contacts(tmp_path):
+    """``--ground-contact planar`` reaches the simulated model: the tipping preset's
+    closed loop holds the goal on it (on the solid box it does not, docs/validation.md)."""
+    import json
+
+    from ihm_jax.cli import main
+
+    out = tmp_path / "tune"
+    args = ["tune", "--preset", "tipping", "--objective", "peak-torque", "--iterations", "2"]
+    assert (
+        main([*args, "--simulate", "--ground-contact", "planar", "--no-figures", "--out", str(out)])
+        == 0
+    )
+    sim = json.loads((out / "summary.json").read_text())["simulation"]
+    assert sim["ground_contact"] == "planar"
+    for label in ("before", "after"):
+        assert sim[label]["closed_loop"]["final_position_error_m"] < 1e-3

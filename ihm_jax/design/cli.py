@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from .._argtypes import add_ground_contact_option
+
 
 def _log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
@@ -141,7 +143,15 @@ def cmd_tune(args: argparse.Namespace) -> int:
         return {k: float(np.asarray(getattr(m, k))[0]) for k in m._fields}
 
     simulation = (
-        _simulate(prim, tuned_cfg.primitive_arrays(), opts, p0, p1, args.min_horizon)
+        _simulate(
+            prim,
+            tuned_cfg.primitive_arrays(),
+            opts,
+            p0,
+            p1,
+            args.min_horizon,
+            args.ground_contact,
+        )
         if args.simulate
         else None
     )
@@ -184,10 +194,12 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
-def _simulate(prim0, prim1, opts, p0, p1, min_horizon: float | None) -> dict:
+def _simulate(
+    prim0, prim1, opts, p0, p1, min_horizon: float | None, ground_contact: str = "solid"
+) -> dict:
     """Both plans in MuJoCo's C engine, open loop and re-planning closed loop."""
     from ..sim.control import ClosedLoopOptions
-    from ..sim.model import build_model
+    from ..sim.model import SimOptions, build_model
     from ..sim.rollout import closed_loop, open_loop, tracking_metrics
 
     keys = (
@@ -202,10 +214,12 @@ def _simulate(prim0, prim1, opts, p0, p1, min_horizon: float | None) -> dict:
     if min_horizon is not None:
         cl = dataclasses.replace(cl, min_horizon=min_horizon)
     out: dict[str, Any] = {
-        "closed_loop_options": {"period": cl.period, "min_horizon": cl.min_horizon}
+        "closed_loop_options": {"period": cl.period, "min_horizon": cl.min_horizon},
+        "ground_contact": ground_contact,
     }
+    sopts = SimOptions(ground_contact=ground_contact)
     for label, prim, p in (("before", prim0, p0), ("after", prim1, p1)):
-        sm = build_model(prim.scene, opts.kind, opts.elbow)
+        sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
         runs = {
             "open_loop": open_loop(sm, p),
             "closed_loop": closed_loop(sm, prim, opts, cl, p),
@@ -488,6 +502,7 @@ def add_subcommands(sub) -> None:
         help="--simulate: the closed loop's shortest re-plan horizon T_min [s] (default: "
         "the loop's, 0.15; fast tuned segments need a shorter one, docs/design.md)",
     )
+    add_ground_contact_option(t)
     t.set_defaults(func=cmd_tune)
     d = sub.add_parser("design-study", help="transmission-range study over a primitive library")
     d.add_argument("spec", nargs="?", help="TOML with a [study] table (StudySpec fields)")

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .._argtypes import positive_float, positive_int
+from .._argtypes import add_ground_contact_option, positive_float, positive_int
 
 
 def _load(args):
@@ -208,16 +208,6 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_ground_contact(parser) -> None:
-    parser.add_argument(
-        "--ground-contact",
-        choices=("solid", "planar"),
-        default="solid",
-        help="object–ground contacts: the object's geom (solid, the reference) or its "
-        "section in the finger's plane (planar: a box's two bottom edges; fewer contacts)",
-    )
-
-
 def add_subcommands(sub) -> None:
     """Register ``simulate`` and ``validate`` on an argparse subparsers object."""
     presets = ("sliding", "rolling", "tipping")
@@ -233,7 +223,7 @@ def add_subcommands(sub) -> None:
     )
     s.add_argument("--engine", choices=("mujoco", "mjx"), default="mujoco")
     s.add_argument("--timestep", type=float, default=5e-4)
-    _add_ground_contact(s)
+    add_ground_contact_option(s)
     s.add_argument("--no-figures", action="store_true")
     s.set_defaults(func=cmd_simulate)
     v = sub.add_parser(
@@ -256,7 +246,7 @@ def add_subcommands(sub) -> None:
         default="elliptic",
         help="friction cone (pyramidal: ~3× faster on MJX, see docs/benchmarks.md)",
     )
-    _add_ground_contact(v)
+    add_ground_contact_option(v)
     v.add_argument("--iterations", type=positive_int, default=50, help="Newton iterations")
     v.add_argument("--ls-iterations", type=positive_int, default=20, help="line-search iterations")
     v.add_argument("--float32", action="store_true")
