@@ -305,6 +305,35 @@ class Config(Section):
         return Primitive(scene=scene, waypoints=waypoints, durations=durations)
 
 
+_UNITS = {
+    "finger.link_lengths": "m",
+    "finger.link_masses": "kg",
+    "finger.link_inertias": "kg m²",
+    "object.mass": "kg",
+    "object.size": "m",
+    "object.inertia": "kg m²",
+    "object.position": "m",
+    "contact.position": "m",
+    "environment.gravity": "m/s²",
+    "environment.gravity_direction": "rad",
+    "primitive.durations": "s",
+    "primitive.dt": "s",
+    "limits.torque_limit": "N m",
+    "limits.force_limit": "N",
+}
+
+
+def field_unit(path: str, kind: str) -> str:
+    """The unit of a config field (``"object.mass"``, ``"primitive.durations[1]"``) for a
+    primitive ``kind``, or "" (μ, com_fractions, c_range, contact.normal: none).
+    Waypoints are the primitive's coordinate: m (sliding: COM x; rolling: centre x),
+    rad (tipping: the tilt)."""
+    base = path.split("[", 1)[0]
+    if base == "primitive.waypoints":
+        return "rad" if kind == "tipping" else "m"
+    return _UNITS.get(base, "")
+
+
 def validation_message(err: ValidationError) -> str:
     """A pydantic error as one line: ``field.path: message (got value)``, ``; ``-joined."""
     parts = []

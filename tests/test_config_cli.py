@@ -140,3 +140,14 @@ def test_cli_unreachable_geometry_exits_nonzero_and_writes_nothing(tmp_path, cap
     assert main(["plan", str(far), "--out", str(out), "--no-figures"]) == 2
     assert "workspace" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_field_units_follow_the_config_paths():
+    from ihm_jax.config import field_unit
+
+    assert field_unit("object.mass", "sliding") == "kg"
+    assert field_unit("finger.link_lengths[1]", "sliding") == "m"
+    assert field_unit("primitive.durations[0]", "rolling") == "s"
+    assert field_unit("primitive.waypoints[1]", "sliding") == "m"
+    assert field_unit("primitive.waypoints[1]", "tipping") == "rad"
+    assert field_unit("contact.mu_finger", "sliding") == ""

@@ -188,9 +188,9 @@ def hand_3d_figure(sp, hand, grasp, extent, path, instants=4, scale=0.01) -> Pat
         for p, f, i in arrows:
             ax.quiver(*p, *(f * scale), color=f"C{i}", arrow_length_ratio=0.2)
         ax.set_title(f"t = {d['t'][k]:.2f} s" + ("" if d["status"][k] == 0 else " (not OK)"))
-        ax.set_xlabel("x")
-        ax.set_ylabel("y")
-        ax.set_zlabel("z")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_zlabel("z [m]")
         lo = np.array([-0.07, -0.02, -0.10])
         ax.set_xlim(lo[0], lo[0] + 0.14)
         ax.set_ylim(lo[1], lo[1] + 0.14)

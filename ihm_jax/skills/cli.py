@@ -223,8 +223,16 @@ def score_markdown(scores) -> str:
                 if q["success"]
                 else "no: " + q["reason"].split(";")[0]
             )
-        lines.append(f"| {r['skill']} | {r['object']} | " + " | ".join(cells) + " |")
+        w, h, d = (1e3 * x for x in r["size_m"])
+        obj = f"{r['object']} ({w:.0f} × {h:.0f} × {d:.0f} mm, {1e3 * r['mass_kg']:.0f} g)"
+        lines.append(f"| {r['skill']} | {obj} | " + " | ".join(cells) + " |")
     lines.append("| **score** | | " + " | ".join(f"**{s.score:.2f}**" for s in scores) + " |")
+    lines.append("")
+    lines.append(
+        "A cell: primitives composed, total time [s] (regrasps included) and the "
+        "manipulating finger's peak joint torque [N m]; or why the task failed. The score "
+        "is the fraction of tasks done."
+    )
     return "\n".join(lines) + "\n"
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import field_unit
 from ..io import save_figure, write_bytes, write_json
 from ..planner import StepStatus
 from .spec import FieldRule
@@ -223,7 +224,8 @@ def _figures(summary: dict, out: Path) -> list[Path]:
         y = np.asarray([np.nan if v is None else v for v in d["feasible_fraction"]])
         ax.plot(x, y, "o-" if d["grid"] else ".-")
         ax.set_ylim(-0.03, 1.03)
-        ax.set_xlabel(f)
+        unit = field_unit(f, summary["kind"])
+        ax.set_xlabel(f"{f} [{unit}]" if unit else f)
         ax.set_ylabel("feasible fraction")
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(fields) :]:
