@@ -29,12 +29,15 @@ def positive_float(text: str) -> float:
     return v
 
 
-def add_ground_contact_option(parser: argparse.ArgumentParser) -> None:
+def add_ground_contact_option(
+    parser: argparse.ArgumentParser, default: str | None = "solid"
+) -> None:
     """``--ground-contact solid|planar`` (:class:`ihm_jax.sim.model.SimOptions`)."""
     parser.add_argument(
         "--ground-contact",
         choices=("solid", "planar"),
-        default="solid",
+        default=default,
         help="object–ground contacts: the object's geom (solid, the reference) or its "
-        "section in the finger's plane (planar: a box's two bottom edges; fewer contacts)",
+        "section in the finger's plane (planar: a box's two bottom edges, a cylinder's "
+        "lowest point; fewer contacts)",
     )

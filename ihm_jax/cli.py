@@ -61,7 +61,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .config import load_config
-    from .dynamics.clearance import finger_collisions
+    from .dynamics.clearance import link_clearance
     from .io import write_json, write_npz
     from .planner import StepStatus, plan
     from .presets import preset_config
@@ -114,9 +114,11 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     cd = d["c"][d["c_defined"] & ok]
     o = cfg.object
     ground = o.position[1] - (o.size[1] / 2 if o.shape == "box" else o.size[0])
-    hits = finger_collisions(
+    lc = link_clearance(
         d["q"], d["object_pose"], cfg.finger.link_lengths, o.size, ground, shape=o.shape
     )
+    lc = type(lc)(*(x & d["valid"] for x in lc))
+    hits = lc.in_object | lc.below_ground
     summary = {
         "config": str(args.config) if args.config else f"preset:{args.preset or 'sliding'}",
         "options": dataclasses.asdict(opts),
@@ -134,7 +136,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         # 0.5 mm) and the ground line, checked here.
         "link_clearance": {
             "ok": not hits.any(),
-            "steps_colliding": int(hits.sum()),
+            "steps_link_in_object": int(lc.in_object.sum()),
+            "steps_below_ground": int(lc.below_ground.sum()),
             "first_at_s": float(d["t"][np.argmax(hits)]) if hits.any() else None,
         },
         "plan_seconds_including_compile": round(elapsed, 3),
@@ -149,7 +152,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             {
                 k: summary[k]
                 for k in ("config", "feasible", "steps", "torque_min", "torque_max", "c_range")
-            },
+            }
+            | {"link_clearance_ok": summary["link_clearance"]["ok"]},
             indent=2,
         )
     )
@@ -158,11 +162,19 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     if hits.any():
+        what = [
+            f"{n} step(s) {msg}"
+            for n, msg in (
+                (int(lc.in_object.sum()), "with a link through the object"),
+                (int(lc.below_ground.sum()), "with the finger below the ground line"),
+            )
+            if n
+        ]
         print(
-            f"warning: at {int(hits.sum())} of {status.size} steps (first at "
-            f"t = {summary['link_clearance']['first_at_s']:.3f} s) a finger link passes "
-            "through the object or a joint is below the ground line; the LP has no link "
-            "geometry, so move the object or the contact (or flip finger.elbow)",
+            f"warning: the links do not clear the scene: {' and '.join(what)} of "
+            f"{status.size} (first at t = {summary['link_clearance']['first_at_s']:.3f} s). "
+            "The LP has no link geometry; in a config, move the object or the contact "
+            "point, or flip finger.elbow",
             file=sys.stderr,
         )
     if not summary["feasible"]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ihm_jax.dynamics.clearance import finger_collisions
+from ihm_jax.dynamics.clearance import finger_collisions, link_clearance
 
 
 def _links(q, lengths, samples=4001):
@@ -65,3 +65,20 @@ def test_disk_collisions_against_a_sampled_reference():
 def test_unknown_shape_is_refused():
     with pytest.raises(ValueError, match="shape"):
         finger_collisions(np.zeros((1, 2)), np.zeros((1, 3)), (1, 1), (1,), 0.0, shape="cone")
+
+
+def test_non_finite_steps_fail_both_checks_and_a_tiny_disk_stays_empty():
+    q = np.array([[np.nan, 0.0], [0.5, -1.0]])
+    pose = np.array([[0.05, 0.02, 0.0], [0.05, 0.02, 0.0]])
+    for shape, size in (("box", (0.05, 0.03)), ("disk", (0.02,))):
+        lc = link_clearance(q, pose, (0.08, 0.05), size, -1.0, shape=shape)
+        assert lc.in_object[0] and lc.below_ground[0], shape
+    # a disk smaller than the clearance is no obstacle (not a negative radius squared)
+    through = np.array([[0.0, 0.0]])  # the first link along x, through the centre
+    lc = link_clearance(
+        through, np.array([[0.04, 0.0, 0.0]]), (0.08, 0.05), (1e-4,), -1.0, shape="disk"
+    )
+    assert not lc.in_object.any()
+    # the base itself below the ground line: every step
+    lc = link_clearance(q[1:], pose[1:], (0.08, 0.05), (0.05, 0.03), 0.01)
+    assert lc.below_ground.all()

@@ -74,7 +74,12 @@ def test_cli_plan_writes_outputs(tmp_path):
     assert s["max_newton_euler_residual"] <= 1e-9
     assert {"mechanism.png", "torques.png", "transmission.png"} <= set(s["figures"])
     assert all((out / f).stat().st_size > 1000 for f in s["figures"])
-    assert s["link_clearance"] == {"ok": True, "steps_colliding": 0, "first_at_s": None}
+    assert s["link_clearance"] == {
+        "ok": True,
+        "steps_link_in_object": 0,
+        "steps_below_ground": 0,
+        "first_at_s": None,
+    }
 
 
 def test_cli_plan_warns_when_a_link_is_below_the_ground(tmp_path, capsys):
@@ -91,8 +96,32 @@ def test_cli_plan_warns_when_a_link_is_below_the_ground(tmp_path, capsys):
     j2y = 0.08 * np.sin(d["q"][:, 0])  # the middle joint's height
     assert load_config(cfg).finger.link_lengths[0] == 0.08
     assert (j2y < -1e-3).all()
-    assert s["link_clearance"] == {"ok": False, "steps_colliding": s["steps"], "first_at_s": 0.0}
-    assert "below the ground line" in capsys.readouterr().err
+    lc = s["link_clearance"]
+    assert not lc["ok"] and lc["first_at_s"] == 0.0
+    # the middle joint is below the ground, and the second link comes up through the
+    # box to reach its top face
+    assert lc["steps_below_ground"] == s["steps"] == lc["steps_link_in_object"]
+    err = capsys.readouterr().err
+    assert f"{s['steps']} step(s) with the finger below the ground line" in err
+    assert f"{s['steps']} step(s) with a link through the object" in err
+
+
+def test_cli_plan_checks_a_disk_s_clearance(tmp_path):
+    """The rolling preset's links clear its disk; centred on the first link's middle,
+    the disk is cut by it."""
+    out = tmp_path / "roll"
+    assert main(["plan", "--preset", "rolling", "--out", str(out), "--no-figures"]) == 0
+    assert json.loads((out / "summary.json").read_text())["link_clearance"]["ok"]
+    d = np.load(out / "plan.npz")
+    from ihm_jax.dynamics.clearance import link_clearance
+
+    cfg = preset_config("rolling")
+    r = cfg.object.size[0]
+    l1 = cfg.finger.link_lengths[0]
+    mid = 0.5 * l1 * np.stack([np.cos(d["q"][:, 0]), np.sin(d["q"][:, 0])], -1)
+    moved = np.column_stack([mid, d["object_pose"][:, 2]])
+    lc = link_clearance(d["q"], moved, cfg.finger.link_lengths, (r,), -1.0, shape="disk")
+    assert lc.in_object.all() and not lc.below_ground.any()
 
 
 def test_cli_bad_config_exits_nonzero_and_writes_nothing(tmp_path, capsys):

@@ -127,7 +127,16 @@ def sliding():
     p = plan(prim, prim_cfg.options())
     hand, grasp, opts = cfg.hand_arrays(), cfg.grasp_arrays(prim_cfg), cfg.options()
     sp = support_plan(p, prim.scene, hand, grasp, opts)
-    return dict(cfg=cfg, prim=prim, plan=p, hand=hand, grasp=grasp, opts=opts, sp=sp)
+    return dict(
+        cfg=cfg,
+        prim=prim,
+        prim_opts=prim_cfg.options(),
+        plan=p,
+        hand=hand,
+        grasp=grasp,
+        opts=opts,
+        sp=sp,
+    )
 
 
 def _wrench_np(sp):
@@ -297,6 +306,29 @@ def test_batch_of_grasps_equals_loop(sliding):
         assert float(np.asarray(sb.cone_margin[b]).min()) >= -1e-9
     assert (np.asarray(sb.status) == SupportStatus.OK).all()
     assert np.abs(np.asarray(sb.max_force[1] - sb.max_force[0])).max() > 1e-3  # a new grasp
+
+
+def test_batch_of_plans_with_one_grasp_equals_loop(sliding):
+    """``_support_plans`` (the skill composer's batch: plans and scenes batched, one
+    solve_support call over every step) gives what ``support_plan`` gives per plan."""
+    from ihm_jax.hand.plan3d import _support_plans
+
+    s = sliding
+    heavy = dataclasses.replace(s["prim"].scene, mass=2.0 * s["prim"].scene.mass)
+    p1 = plan(dataclasses.replace(s["prim"], scene=heavy), s["prim_opts"])
+    plans = jax.tree.map(lambda a, b: jnp.stack([a, b]), s["plan"], p1)
+    scenes = jax.tree.map(lambda a, b: jnp.stack([a, b]), s["prim"].scene, heavy)
+    sb = jax.jit(lambda p, sc: _support_plans(p, sc, s["hand"], s["grasp"], s["opts"]))(
+        plans, scenes
+    )
+    for b, (pb, sc) in enumerate(((s["plan"], s["prim"].scene), (p1, heavy))):
+        one = support_plan(pb, sc, s["hand"], s["grasp"], s["opts"])
+        np.testing.assert_array_equal(np.asarray(sb.status[b]), np.asarray(one.status))
+        np.testing.assert_allclose(
+            np.asarray(sb.max_force[b]), np.asarray(one.max_force), rtol=1e-9, atol=0
+        )
+        np.testing.assert_allclose(np.asarray(sb.tau[b]), np.asarray(one.tau), rtol=1e-6, atol=1e-9)
+    assert np.abs(np.asarray(sb.max_force[1] - sb.max_force[0])).max() > 1e-3  # heavier
 
 
 # ---------------------------------------------------------------- config and CLI

@@ -185,7 +185,12 @@ def test_full_rank_path_without_null_space_or_equalities(p):
 # Gradients: implicit differentiation vs central finite differences.
 
 
-def _fd(f, v, h=1e-6):
+def _fd(f, v, h=1e-5):
+    """Central differences. The step is well above the solver's tolerance: an IPM stopped
+    at a 1e-9 gap moves its x by ~1e-11 between neighbouring problems (more where the
+    iteration count changes), which over 2h = 2e-6 reads as a derivative of 5e-6 for an
+    inactive bound; the LP's x is locally linear in b_eq, h and the bounds, so a larger
+    step costs no accuracy there (and O(h²) in the matrices)."""
     g = np.zeros_like(v)
     for k in range(v.size):
         e = np.zeros_like(v)

@@ -191,6 +191,11 @@ def test_design_study_writes_the_exact_map_and_the_fixed_c_curve(tmp_path):
     for name in ("feasibility_map_exact.png", "fixed_c_coverage.png", "fixed_c_coverage.npz"):
         assert (out / name).stat().st_size > 0
     summary = json.loads((out / "summary.json").read_text())
+    # the range to build is the exact one; the free-plan one is reported beside it
+    exact, free = summary["exact"], summary["free_plan_inside"]
+    assert summary["recommended_c_range"] == exact["narrowest_range"]
+    assert exact["narrowest_range"] == exact["narrowest_range_by_target"]["0.6"]
+    assert free["narrowest_range"] == free["narrowest_range_by_target"]["0.6"]
     for check in summary["exact"]["planner_check_of_recommended_range"].values():
         assert check["map_realised_but_infeasible"] == 0
         assert check["feasible_but_not_in_map"] == 0  # exact: both directions

@@ -90,6 +90,12 @@ def _figure(before, after, labels, path):
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """Tune a primitive's segment durations; write the tuned config, history, figures."""
+    for opt, val in (
+        ("--min-horizon", args.min_horizon),
+        ("--ground-contact", args.ground_contact),
+    ):
+        if val is not None and not args.simulate:
+            raise ValueError(f"{opt} applies to --simulate only")
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -150,7 +156,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
             p0,
             p1,
             args.min_horizon,
-            args.ground_contact,
+            args.ground_contact or "solid",
         )
         if args.simulate
         else None
@@ -288,7 +294,7 @@ def cmd_design_study(args: argparse.Namespace) -> int:
     frac = feasibility_map(r, a, b)
     rec = narrowest_range(r, spec.target)
     targets = {}
-    for p in (0.5, 0.75, 0.9, 0.95, 0.99):
+    for p in sorted({0.5, 0.75, 0.8, 0.9, 0.95, 0.99, spec.target}):
         nr = narrowest_range(r, p)
         targets[str(p)] = list(nr) if nr else None
     per_kind = {}
@@ -322,7 +328,7 @@ def cmd_design_study(args: argparse.Namespace) -> int:
     frac_exact = exact_feasibility_map(need_map, a, b)
     rec_exact = narrowest_exact_range(need_fine, fine, spec.target)
     targets_exact = {}
-    for p in (0.5, 0.75, 0.8, 0.9, 0.95, 0.99):
+    for p in sorted({0.5, 0.75, 0.8, 0.9, 0.95, 0.99, spec.target}):
         nr = narrowest_exact_range(need_fine, fine, p)
         targets_exact[str(p)] = list(nr) if nr else None
     checks_exact = {}
@@ -502,7 +508,7 @@ def add_subcommands(sub) -> None:
         help="--simulate: the closed loop's shortest re-plan horizon T_min [s] (default: "
         "the loop's, 0.15; fast tuned segments need a shorter one, docs/design.md)",
     )
-    add_ground_contact_option(t)
+    add_ground_contact_option(t, default=None)
     t.set_defaults(func=cmd_tune)
     d = sub.add_parser("design-study", help="transmission-range study over a primitive library")
     d.add_argument("spec", nargs="?", help="TOML with a [study] table (StudySpec fields)")

@@ -10,9 +10,56 @@ because the tip touches it at the contact point.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
+
+
+class LinkClearance(NamedTuple):
+    """Per step (…, n) bool: where the finger fails to clear the scene."""
+
+    in_object: np.ndarray  # a link passes through the object
+    below_ground: np.ndarray  # the base, joint 2 or the tip is below the ground line
+
+
+def link_clearance(
+    q,
+    pose,
+    lengths,
+    size,
+    ground: float,
+    clearance: float = 5e-4,
+    shape: Literal["box", "disk"] = "box",
+) -> LinkClearance:
+    """Links base → joint 2 → tip against the object and the ground line.
+
+    Args:
+      q: (…, n, 2) joint angles.
+      pose: (…, n, 3) object COM x, y, θ (the box's centre; the disk's centre).
+      lengths: (L₁, L₂).
+      size: box (w, h); disk (r,).
+      ground: the ground line's height y (the base is at the origin).
+      clearance: the object is shrunk by this much, and the ground lowered by it [m].
+      shape: "box" or "disk".
+
+    A step with non-finite q or pose counts as failing both.
+    """
+    q, pose = np.asarray(q, float), np.asarray(pose, float)
+    l1, l2 = lengths
+    a1, a12 = q[..., 0], q[..., 0] + q[..., 1]
+    j2 = np.stack([l1 * np.cos(a1), l1 * np.sin(a1)], -1)
+    tip = j2 + np.stack([l2 * np.cos(a12), l2 * np.sin(a12)], -1)
+    base = np.zeros_like(j2)
+    if shape == "box":
+        cuts = _box_cuts(pose, np.asarray(size, float) / 2 - clearance)
+    elif shape == "disk":
+        cuts = _disk_cuts(pose[..., :2], max(float(size[0]) - clearance, 0.0))
+    else:
+        raise ValueError(f"shape must be 'box' or 'disk', got {shape!r}")
+    bad = ~(np.isfinite(q).all(-1) & np.isfinite(pose).all(-1))
+    low = ground - clearance
+    below = (j2[..., 1] < low) | (tip[..., 1] < low) | (0.0 < low)
+    return LinkClearance(cuts(base, j2) | cuts(j2, tip) | bad, below | bad)
 
 
 def finger_collisions(
@@ -24,31 +71,10 @@ def finger_collisions(
     clearance: float = 5e-4,
     shape: Literal["box", "disk"] = "box",
 ) -> np.ndarray:
-    """(…, n) bool: a link cuts the object, or joint 2 or the tip is below the ground.
-
-    Args:
-      q: (…, n, 2) joint angles.
-      pose: (…, n, 3) object COM x, y, θ (the box's centre; the disk's centre).
-      lengths: (L₁, L₂).
-      size: box (w, h); disk (r,).
-      ground: the ground line's height y.
-      clearance: the object is shrunk by this much, and the ground lowered by it [m].
-      shape: "box" or "disk".
-    """
-    q, pose = np.asarray(q, float), np.asarray(pose, float)
-    l1, l2 = lengths
-    a1, a12 = q[..., 0], q[..., 0] + q[..., 1]
-    j2 = np.stack([l1 * np.cos(a1), l1 * np.sin(a1)], -1)
-    tip = j2 + np.stack([l2 * np.cos(a12), l2 * np.sin(a12)], -1)
-    base = np.zeros_like(j2)
-    if shape == "box":
-        cuts = _box_cuts(pose, np.asarray(size, float) / 2 - clearance)
-    elif shape == "disk":
-        cuts = _disk_cuts(pose[..., :2], float(size[0]) - clearance)
-    else:
-        raise ValueError(f"shape must be 'box' or 'disk', got {shape!r}")
-    below = (j2[..., 1] < ground - clearance) | (tip[..., 1] < ground - clearance)
-    return cuts(base, j2) | cuts(j2, tip) | below
+    """(…, n) bool: a link cuts the object or a point of the finger is below the ground
+    (:func:`link_clearance`, either part)."""
+    lc = link_clearance(q, pose, lengths, size, ground, clearance, shape)
+    return lc.in_object | lc.below_ground
 
 
 def _box_cuts(pose, half):

@@ -188,6 +188,15 @@ def _support_plan_batch(plan, scene, hand, grasps, opts):
     return jax.vmap(lambda g, p, k, s: _finish(plan, hand, g, p, k, s))(grasps, placed, kin, sol)
 
 
+def _support_plans(plans, scenes, hand, grasp, opts):
+    """Plans and scenes with a leading batch axis, one grasp: one solve_support call over
+    (plans, steps), so the two-contact closed form's fallback runs only if some step of
+    some plan needs it (under an outer vmap it would run for every plan)."""
+    placed, kin, pr = jax.vmap(lambda p, sc: _problem(p, sc, hand, grasp, opts))(plans, scenes)
+    sol = solve_support(pr, opts.out_of_plane, solver=opts.solver)
+    return jax.vmap(lambda p, pl, k, s: _finish(p, hand, grasp, pl, k, s))(plans, placed, kin, sol)
+
+
 _jit = _devices.TunedJit(_support_plan, static_argnames=("opts",))
 _jit_batch = _devices.TunedJit(_support_plan_batch, static_argnames=("opts",))
 

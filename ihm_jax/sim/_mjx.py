@@ -12,13 +12,15 @@ _NOTICES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
 
 def load_mjx() -> ModuleType:
-    """``mujoco.mjx``, with MJX's Warp notices dropped from stdout (other output kept)."""
+    """``mujoco.mjx``, with MJX's Warp notices dropped (other import output on stderr)."""
     if "mujoco.mjx" in sys.modules:
         return sys.modules["mujoco.mjx"]
     buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        from mujoco import mjx
-    kept = [ln for ln in buf.getvalue().splitlines() if not ln.startswith(_NOTICES)]
-    if kept:
-        print("\n".join(kept))
+    try:
+        with contextlib.redirect_stdout(buf):
+            from mujoco import mjx
+    finally:  # what else the import printed goes to stderr, also if it failed
+        kept = [ln for ln in buf.getvalue().splitlines() if not ln.startswith(_NOTICES)]
+        if kept:
+            print("\n".join(kept), file=sys.stderr)
     return mjx

@@ -66,7 +66,7 @@ from ..dynamics.clearance import finger_collisions
 from ..dynamics.finger import inverse_kinematics
 from ..hand.config import HandConfig
 from ..hand.model import Grasp, Hand, contact_frame, finger_params, plane_normal, point_to_plane
-from ..hand.plan3d import SupportOptions, _support_plan
+from ..hand.plan3d import SupportOptions, _support_plans
 from ..hand.support import SupportProblem, SupportStatus, solve_support, support_status
 from ..planner import Plan, PlanOptions, Primitive, StepStatus, plan_batch
 from .config import SearchSection, SkillConfig
@@ -655,12 +655,7 @@ class _SupportVerifier:
 def _support_batch(sopts):
     return _SUPPORT_FNS.setdefault(
         sopts,
-        jax.jit(
-            jax.vmap(
-                lambda p, sc, hand, g: _support_plan(p, sc, hand, g, sopts),
-                in_axes=(0, 0, None, None),
-            )
-        ),
+        jax.jit(lambda p, sc, hand, g: _support_plans(p, sc, hand, g, sopts)),
     )
 
 
