@@ -118,7 +118,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         d["q"], d["object_pose"], cfg.finger.link_lengths, o.size, ground, shape=o.shape
     )
     lc = type(lc)(*(x & d["valid"] for x in lc))
-    hits = lc.in_object | lc.below_ground
+    hits = lc.collides
     summary = {
         "config": str(args.config) if args.config else f"preset:{args.preset or 'sliding'}",
         "options": dataclasses.asdict(opts),

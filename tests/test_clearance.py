@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ihm_jax.dynamics.clearance import finger_collisions, link_clearance
+from ihm_jax.dynamics.clearance import link_clearance
 
 
 def _links(q, lengths, samples=4001):
@@ -18,19 +18,29 @@ def _links(q, lengths, samples=4001):
     return np.concatenate([s * j2, j2 + s * (tip - j2)])
 
 
-def test_box_collisions_against_a_sampled_reference():
-    """Liang–Barsky clipping agrees with dense sampling of the links (random poses)."""
-    rng = np.random.default_rng(3)
-    n = 400
+def _random_scene(seed, n=400):
+    """(q (n, 2), pose (n, 3)): random joint angles and object poses near the finger."""
+    rng = np.random.default_rng(seed)
     q = rng.uniform([-0.5, -3.0], [3.5, 0.5], (n, 2))
     pose = np.column_stack(
         [rng.uniform(-0.05, 0.12, n), rng.uniform(-0.02, 0.08, n), rng.uniform(-1, 1, n)]
     )
+    return q, pose
+
+
+def collides(*args, **kw):
+    return link_clearance(*args, **kw).collides
+
+
+def test_box_collisions_against_a_sampled_reference():
+    """Liang–Barsky clipping agrees with dense sampling of the links (random poses)."""
+    q, pose = _random_scene(3)
+    n = q.shape[0]
     lengths, size, ground = (0.08, 0.05), (0.05, 0.03), -1.0  # ground far below
-    got = finger_collisions(q, pose, lengths, size, ground, clearance=0.0)
+    got = collides(q, pose, lengths, size, ground, clearance=0.0)
     # the support plane: a joint below y = 0 is a collision whatever the box
     far = np.tile([10.0, 10.0, 0.0], (n, 1))
-    low = finger_collisions(q, far, lengths, size, 0.0, clearance=0.0)
+    low = collides(q, far, lengths, size, 0.0, clearance=0.0)
     j2y = lengths[0] * np.sin(q[:, 0])
     tipy = j2y + lengths[1] * np.sin(q[:, 0] + q[:, 1])
     assert np.array_equal(low, (j2y < 0) | (tipy < 0)) and low.any() and (~low).any()
@@ -44,27 +54,22 @@ def test_box_collisions_against_a_sampled_reference():
 
 
 def test_disk_collisions_against_a_sampled_reference():
-    rng = np.random.default_rng(4)
-    n = 400
-    q = rng.uniform([-0.5, -3.0], [3.5, 0.5], (n, 2))
-    pose = np.column_stack(
-        [rng.uniform(-0.05, 0.12, n), rng.uniform(-0.02, 0.08, n), rng.uniform(-1, 1, n)]
-    )
+    q, pose = _random_scene(4)
     lengths, r = (0.08, 0.05), 0.025
-    got = finger_collisions(q, pose, lengths, (r,), -1.0, clearance=0.0, shape="disk")
+    got = collides(q, pose, lengths, (r,), -1.0, clearance=0.0, shape="disk")
     d = _links(q, lengths) - pose[:, :2]
     ref = np.any(np.hypot(d[..., 0], d[..., 1]) < r, axis=0)
     assert got.sum() > 50 and (~got).sum() > 50
     assert np.mean(got == ref) > 0.99  # differences only for grazing links
     assert np.all(got[ref])
     # the clearance shrinks the disk: fewer hits, never more
-    shrunk = finger_collisions(q, pose, lengths, (r,), -1.0, clearance=0.005, shape="disk")
+    shrunk = collides(q, pose, lengths, (r,), -1.0, clearance=0.005, shape="disk")
     assert np.all(got[shrunk]) and shrunk.sum() < got.sum()
 
 
 def test_unknown_shape_is_refused():
     with pytest.raises(ValueError, match="shape"):
-        finger_collisions(np.zeros((1, 2)), np.zeros((1, 3)), (1, 1), (1,), 0.0, shape="cone")
+        link_clearance(np.zeros((1, 2)), np.zeros((1, 3)), (1, 1), (1,), 0.0, shape="cone")
 
 
 def test_non_finite_steps_fail_both_checks_and_a_tiny_disk_stays_empty():

@@ -21,6 +21,11 @@ class LinkClearance(NamedTuple):
     in_object: np.ndarray  # a link passes through the object
     below_ground: np.ndarray  # the base, joint 2 or the tip is below the ground line
 
+    @property
+    def collides(self) -> np.ndarray:
+        """Either part."""
+        return self.in_object | self.below_ground
+
 
 def link_clearance(
     q,
@@ -60,21 +65,6 @@ def link_clearance(
     low = ground - clearance
     below = (j2[..., 1] < low) | (tip[..., 1] < low) | (0.0 < low)
     return LinkClearance(cuts(base, j2) | cuts(j2, tip) | bad, below | bad)
-
-
-def finger_collisions(
-    q,
-    pose,
-    lengths,
-    size,
-    ground: float,
-    clearance: float = 5e-4,
-    shape: Literal["box", "disk"] = "box",
-) -> np.ndarray:
-    """(…, n) bool: a link cuts the object or a point of the finger is below the ground
-    (:func:`link_clearance`, either part)."""
-    lc = link_clearance(q, pose, lengths, size, ground, clearance, shape)
-    return lc.in_object | lc.below_ground
 
 
 def _box_cuts(pose, half):

@@ -24,8 +24,8 @@ between them, and keeps the best candidate. Data flow, one way:
    (:func:`~ihm_jax.hand.plan3d.support_plan`, every step), solved lazily in fixed-size
    vmapped batches: only for candidates on a best path (next point). A candidate is
    feasible when every step's LP and SOCP is solved and the finger's links stay clear
-   of the box and the support plane (:func:`finger_collisions`; the LP has no link
-   geometry).
+   of the box and the support plane (:func:`~ihm_jax.dynamics.clearance.link_clearance`;
+   the LP has no link geometry).
 4. **Composition.** Primitives are rest to rest, so they decouple: the best
    composition of a leg is a shortest path over the split points, a segment costing
    its best feasible candidate's
@@ -62,7 +62,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import Config, parse_config
-from ..dynamics.clearance import finger_collisions
+from ..dynamics.clearance import link_clearance
 from ..dynamics.finger import inverse_kinematics
 from ..hand.config import HandConfig
 from ..hand.model import Grasp, Hand, contact_frame, finger_params, plane_normal, point_to_plane
@@ -81,7 +81,6 @@ __all__ = [
     "candidates",
     "compose",
     "compose_skill",
-    "finger_collisions",
     "task_legs",
     "with_path",
 ]
@@ -428,13 +427,13 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
     plans = plan_batch(prims, opts)
     st = np.asarray(plans.status)
     valid = np.asarray(plans.valid)
-    hits = finger_collisions(
+    hits = link_clearance(
         np.asarray(plans.q),
         np.asarray(plans.object_pose),
         template.finger.link_lengths,
         o.size,
         template.object.position[1] - o.size[1] / 2,
-    )
+    ).collides
     collides = np.any(hits & valid, axis=1)
     steps_ok = np.all((st == StepStatus.OK) | ~valid, axis=1) & ~collides
     planar_ok = steps_ok & ~too_long
