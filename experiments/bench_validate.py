@@ -80,17 +80,16 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)  # plans in float64; MJX cast below
     import numpy as np
 
-    from ihm_jax.sim._mjx import load_mjx
-
-    mjx = load_mjx()
-
     from ihm_jax.io import write_json
     from ihm_jax.planner import plan_batch
     from ihm_jax.presets import preset
+    from ihm_jax.sim._mjx import load_mjx
     from ihm_jax.sim.batch import make_batch_rollout, plan_inputs, verdict_counts
     from ihm_jax.sim.model import SimOptions, build_model
     from ihm_jax.sim.rollout import open_loop
     from ihm_jax.variants import randomize
+
+    mjx = load_mjx()
 
     prim, opts = preset("sliding")
     sopts = SimOptions(

@@ -113,7 +113,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     )
     cd = d["c"][d["c_defined"] & ok]
     o = cfg.object
-    ground = o.position[1] - (o.size[1] / 2 if o.shape == "box" else o.size[0])
+    ground = o.position[1] - o.extent[1] / 2  # the object rests on the ground
     lc = link_clearance(
         d["q"], d["object_pose"], cfg.finger.link_lengths, o.size, ground, shape=o.shape
     )
@@ -161,18 +161,19 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         f"wrote {out}/plan.npz, summary.json" + ("" if args.no_figures else " and figures"),
         file=sys.stderr,
     )
-    if hits.any():
+    clear = summary["link_clearance"]
+    if not clear["ok"]:
         what = [
             f"{n} step(s) {msg}"
             for n, msg in (
-                (int(lc.in_object.sum()), "with a link through the object"),
-                (int(lc.below_ground.sum()), "with the finger below the ground line"),
+                (clear["steps_link_in_object"], "with a link through the object"),
+                (clear["steps_below_ground"], "with the finger below the ground line"),
             )
             if n
         ]
         print(
             f"warning: the links do not clear the scene: {' and '.join(what)} of "
-            f"{status.size} (first at t = {summary['link_clearance']['first_at_s']:.3f} s). "
+            f"{status.size} (first at t = {clear['first_at_s']:.3f} s). "
             "The LP has no link geometry; in a config, move the object or the contact "
             "point, or flip finger.elbow",
             file=sys.stderr,
