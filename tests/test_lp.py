@@ -325,15 +325,18 @@ def test_chunked_batch_agrees_with_one_vmap(planted):
     whole = solve_lp(**one, chunk=None, exact_line=exact_line)
     np.testing.assert_array_equal(np.asarray(whole.status), np.asarray(sol.status)[:256])
     np.testing.assert_allclose(whole.x, np.asarray(sol.x)[:256], rtol=1e-9, atol=1e-9)
+    sub = {k: v[:300] for k, v in lp.kwargs().items()}
+    with pytest.raises(ValueError, match="chunk"):
+        solve_lp(**sub, chunk=0)
+    if exact_line:
+        return  # (chunks on the line path gather the IPM's LPs: their gradients are
+        # tests/test_lp_paths.py::test_the_ipm_runs_on_what_the_line_path_leaves_gathered)
     # Gradients flow through the chunks: d(Σ objective)/dc = x, per element (300 = 2
     # chunks of 128 and a padded third).
-    sub = {k: v[:300] for k, v in lp.kwargs().items()}
     g = jax.grad(
         lambda c: jnp.sum(solve_lp(**{**sub, "c": c}, chunk=128, exact_line=exact_line).objective)
     )(jnp.asarray(sub["c"]))
     np.testing.assert_allclose(g, np.asarray(sol.x)[:300], atol=1e-8)
-    with pytest.raises(ValueError, match="chunk"):
-        solve_lp(**sub, chunk=0)
 
 
 def test_user_jit_and_vmap_compose():
