@@ -86,7 +86,9 @@ class SOCPOptions:
       tol_gap: relative duality-gap tolerance (same defaults).
       tol_infeas: relative tolerance of infeasibility certificates (1e-9 / 1e-6).
       refine: iterative-refinement passes per KKT solve, against the unreduced system
-        (one pass takes the residuals from ~1e-8 to ~1e-12 near the optimum).
+        (one pass takes the residuals from ~1e-8 to ~1e-12 near the optimum). The
+        predictor's solve takes none: its direction only sets the centring and the
+        second-order term (docs/benchmarks.md: about 6 % faster, the same statuses).
       ruiz_iters: Ruiz equilibration passes over [A; G].
       step_fraction: fraction of the step to the cone boundary that is taken.
     """
@@ -559,13 +561,13 @@ def _ipm_step(K: _Cone, P: _Problem, st: IPMState, t: _Tols, opts: SOCPOptions):
     W = _nt_scaling(K, s, z, t.tiny)
     lam = _w_apply(K, W, z)
     F = _kkt_factor(K, P, W, t)
-    solve = lambda a, b, c: _kkt_solve(K, P, F, a, b, c, opts.refine)  # noqa: E731
+    solve = lambda a, b, c, refine=opts.refine: _kkt_solve(K, P, F, a, b, c, refine)  # noqa: E731
     e = _identity(K, dt)
 
-    def direction(eta, d_s, rtk, u1):
+    def direction(eta, d_s, rtk, u1, refine=opts.refine):
         """Newton direction for residual reduction η and complementarity λ∘(·) = d_s."""
         zeta = _jordan_div(K, lam, d_s, t.tiny)  # W⁻¹ds + W dz = ζ
-        u2 = solve(-eta * r1, eta * r2, -eta * r3 - _w_apply(K, W, zeta))
+        u2 = solve(-eta * r1, eta * r2, -eta * r3 - _w_apply(K, W, zeta), refine)
         cbh1 = P.c @ u1[0] + P.b @ u1[1] + P.h @ u1[2]
         cbh2 = P.c @ u2[0] + P.b @ u2[1] + P.h @ u2[2]
         den = cbh1 - kappa / tau
@@ -588,8 +590,9 @@ def _ipm_step(K: _Cone, P: _Problem, st: IPMState, t: _Tols, opts: SOCPOptions):
         )
 
     u1 = solve(-P.c, P.b, P.h)
-    # Predictor (affine scaling): η = 1, target complementarity 0.
-    aff = direction(1.0, -_jordan_prod(K, lam, lam), -tau * kappa, u1)
+    # Predictor (affine scaling): η = 1, target complementarity 0; unrefined, as only
+    # σ and the second-order term below depend on it.
+    aff = direction(1.0, -_jordan_prod(K, lam, lam), -tau * kappa, u1, refine=0)
     a_aff = jnp.minimum(1.0, step_length(aff[2], aff[3], aff[4], aff[5]))
     sigma = jnp.clip((1.0 - a_aff) ** 3, 0.0, 1.0)
     # Corrector: centring σμe plus Mehrotra's second-order term (W⁻¹Δs_a)∘(WΔz_a).
