@@ -546,7 +546,7 @@ def run_batch(B: int, args, emit: Callable[[Row], None], state: dict) -> None:
     planted = P.objective
 
     # Reference: highspy, else scipy's HiGHS, else the planted optimum.
-    ref, ref_name, ref_rate = None, "planted", None
+    ref, ref_name, ref_rate, ref_make = None, "planted", None, None
     loop_rows = []
     for name, make in (("highspy", _highspy_loop), ("scipy-highs", _scipy_loop)):
         if name.split("-")[0] not in args.peers and ref is not None:
@@ -555,7 +555,7 @@ def run_batch(B: int, args, emit: Callable[[Row], None], state: dict) -> None:
         log(f"batch {B}: {name} loop over {k} LPs")
         res = _guard(row, lambda make=make, row=row: run_loop_peer(row, make, P, k, args.warmup))
         if res is not None and ref is None:
-            ref, ref_name, ref_rate = res[0], name, row.lps_per_s
+            ref, ref_name, ref_rate, ref_make = res[0], name, row.lps_per_s, make
             row.note += "reference; "
         loop_rows.append((row, res))
     if ref is None:
@@ -574,13 +574,31 @@ def run_batch(B: int, args, emit: Callable[[Row], None], state: dict) -> None:
         emit(row)
     state["reference"] = ref_name
 
+    def bracketed(run_row: Callable[[], Row]) -> None:
+        """``run_row()``, with the reference loop timed again just before and after it
+        (``--bracket``): the row's ratio is against the mean of those two rates, so a
+        machine whose speed drifts during the run moves both sides of the ratio."""
+        if not (args.bracket and ref_make is not None):
+            row = run_row()
+            _finish(row, ref_rate)
+            emit(row)
+            return
+        before = _loop_rate(ref_make, P, k, args.warmup)
+        row = run_row()
+        after = _loop_rate(ref_make, P, k, args.warmup)
+        row.settings["reference_rates"] = [before, after]
+        row.note += (
+            f"× {ref_name} against its loop timed just before and after this row "
+            f"({before:,.0f} and {after:,.0f} LPs/s); "
+        )
+        _finish(row, 0.5 * (before + after))
+        emit(row)
+
     specs = jax_specs(args)
     if not args.isolate:
         cache: dict = {}
         for spec in specs:
-            row = run_jax_spec(spec, P, args, ref, cache)
-            _finish(row, ref_rate)
-            emit(row)
+            bracketed(lambda spec=spec: run_jax_spec(spec, P, args, ref, cache))
         return
     with tempfile.TemporaryDirectory(prefix="bench_lp.") as tmp:
         workdir = Path(tmp)
@@ -588,9 +606,18 @@ def run_batch(B: int, args, emit: Callable[[Row], None], state: dict) -> None:
             np.save(workdir / f"{a}.npy", getattr(P, a))
         np.save(workdir / "ref.npy", ref)
         for spec in specs:
-            row = run_jax_isolated(spec, B, args, workdir, state)
-            _finish(row, ref_rate)
-            emit(row)
+            bracketed(lambda spec=spec: run_jax_isolated(spec, B, args, workdir, state))
+
+
+def _loop_rate(make: Callable, P: RandomLP, k: int, warmup: int) -> float:
+    """LPs/s of a loop peer over the first k LPs, timing only."""
+    solve = make(P, k)
+    for i in range(min(warmup, k)):
+        solve(i)
+    t0 = time.perf_counter()
+    for i in range(k):
+        solve(i)
+    return k / (time.perf_counter() - t0)
 
 
 def _finish(row: Row, ref_rate: float | None) -> None:
@@ -648,6 +675,13 @@ def render_markdown(doc: dict) -> str:
         f"{cfg['repeats']} calls, compile s = first call − steady"
         + ("; each JAX row runs in a fresh child process" if cfg.get("isolate") else "")
         + (f"; JAX rows pinned to {cfg['cpu_affinity']} CPU(s)" if cfg.get("cpu_affinity") else ""),
+        "- × ref of a JAX row: "
+        + (
+            "against the reference loop timed again just before and after that row "
+            "(the mean of the two rates, both in the row's note)"
+            if cfg.get("bracket", True)
+            else "against the reference row"
+        ),
         "",
     ]
     table = []
@@ -718,6 +752,13 @@ def parse_args(argv=None):
         "no raPDHG, in-process on 1 CPU",
     )
     ap.add_argument("--out", type=Path, default=Path("results/bench_lp"))
+    ap.add_argument(
+        "--bracket",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="time the reference loop again just before and after each JAX row and "
+        "give that row's ratio against the mean of the two",
+    )
     ap.add_argument(
         "--peers",
         nargs="+",
