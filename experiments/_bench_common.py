@@ -137,6 +137,17 @@ def time_calls(fn: Callable[[], Any], repeats: int, budget_s: float):
     return out, first, steady
 
 
+def loop_rate(solve: Callable[[int], Any], k: int, warmup: int = 1) -> float:
+    """Calls per second of ``solve(i)`` over i < k, after ``warmup`` untimed calls: a
+    loop peer timed again, to bracket a batched row (the machine's speed drifts)."""
+    for i in range(min(warmup, k)):
+        solve(i)
+    t0 = time.perf_counter()
+    for i in range(k):
+        solve(i)
+    return k / (time.perf_counter() - t0)
+
+
 def median(xs: Sequence[float]) -> float:
     return float(statistics.median(xs))
 

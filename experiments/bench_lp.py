@@ -51,6 +51,7 @@ from ._bench_common import (  # noqa: E402
     host_info,
     jax_info,
     log,
+    loop_rate,
     markdown_table,
     median,
     quiet_stdout,
@@ -583,9 +584,9 @@ def run_batch(B: int, args, emit: Callable[[Row], None], state: dict) -> None:
             _finish(row, ref_rate)
             emit(row)
             return
-        before = _loop_rate(ref_make, P, k, args.warmup)
+        before = loop_rate(ref_make(P, k), k, args.warmup)
         row = run_row()
-        after = _loop_rate(ref_make, P, k, args.warmup)
+        after = loop_rate(ref_make(P, k), k, args.warmup)
         row.settings["reference_rates"] = [before, after]
         row.note += (
             f"× {ref_name} against its loop timed just before and after this row "
@@ -607,17 +608,6 @@ def run_batch(B: int, args, emit: Callable[[Row], None], state: dict) -> None:
         np.save(workdir / "ref.npy", ref)
         for spec in specs:
             bracketed(lambda spec=spec: run_jax_isolated(spec, B, args, workdir, state))
-
-
-def _loop_rate(make: Callable, P: RandomLP, k: int, warmup: int) -> float:
-    """LPs/s of a loop peer over the first k LPs, timing only."""
-    solve = make(P, k)
-    for i in range(min(warmup, k)):
-        solve(i)
-    t0 = time.perf_counter()
-    for i in range(k):
-        solve(i)
-    return k / (time.perf_counter() - t0)
 
 
 def _finish(row: Row, ref_rate: float | None) -> None:

@@ -27,6 +27,7 @@ import json
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +46,7 @@ from ._bench_common import (  # noqa: E402
     host_info,
     jax_info,
     log,
+    loop_rate,
     markdown_table,
     median,
     strict_json,
@@ -72,6 +74,7 @@ class Row:
     max_rel_err: float | None = None
     iters_median: float | None = None
     iters_max: int | None = None
+    reference_rates: list[float] | None = None  # Clarabel's loop just before and after
     note: str = ""
     error: str | None = None
 
@@ -249,6 +252,13 @@ def render(doc) -> str:
         "- problems: `random_grasp_socp(batch, seed)` (1–4 contacts padded to 4 slots: "
         "n = 13, p = 6, 4 × Q³ + 4 × Q⁴); loop rows extrapolate from a subset; differences "
         f"are against Clarabel direct on the first {doc['config']['subset']} problems",
+        "- × Clarabel of the ceiling and `solve_socp` rows: "
+        + (
+            "against Clarabel's loop timed again just before and after that row (the mean "
+            "of the two rates, both in the row's note)"
+            if doc["config"].get("bracket", True)
+            else "against the reference row"
+        ),
         "",
     ]
     rows = []
@@ -301,6 +311,13 @@ def main(argv=None) -> int:
     ap.add_argument("--budget", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("results/bench_socp"))
+    ap.add_argument(
+        "--bracket",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="time Clarabel's loop again just before and after the ceiling and each "
+        "solve_socp row and give that row's ratio against the mean of the two",
+    )
     args = ap.parse_args(argv)
     use_cpu_cores(args.cpu_devices or None)
     hw = host_info(DISTS)
@@ -336,17 +353,35 @@ def main(argv=None) -> int:
             _compare(row, obj, ref)
             row.ratio_vs_clarabel = row.socps_per_s / ref_rate if ref_rate else None
         emit(row)
+
+        def bracketed(row: Row, run: Callable[[], Any], P=P, k=k, ref_rate=ref_rate):
+            """``_guard(row, run)`` with Clarabel's loop timed again just before and after
+            it (``--bracket``): the row's ratio is against the mean of the two rates."""
+            if args.bracket and ref_rate:
+                before = loop_rate(_clarabel_direct(P, k), k)
+                out = _guard(row, run)
+                after = loop_rate(_clarabel_direct(P, k), k)
+                ref_rate = 0.5 * (before + after)
+                row.reference_rates = [before, after]
+                row.note += (
+                    "× Clarabel against its loop timed just before and after this row "
+                    f"({before:,.0f} and {after:,.0f}/s); "
+                )
+            else:
+                out = _guard(row, run)
+            if row.socps_per_s and ref_rate:
+                row.ratio_vs_clarabel = row.socps_per_s / ref_rate
+            return out
+
         if ref is not None:
             row = Row(batch=B, solver="IPM ceiling (factor + 2 solves)")
-            _guard(row, lambda row=row, P=P, it=ref_iters: run_ceiling(row, P, it))
-            row.ratio_vs_clarabel = row.socps_per_s / ref_rate if row.socps_per_s else None
+            bracketed(row, lambda row=row, P=P, it=ref_iters: run_ceiling(row, P, it))
             emit(row)
         for dt in args.dtypes:
             row = Row(batch=B, solver="ihm_jax solve_socp", dtype=dt)
-            obj = _guard(row, lambda row=row, P=P: run_ihm(row, P, args, None))
+            obj = bracketed(row, lambda row=row, P=P: run_ihm(row, P, args, None))
             if obj is not None:
                 _compare(row, obj, ref)
-                row.ratio_vs_clarabel = row.socps_per_s / ref_rate if ref_rate else None
             emit(row)
     sys.stdout.write(render(doc))
     return 0
