@@ -56,6 +56,10 @@ def _load(args):
     return load_config(args.config) if args.config else preset_config(args.preset)
 
 
+# Coverage fractions whose narrowest ranges design-study reports (and the spec's own).
+REPORTED_TARGETS = (0.5, 0.75, 0.8, 0.9, 0.95, 0.99)
+
+
 def _figure(before, after, labels, path):
     """Torques, c(t) and friction margins before and after (one figure)."""
     import matplotlib
@@ -294,7 +298,7 @@ def cmd_design_study(args: argparse.Namespace) -> int:
     frac = feasibility_map(r, a, b)
     rec = narrowest_range(r, spec.target)
     targets = {}
-    for p in sorted({0.5, 0.75, 0.8, 0.9, 0.95, 0.99, spec.target}):
+    for p in sorted({*REPORTED_TARGETS, spec.target}):
         nr = narrowest_range(r, p)
         targets[str(p)] = list(nr) if nr else None
     per_kind = {}
@@ -328,7 +332,7 @@ def cmd_design_study(args: argparse.Namespace) -> int:
     frac_exact = exact_feasibility_map(need_map, a, b)
     rec_exact = narrowest_exact_range(need_fine, fine, spec.target)
     targets_exact = {}
-    for p in sorted({0.5, 0.75, 0.8, 0.9, 0.95, 0.99, spec.target}):
+    for p in sorted({*REPORTED_TARGETS, spec.target}):
         nr = narrowest_exact_range(need_fine, fine, p)
         targets_exact[str(p)] = list(nr) if nr else None
     checks_exact = {}

@@ -182,19 +182,29 @@ def _support_plan(plan, scene, hand, grasp, opts):
     return _finish(plan, hand, grasp, placed, kin, sol)
 
 
+def _support_plans_over(plan, scene, hand, grasp, opts, axes):
+    """Support plans over a batch, ``axes`` = vmap axes of (plan, scene, grasp) (0:
+    batched, None: shared): one solve_support call over (batch, steps), so the
+    two-contact closed form's fallback runs only if some step of some element needs it
+    (under an outer vmap it would run for every element)."""
+    pa, sa, ga = axes
+    placed, kin, pr = jax.vmap(
+        lambda p, sc, g: _problem(p, sc, hand, g, opts), in_axes=(pa, sa, ga)
+    )(plan, scene, grasp)
+    sol = solve_support(pr, opts.out_of_plane, solver=opts.solver)
+    return jax.vmap(
+        lambda p, g, pl, k, s: _finish(p, hand, g, pl, k, s), in_axes=(pa, ga, 0, 0, 0)
+    )(plan, grasp, placed, kin, sol)
+
+
 def _support_plan_batch(plan, scene, hand, grasps, opts):
-    placed, kin, pr = jax.vmap(lambda g: _problem(plan, scene, hand, g, opts))(grasps)
-    sol = solve_support(pr, opts.out_of_plane, solver=opts.solver)  # one call over (grasps, steps)
-    return jax.vmap(lambda g, p, k, s: _finish(plan, hand, g, p, k, s))(grasps, placed, kin, sol)
+    """One plan, a batch of grasps."""
+    return _support_plans_over(plan, scene, hand, grasps, opts, (None, None, 0))
 
 
 def _support_plans(plans, scenes, hand, grasp, opts):
-    """Plans and scenes with a leading batch axis, one grasp: one solve_support call over
-    (plans, steps), so the two-contact closed form's fallback runs only if some step of
-    some plan needs it (under an outer vmap it would run for every plan)."""
-    placed, kin, pr = jax.vmap(lambda p, sc: _problem(p, sc, hand, grasp, opts))(plans, scenes)
-    sol = solve_support(pr, opts.out_of_plane, solver=opts.solver)
-    return jax.vmap(lambda p, pl, k, s: _finish(p, hand, grasp, pl, k, s))(plans, placed, kin, sol)
+    """Plans and scenes with a leading batch axis, one grasp."""
+    return _support_plans_over(plans, scenes, hand, grasp, opts, (0, 0, None))
 
 
 _jit = _devices.TunedJit(_support_plan, static_argnames=("opts",))
