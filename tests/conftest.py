@@ -14,22 +14,43 @@ that reads one another is still writing warns and compiles the program itself.
 
 The suite is bound by XLA's compile time, so the tests compile with the CPU backend's
 code optimisation off (``--xla_backend_optimization_level=0``, appended to
-``XLA_FLAGS``): the whole suite takes about two thirds of the time. The programs, and the
-results, are the same up to rounding (``tests/test_devices.py`` checks one solver batch
-against the default level in a fresh process). ``IHM_JAX_TEST_XLA_OPT=default`` runs
-the suite at XLA's default level instead.
+``XLA_FLAGS``) and with XLA:CPU's legacy fusion emitters
+(``--xla_cpu_use_fusion_emitters=false``, where the installed XLA knows the flag): one
+solver program then compiles in less than half the time. The results are the same up
+to rounding (``tests/test_devices.py`` checks one solver batch against XLA's defaults in
+a fresh process). ``IHM_JAX_TEST_XLA_OPT=default`` runs the suite with XLA's defaults
+instead.
 """
 
 import atexit
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 
 OPT_FLAG = "--xla_backend_optimization_level=0"
+LEGACY_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _xla_knows(flag: str) -> bool:
+    """XLA aborts the process on a flag it does not know, so ask a child process."""
+    env = {**os.environ, "XLA_FLAGS": flag, "JAX_PLATFORMS": "cpu"}
+    code = "import jax.numpy as j; j.zeros(1).block_until_ready()"
+    try:
+        run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True)
+    except OSError:
+        return False
+    return run.returncode == 0
+
+
 if os.environ.get("IHM_JAX_TEST_XLA_OPT", "0") != "default":
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_backend_optimization_level" not in flags:  # the controller (workers inherit it)
-        os.environ["XLA_FLAGS"] = f"{flags} {OPT_FLAG}".strip()
+        flags = f"{flags} {OPT_FLAG}"
+        if "xla_cpu_use_fusion_emitters" not in flags and _xla_knows(LEGACY_EMITTERS):
+            flags = f"{flags} {LEGACY_EMITTERS}"
+        os.environ["XLA_FLAGS"] = flags.strip()
 
 if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # the controller (workers inherit it)
     _cache = tempfile.mkdtemp(prefix="ihm-jax-test-xla-")

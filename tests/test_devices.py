@@ -206,16 +206,16 @@ DEFAULT_LEVEL = textwrap.dedent(
 
 
 def test_tests_compile_level_gives_the_default_levels_results(tmp_path):
-    """The suite compiles with XLA's backend optimisation off (tests/conftest.py). The
-    same batch, solved in a fresh process at XLA's default level, gives the same
-    statuses, and solutions equal up to rounding."""
+    """The suite compiles with XLA's backend optimisation off and its legacy fusion
+    emitters (tests/conftest.py). The same batch, solved in a fresh process with XLA's
+    defaults, gives the same statuses, and solutions equal up to rounding."""
     kw = random_feasible_lp(300, n=10, p=9, m=10, seed=5).kwargs()
     kw["b_eq"][7] += 1e3  # one infeasible LP
     data, out = tmp_path / "lps.npz", tmp_path / "default.npz"
     np.savez(data, **kw)
     r = subprocess.run(
         [sys.executable, "-c", DEFAULT_LEVEL, str(data), str(out)],
-        env=_env(r"--xla_backend_optimization_level=\S*"),
+        env=_env(r"--xla_backend_optimization_level=\S*|--xla_cpu_use_fusion_emitters=\S*"),
         capture_output=True,
         text=True,
         timeout=600,
