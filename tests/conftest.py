@@ -38,8 +38,10 @@ def _xla_knows(flag: str) -> bool:
     env = {**os.environ, "XLA_FLAGS": flag, "JAX_PLATFORMS": "cpu"}
     code = "import jax.numpy as j; j.zeros(1).block_until_ready()"
     try:
-        run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True)
-    except OSError:
+        run = subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, timeout=300
+        )
+    except (OSError, subprocess.TimeoutExpired):
         return False
     return run.returncode == 0
 
