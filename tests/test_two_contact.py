@@ -192,10 +192,10 @@ def test_solve_support_falls_back_to_the_socp_only_where_undecided():
     decided = np.asarray(clean.solved | clean.infeasible)
     assert not decided[5] and not decided[9] and decided.sum() >= 12
     assert (np.asarray(auto.iterations)[decided] == 0).all()
-    # The closed form, in another program: XLA may round it differently (by an ulp with
-    # its legacy CPU emitters); an SOCP's forces would be off by its tolerance, ~1e-9.
+    # The closed form, in another program: XLA may round it differently (4e-16 apart with
+    # its legacy CPU emitters); the SOCP's forces differ from it by 1e-13 to 4e-11 here.
     np.testing.assert_allclose(
-        np.asarray(auto.f_local)[decided], np.asarray(clean.f_local)[decided], rtol=0, atol=1e-13
+        np.asarray(auto.f_local)[decided], np.asarray(clean.f_local)[decided], rtol=0, atol=1e-14
     )
     st = np.asarray(auto.socp_status)
     assert st[9] == SOCPStatus.INVALID_INPUT
