@@ -4,7 +4,8 @@ Rows, per batch size, all on the same problems (``random_feasible_lp``, planted 
 
 * ihm_jax ``solve_lp`` (jit + batch) per ``kkt`` option, float64 and float32, with its
   exact line path (the default: these LPs have one free direction, n − p = 1) and with
-  the interior-point method alone (``exact_line=False``, "IPM only");
+  the interior-point method alone (``exact_line=False``, "IPM only"), with the data on
+  the default device or already split over the devices (``--placement``);
 * HiGHS through ``highspy`` and through ``scipy.optimize.linprog``, Python loops over a
   subset (rate extrapolated);
 * jaxopt ``BoxOSQP``, ``qpax.solve_qp`` and MPAX ``r2HPDHG``/``raPDHG``, vmapped.
@@ -41,6 +42,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from jax.sharding import NamedSharding, PartitionSpec  # noqa: E402
 
 from ihm_jax import use_cpu_cores  # noqa: E402
 from ihm_jax.opt import LPStatus, solve_lp  # noqa: E402
@@ -386,10 +388,11 @@ def jax_specs(args) -> list[dict[str, str]]:
     specs = []
     if "ihm_jax" in args.peers:
         specs += [
-            {"key": "ihm_jax", "dtype": d, "kkt": k, "line": ln}
+            {"key": "ihm_jax", "dtype": d, "kkt": k, "line": ln, "placement": pl}
             for d in args.dtypes
             for k in args.kkt
             for ln in args.exact_line
+            for pl in getattr(args, "placement", ["device"])
         ]
     specs += [{"key": k, "dtype": "float64"} for k in JAX_PEERS if k in args.peers]
     return specs
@@ -398,7 +401,9 @@ def jax_specs(args) -> list[dict[str, str]]:
 def _label(spec: dict[str, str]) -> str:
     if spec["key"] != "ihm_jax":
         return JAX_PEERS[spec["key"]]
-    return f"ihm_jax ({spec['kkt']}{'' if spec.get('line', 'on') == 'on' else ', IPM only'})"
+    line = "" if spec.get("line", "on") == "on" else ", IPM only"
+    split = ", data split" if spec.get("placement") == "split" else ""
+    return f"ihm_jax ({spec['kkt']}{line}{split})"
 
 
 def run_jax_spec(spec: dict[str, str], P: RandomLP, args, ref: np.ndarray, cache: dict) -> Row:
@@ -431,14 +436,27 @@ def run_jax_spec(spec: dict[str, str], P: RandomLP, args, ref: np.ndarray, cache
             solver = qpax_solver(args)
         else:
             solver = mpax_solver(args, spec["key"].split("-", 1)[1])
-        key = (spec["dtype"], n_lp)
+        split = spec.get("placement") == "split"
+        key = (spec["dtype"], n_lp, split)
         if key not in cache:
-            cache.clear()  # one copy on the device at a time
-            cache[key] = tuple(jnp.asarray(getattr(P, a)[:n_lp], spec["dtype"]) for a in ARRAYS)
+            cache.clear()  # one copy on the devices at a time
+            data = tuple(jnp.asarray(getattr(P, a)[:n_lp], spec["dtype"]) for a in ARRAYS)
+            cache[key] = split_over_devices(data, row) if split else data
         run_jax_peer(row, solver, cache[key], args, ref, P.objective)
 
     _guard(row, go)
     return row
+
+
+def split_over_devices(data: tuple, row: Row) -> tuple:
+    """The batch split over all local devices, one block each, where it divides evenly."""
+    k, B = jax.local_device_count(), data[0].shape[0]
+    if k == 1 or B % k:
+        row.note += "data not split (one device, or the batch does not divide); "
+        return data
+    sh = NamedSharding(jax.make_mesh((k,), ("batch",)), PartitionSpec("batch"))
+    row.note += f"data split over {k} devices before the timing; "
+    return tuple(jax.block_until_ready(jax.device_put(d, sh)) for d in data)
 
 
 def pin_cpus(n: int) -> int | None:
@@ -770,6 +788,16 @@ def parse_args(argv=None):
         default=["on", "off"],
         choices=["on", "off"],
         help="solve_lp exact_line settings (off: the interior-point method alone)",
+    )
+    ap.add_argument(
+        "--placement",
+        nargs="+",
+        default=["device"],
+        choices=["device", "split"],
+        help="where an ihm_jax row's data lie before the timing: on the default device, "
+        "from where solve_lp pads and spreads them over the devices (device), or already "
+        "split over all local devices, one block each (split: solve_lp runs them as they "
+        "lie; the same as device where one device is used or the batch does not divide)",
     )
     ap.add_argument(
         "--chunk",

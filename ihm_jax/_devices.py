@@ -30,6 +30,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 AXIS = "batch"
+Shards = int | Mesh  # a device count, or the mesh a split batch lies on (split_mesh)
 
 # XLA options for the top-level programs of the batched solvers and planners. XLA:CPU's
 # YNNPACK fusions run these programs' tiny batched products slower than its own
@@ -211,6 +212,7 @@ def _committed(leaves: Sequence) -> bool:
     return any(isinstance(a, jax.Array) and a.committed for a in leaves)
 
 
+@functools.cache
 def _mesh(shards: int) -> Mesh:
     return Mesh(np.asarray(jax.local_devices()[:shards]), (AXIS,))
 
@@ -262,6 +264,42 @@ def _host_blocks(host: Sequence, axes: Sequence, size: int, shards: int) -> tupl
     )
 
 
+def split_mesh(arrays: Sequence, axes: Sequence, batch: int) -> Mesh | None:
+    """The 1-D mesh over which the batch already lies split, one block per device, or
+    None.
+
+    Split means: every batched array (``axes[i] == 0``) is a ``jax.Array`` with
+    ``NamedSharding(mesh, P(name))`` on one 1-D mesh of k > 1 addressable devices (e.g.
+    ``jax.device_put(x, NamedSharding(jax.make_mesh((k,), ("b",)), P("b")))``), and
+    every shared array is host data or ``NamedSharding(mesh, P())``.
+    """
+    batched = [a for a, ax in zip(arrays, axes) if ax == 0]
+    if batch <= 0 or not batched or _tracing(arrays) or not isinstance(batched[0], jax.Array):
+        return None
+    sh = batched[0].sharding
+    if not isinstance(sh, NamedSharding) or not isinstance(sh.mesh, Mesh):
+        return None
+    mesh = sh.mesh
+    if len(mesh.axis_names) != 1 or mesh.size <= 1 or not batched[0].is_fully_addressable:
+        return None
+    for a, ax in zip(arrays, axes):
+        if ax != 0 and _host_side(a):
+            continue
+        if not isinstance(a, jax.Array) or not isinstance(a.sharding, NamedSharding):
+            return None
+        spec = tuple(a.sharding.spec)
+        want = (mesh.axis_names[0],) if ax == 0 else ()
+        if a.sharding.mesh != mesh or spec[: len(want)] != want:
+            return None
+        if any(s is not None for s in spec[len(want) :]):
+            return None
+    return mesh
+
+
+def _multi_device(a) -> bool:
+    return isinstance(a, jax.Array) and len(a.sharding.device_set) > 1
+
+
 def _host_side(a) -> bool:
     if isinstance(a, np.ndarray | np.generic):
         return True
@@ -296,18 +334,22 @@ def _cutter(batch: int) -> Callable:
     return jax.jit(lambda tree: jax.tree.map(lambda a: a[:batch], tree))
 
 
-def over_shards(fn: Callable, arrays: Sequence, axes: Sequence, shards: int):
-    """``fn(*arrays)`` with the batched arrays split over ``shards`` devices (in jit).
+def over_shards(fn: Callable, arrays: Sequence, axes: Sequence, shards: Shards):
+    """``fn(*arrays)`` with the batched arrays split over devices (in jit).
 
     ``fn`` maps a batch to outputs with the same leading batch axis; each device runs
-    it on its own block. ``shards == 1`` is ``fn`` itself.
+    it on its own block. ``shards``: a device count (the first ``shards`` local devices;
+    1 is ``fn`` itself) or the 1-D mesh a split batch lies on (:func:`split_mesh`).
     """
-    if shards == 1:
-        return fn(*arrays)
-    specs = tuple(P(AXIS) if ax == 0 else P() for ax in axes)
-    return jax.shard_map(
-        fn, mesh=_mesh(shards), in_specs=specs, out_specs=P(AXIS), check_vma=False
-    )(*arrays)
+    if not isinstance(shards, Mesh):
+        if shards == 1:
+            return fn(*arrays)
+        shards = _mesh(shards)
+    name = shards.axis_names[0]
+    specs = tuple(P(name) if ax == 0 else P() for ax in axes)
+    return jax.shard_map(fn, mesh=shards, in_specs=specs, out_specs=P(name), check_vma=False)(
+        *arrays
+    )
 
 
 def place(arrays: Sequence, axes: Sequence, batch: int, per_shard: int | None, devices):
@@ -372,8 +414,17 @@ def spread(
     unbatched); ``call`` runs :func:`over_shards` inside its jit. Each device gets at
     least ``per_shard`` elements. ``bucket``: outside a caller's transformation, pad
     the batch to :func:`bucket_size` first, so that nearby batch sizes reuse one
-    compiled program. The padding is cut off the outputs again.
+    compiled program. The padding is cut off the outputs again. A batch already split
+    over k ≤ ``devices`` devices (:func:`split_mesh`) runs there as it lies, compiled
+    for its own size: nothing is padded, copied or cut, and ``call`` gets the mesh for
+    ``shards``. Arrays spread over several devices in any other way are gathered to the
+    host first.
     """
+    mesh = split_mesh(arrays, axes, batch)
+    if mesh is not None and (devices is None or mesh.size <= devices):
+        return call(tuple(arrays), mesh)  # where the data lie, for their size: no bucket
+    if not _tracing(arrays):  # spread over devices some other way: gathered first
+        arrays = [np.asarray(a) if _multi_device(a) else a for a in arrays]
     size = batch
     if bucket and batch > 0 and not _tracing(arrays):
         size = bucket_size(batch, per_shard)

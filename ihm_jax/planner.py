@@ -471,7 +471,7 @@ _plan_jit = _devices.TunedJit(_plan_arrays, static_argnames=("opts", "n_steps"))
 
 
 def _plan_chunks(
-    leaves, tree, opts: PlanOptions, n_steps: int, chunk: int | None, shards: int
+    leaves, tree, opts: PlanOptions, n_steps: int, chunk: int | None, shards: _devices.Shards
 ) -> Plan:
     one = functools.partial(_plan_arrays, opts=opts, n_steps=n_steps)
 

@@ -139,9 +139,37 @@ SPREAD = textwrap.dedent(
     assert captured.devices() == {d1}
     assert np.abs(np.asarray(captured) - 1 - np.asarray(one.objective))[ok].max() <= 1e-8
 
+    # A batch already split over both devices (under a mesh of the caller's, with either
+    # axis type) runs where it lies: nothing is padded, placed or cut, and each LP's
+    # result is bit-identical to the spread call's (384 = the bucket of 301, so the
+    # same program runs; the extra 83 LPs take the place of the padding).
+    from jax.sharding import AxisType, NamedSharding, PartitionSpec
+    from ihm_jax import _devices
+    both = {k: jnp.concatenate([v, v[:83]]) for k, v in kw.items()}
+    place, cut = _devices._pad_and_place, _devices._cutter
+    for kind in (AxisType.Explicit, AxisType.Auto):
+        mesh = jax.make_mesh((2,), ("b",), axis_types=(kind,))
+        blocks = NamedSharding(mesh, PartitionSpec("b"))
+        split = {k: jax.device_put(v, blocks) for k, v in both.items()}
+        split["lb"] = jax.device_put(both["lb"][0], NamedSharding(mesh, PartitionSpec()))  # shared
+        _devices._pad_and_place = _devices._cutter = None  # any copy or cut would fail
+        try:
+            got = solve_lp(**split)
+        finally:
+            _devices._pad_and_place, _devices._cutter = place, cut
+        assert got.x.shape == (384, 4) and len(got.x.sharding.device_set) == 2
+        ref = solve_lp(**{**kw, "lb": kw["lb"][0]})
+        for f in ("x", "objective", "status", "iterations"):
+            g, r = np.asarray(getattr(got, f)), np.asarray(getattr(ref, f))
+            np.testing.assert_array_equal(g[:301], r)
+    # Split data the call may not use as they lie (devices=1) are gathered first.
+    split = {k: jax.device_put(v, blocks) for k, v in both.items()}
+    lone = solve_lp(**split, devices=1)
+    assert len(lone.x.sharding.device_set) == 1
+    np.testing.assert_array_equal(np.asarray(lone.objective)[:301], np.asarray(one.objective))
+
     # Host data placed block by block equal the padded batch, also where a block holds
     # padding only; shared arrays are replicated.
-    from ihm_jax import _devices
     for rows, size in ((3, 8), (5, 8), (8, 8)):
         a, s = np.arange(rows * 2.0).reshape(rows, 2), np.arange(3.0)
         got = _devices._host_blocks([a, s], (0, None), size, 2)

@@ -23,7 +23,12 @@ from ._status import RUNNING
 
 
 def map_batch(
-    fn: Callable, arrays, axes, chunk: int | None, shards: int = 1, axis_name: str | None = None
+    fn: Callable,
+    arrays,
+    axes,
+    chunk: int | None,
+    shards: _devices.Shards = 1,
+    axis_name: str | None = None,
 ):
     """:func:`map_chunks` on each of ``shards`` devices (``_devices.over_shards``)."""
     return _devices.over_shards(

@@ -1077,6 +1077,8 @@ def solve_lp(
         :func:`ihm_jax.use_cpu_cores`), each device getting at least one chunk. Only
         top-level calls on uncommitted data are spread; inside a caller's
         transformation, or on data committed to a device, the call stays on one.
+        A batch already split over k ≤ ``devices`` devices along the batch axis (a
+        1-D mesh's ``NamedSharding``) is solved where it lies, with no padding or copy.
       validate: if True and the data are concrete (not traced), raise
         :class:`LPInputError` naming the first non-finite entry instead of returning
         INVALID_INPUT for it.
