@@ -195,6 +195,13 @@ SPREAD = textwrap.dedent(
     assert pb.tau.shape == pa.tau.shape
     for a, b in zip(pa, pb):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-12)
+    # The same 3 and a fourth, split over both devices: the spread call's program (its
+    # bucket is 4), run as the primitives lie.
+    four = jax.tree.map(lambda v: jax.device_put(np.concatenate([v, v[:1]]), blocks), prims)
+    ps = plan_batch(four, opts, chunk=1)
+    assert len(ps.tau.sharding.device_set) == 2
+    for a, b in zip(pb, ps):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:3])
     print("OK")
     """
 )
