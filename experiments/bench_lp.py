@@ -42,9 +42,8 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from jax.sharding import NamedSharding, PartitionSpec  # noqa: E402
 
-from ihm_jax import use_cpu_cores  # noqa: E402
+from ihm_jax import split_batch, use_cpu_cores  # noqa: E402
 from ihm_jax.opt import LPStatus, solve_lp  # noqa: E402
 from ihm_jax.opt.problems import RandomLP, random_feasible_lp  # noqa: E402
 
@@ -454,9 +453,8 @@ def split_over_devices(data: tuple, row: Row) -> tuple:
     if k == 1 or B % k:
         row.note += "data not split (one device, or the batch does not divide); "
         return data
-    sh = NamedSharding(jax.make_mesh((k,), ("batch",)), PartitionSpec("batch"))
     row.note += f"data split over {k} devices before the timing; "
-    return tuple(jax.block_until_ready(jax.device_put(d, sh)) for d in data)
+    return jax.block_until_ready(split_batch(data))
 
 
 def pin_cpus(n: int) -> int | None:

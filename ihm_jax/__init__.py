@@ -2,8 +2,15 @@
 
 from ._devices import default_compile_cache as default_compile_cache
 from ._devices import no_compile_cache as no_compile_cache
+from ._devices import split_batch as split_batch
 from ._devices import use_compile_cache as use_compile_cache
 from ._devices import use_cpu_cores as use_cpu_cores
 
 __version__ = "0.1.0"
-__all__ = ["default_compile_cache", "no_compile_cache", "use_compile_cache", "use_cpu_cores"]
+__all__ = [
+    "default_compile_cache",
+    "no_compile_cache",
+    "split_batch",
+    "use_compile_cache",
+    "use_cpu_cores",
+]

@@ -264,6 +264,28 @@ def _host_blocks(host: Sequence, axes: Sequence, size: int, shards: int) -> tupl
     )
 
 
+def split_batch(tree, devices: int | None = None):
+    """``tree`` with every array leaf split over ``devices`` local devices (None: all),
+    one block each along axis 0, on a 1-D mesh: a batch that :func:`spread` (and so
+    ``solve_lp``, ``solve_socp``, ``plan_batch`` and the MJX rollouts) runs where it
+    lies. Every leaf must have the same leading batch size, divisible by the device
+    count; put shared data (no batch axis) beside the tree, not in it.
+    """
+    if devices is not None and not _is_count(devices):
+        raise ValueError(f"devices must be None or an integer ≥ 1, got {devices!r}")
+    leaves, treedef = jax.tree.flatten(tree)
+    k = min(devices or jax.local_device_count(), jax.local_device_count())
+    sizes = {np.shape(a)[0] if np.ndim(a) else -1 for a in leaves}
+    if len(sizes) != 1 or -1 in sizes:
+        shapes = sorted({np.shape(a) for a in leaves})
+        raise ValueError(f"every leaf needs the same leading batch axis, got shapes {shapes}")
+    (batch,) = sizes
+    if batch % k:
+        raise ValueError(f"a batch of {batch} does not split into {k} equal blocks")
+    sh = NamedSharding(_mesh(k), P(AXIS))
+    return jax.tree.unflatten(treedef, jax.device_put(leaves, [sh] * len(leaves)))
+
+
 def split_mesh(arrays: Sequence, axes: Sequence, batch: int) -> Mesh | None:
     """The 1-D mesh over which the batch already lies split, one block per device, or
     None.

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ihm_jax import _devices, use_cpu_cores
+from ihm_jax import _devices, split_batch, use_cpu_cores
 from ihm_jax.opt import solve_lp
 from ihm_jax.opt.problems import random_feasible_lp
 
@@ -28,6 +28,17 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_one_device_never_spreads():
     assert jax.local_device_count() == 1
     assert _devices.shard_count([jnp.zeros(3)], 10_000, 1, None) == 1
+
+
+def test_split_batch_refuses_what_it_cannot_split():
+    with pytest.raises(ValueError, match=r"got shapes \[\(2,\), \(4, 2\)\]"):
+        split_batch({"a": np.ones((4, 2)), "b": np.ones(2)})
+    with pytest.raises(ValueError, match="same leading batch axis"):
+        split_batch({"a": np.float64(1.0)})
+    with pytest.raises(ValueError, match="devices must be None or an integer"):
+        split_batch({"a": np.ones(4)}, devices=0)
+    one = split_batch({"a": np.ones(3)})  # one device: one block
+    assert one["a"].shape == (3,)
 
 
 @pytest.mark.parametrize("bad", [0, -1, True, 1.5, "2"])
@@ -197,7 +208,13 @@ SPREAD = textwrap.dedent(
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-12)
     # The same 3 and a fourth, split over both devices: the spread call's program (its
     # bucket is 4), run as the primitives lie.
-    four = jax.tree.map(lambda v: jax.device_put(np.concatenate([v, v[:1]]), blocks), prims)
+    from ihm_jax import split_batch
+    four = split_batch(jax.tree.map(lambda v: np.concatenate([v, v[:1]]), prims))
+    try:
+        split_batch({"a": np.ones(3)})
+        raise AssertionError("3 split into 2 blocks")
+    except ValueError as e:
+        assert "does not split into 2 equal blocks" in str(e)
     ps = plan_batch(four, opts, chunk=1)
     assert len(ps.tau.sharding.device_set) == 2
     for a, b in zip(pb, ps):
