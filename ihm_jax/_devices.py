@@ -269,7 +269,8 @@ def split_batch(tree, devices: int | None = None):
     one block each along axis 0, on a 1-D mesh: a batch that :func:`spread` (and so
     ``solve_lp``, ``solve_socp``, ``plan_batch`` and the MJX rollouts) runs where it
     lies. Every leaf must have the same leading batch size, divisible by the device
-    count; put shared data (no batch axis) beside the tree, not in it.
+    count; put shared data (no batch axis) beside the tree, not in it. Split data
+    skip the batch buckets: each new batch size compiles its own program.
     """
     if devices is not None and not _is_count(devices):
         raise ValueError(f"devices must be None or an integer ≥ 1, got {devices!r}")
@@ -291,9 +292,10 @@ def split_mesh(arrays: Sequence, axes: Sequence, batch: int) -> Mesh | None:
     None.
 
     Split means: every batched array (``axes[i] == 0``) is a ``jax.Array`` with
-    ``NamedSharding(mesh, P(name))`` on one 1-D mesh of k > 1 addressable devices (e.g.
-    ``jax.device_put(x, NamedSharding(jax.make_mesh((k,), ("b",)), P("b")))``), and
-    every shared array is host data or ``NamedSharding(mesh, P())``.
+    ``NamedSharding(mesh, P(name))`` on one 1-D mesh of k > 1 addressable devices (as
+    :func:`split_batch` makes), and every shared array is host data or
+    ``NamedSharding(mesh, P())``. Meshes with Explicit axes work only outside a
+    caller's transformation.
     """
     batched = [a for a, ax in zip(arrays, axes) if ax == 0]
     if batch <= 0 or not batched or _tracing(arrays) or not isinstance(batched[0], jax.Array):
@@ -316,6 +318,14 @@ def split_mesh(arrays: Sequence, axes: Sequence, batch: int) -> Mesh | None:
         if any(s is not None for s in spec[len(want) :]):
             return None
     return mesh
+
+
+def _explicitly_split(a) -> bool:
+    """``a`` (an array or a tracer) is sharded over a mesh axis of Explicit type."""
+    sh = getattr(jax.typeof(a), "sharding", None) if hasattr(a, "dtype") else None
+    types = getattr(getattr(sh, "mesh", None), "axis_types", ())
+    spec = getattr(sh, "spec", ())
+    return jax.sharding.AxisType.Explicit in types and any(s is not None for s in spec)
 
 
 def _multi_device(a) -> bool:
@@ -375,7 +385,11 @@ def over_shards(fn: Callable, arrays: Sequence, axes: Sequence, shards: Shards):
 
 
 def place(arrays: Sequence, axes: Sequence, batch: int, per_shard: int | None, devices):
-    """(arrays, shards): the arrays placed for :func:`over_shards` (see :func:`spread`)."""
+    """(arrays, shards): the arrays placed for :func:`over_shards` (see :func:`spread`);
+    a batch already split (:func:`split_mesh`) stays where it lies, with its mesh."""
+    mesh = split_mesh(arrays, axes, batch)
+    if mesh is not None and (devices is None or mesh.size <= devices):
+        return tuple(arrays), mesh
     shards = shard_count(arrays, batch, per_shard or 1, devices)
     if shards == 1:
         return tuple(arrays), 1
@@ -442,9 +456,17 @@ def spread(
     ``shards``. Arrays spread over several devices in any other way are gathered to the
     host first.
     """
+    if devices is not None and not _is_count(devices):
+        raise ValueError(f"devices must be None or an integer ≥ 1, got {devices!r}")
     mesh = split_mesh(arrays, axes, batch)
     if mesh is not None and (devices is None or mesh.size <= devices):
         return call(tuple(arrays), mesh)  # where the data lie, for their size: no bucket
+    if _tracing(arrays) and any(_explicitly_split(a) for a in arrays):
+        raise ValueError(
+            "data split over a mesh with Explicit axes are not supported inside a caller's "
+            "jit, vmap or grad; split them over a mesh with Auto axes (ihm_jax.split_batch "
+            "does), or call outside the transformation"
+        )
     if not _tracing(arrays):  # spread over devices some other way: gathered first
         arrays = [np.asarray(a) if _multi_device(a) else a for a in arrays]
     size = batch

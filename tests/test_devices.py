@@ -173,6 +173,15 @@ SPREAD = textwrap.dedent(
         for f in ("x", "objective", "status", "iterations"):
             g, r = np.asarray(getattr(got, f)), np.asarray(getattr(ref, f))
             np.testing.assert_array_equal(g[:301], r)
+    # Inside a caller's jit, data split over Explicit axes are refused with a clear error.
+    ex = jax.make_mesh((2,), ("b",), axis_types=(AxisType.Explicit,))
+    ex_blocks = NamedSharding(ex, PartitionSpec("b"))
+    ex_split = {k: jax.device_put(v[:8], ex_blocks) for k, v in kw.items()}
+    try:
+        jax.jit(lambda d: solve_lp(**d).objective)(ex_split)
+        raise AssertionError("Explicit split data accepted under jit")
+    except ValueError as e:
+        assert "Explicit axes" in str(e), e
     # Split data the call may not use as they lie (devices=1) are gathered first.
     split = {k: jax.device_put(v, blocks) for k, v in both.items()}
     lone = solve_lp(**split, devices=1)
