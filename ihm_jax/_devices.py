@@ -293,7 +293,7 @@ def split_mesh(arrays: Sequence, axes: Sequence, batch: int) -> Mesh | None:
 
     Split means: every batched array (``axes[i] == 0``) is a ``jax.Array`` with
     ``NamedSharding(mesh, P(name))`` on one 1-D mesh of k > 1 addressable devices (as
-    :func:`split_batch` makes), and every shared array is host data or
+    :func:`split_batch` makes), and every shared array is host data, uncommitted, or
     ``NamedSharding(mesh, P())``. Meshes with Explicit axes work only outside a
     caller's transformation.
     """
@@ -307,8 +307,8 @@ def split_mesh(arrays: Sequence, axes: Sequence, batch: int) -> Mesh | None:
     if len(mesh.axis_names) != 1 or mesh.size <= 1 or not batched[0].is_fully_addressable:
         return None
     for a, ax in zip(arrays, axes):
-        if ax != 0 and _host_side(a):
-            continue
+        if ax != 0 and (_host_side(a) or (isinstance(a, jax.Array) and not a.committed)):
+            continue  # shared data the program sends to every device
         if not isinstance(a, jax.Array) or not isinstance(a.sharding, NamedSharding):
             return None
         spec = tuple(a.sharding.spec)
