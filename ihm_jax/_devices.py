@@ -320,6 +320,12 @@ def split_mesh(arrays: Sequence, axes: Sequence, batch: int) -> Mesh | None:
     return mesh
 
 
+def _usable_split(arrays: Sequence, axes: Sequence, batch: int, devices) -> Mesh | None:
+    """:func:`split_mesh`, if a call capped at ``devices`` may run on all of it."""
+    mesh = split_mesh(arrays, axes, batch)
+    return mesh if mesh is not None and (devices is None or mesh.size <= devices) else None
+
+
 def _explicitly_split(a) -> bool:
     """``a`` (an array or a tracer) is sharded over a mesh axis of Explicit type."""
     sh = getattr(jax.typeof(a), "sharding", None) if hasattr(a, "dtype") else None
@@ -387,8 +393,8 @@ def over_shards(fn: Callable, arrays: Sequence, axes: Sequence, shards: Shards):
 def place(arrays: Sequence, axes: Sequence, batch: int, per_shard: int | None, devices):
     """(arrays, shards): the arrays placed for :func:`over_shards` (see :func:`spread`);
     a batch already split (:func:`split_mesh`) stays where it lies, with its mesh."""
-    mesh = split_mesh(arrays, axes, batch)
-    if mesh is not None and (devices is None or mesh.size <= devices):
+    mesh = _usable_split(arrays, axes, batch, devices)
+    if mesh is not None:
         return tuple(arrays), mesh
     shards = shard_count(arrays, batch, per_shard or 1, devices)
     if shards == 1:
@@ -458,8 +464,8 @@ def spread(
     """
     if devices is not None and not _is_count(devices):
         raise ValueError(f"devices must be None or an integer ≥ 1, got {devices!r}")
-    mesh = split_mesh(arrays, axes, batch)
-    if mesh is not None and (devices is None or mesh.size <= devices):
+    mesh = _usable_split(arrays, axes, batch, devices)
+    if mesh is not None:
         return call(tuple(arrays), mesh)  # where the data lie, for their size: no bucket
     if _tracing(arrays) and any(_explicitly_split(a) for a in arrays):
         raise ValueError(
