@@ -391,7 +391,7 @@ def jax_specs(args) -> list[dict[str, str]]:
             for d in args.dtypes
             for k in args.kkt
             for ln in args.exact_line
-            for pl in getattr(args, "placement", ["device"])
+            for pl in args.placement
         ]
     specs += [{"key": k, "dtype": "float64"} for k in JAX_PEERS if k in args.peers]
     return specs

@@ -170,6 +170,11 @@ def _is_count(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool) and v >= 1
 
 
+def _check_devices(devices) -> None:
+    if devices is not None and not _is_count(devices):
+        raise ValueError(f"devices must be None or an integer ≥ 1, got {devices!r}")
+
+
 def resolve_chunk(chunk: int | None, cpu_default: int) -> int | None:
     """``-1``: the backend's default (CPU: ``cpu_default`` per chunk; GPU: one vmap)."""
     if chunk == -1:
@@ -186,8 +191,7 @@ def shard_count(leaves: Sequence, batch: int, per_shard: int, devices: int | Non
     many. Calls inside a caller's transformation, data committed to a device, and
     batches with fewer than ``per_shard`` elements per device stay on one device.
     """
-    if devices is not None and not _is_count(devices):
-        raise ValueError(f"devices must be None or an integer ≥ 1, got {devices!r}")
+    _check_devices(devices)
     avail = jax.local_device_count()
     d = avail if devices is None else min(devices, avail)
     if d <= 1 or batch <= 0 or _tracing(leaves) or _committed(leaves):
@@ -272,8 +276,7 @@ def split_batch(tree, devices: int | None = None):
     count; put shared data (no batch axis) beside the tree, not in it. Split data
     skip the batch buckets: each new batch size compiles its own program.
     """
-    if devices is not None and not _is_count(devices):
-        raise ValueError(f"devices must be None or an integer ≥ 1, got {devices!r}")
+    _check_devices(devices)
     leaves, treedef = jax.tree.flatten(tree)
     k = min(devices or jax.local_device_count(), jax.local_device_count())
     sizes = {np.shape(a)[0] if np.ndim(a) else -1 for a in leaves}
@@ -322,6 +325,7 @@ def split_mesh(arrays: Sequence, axes: Sequence, batch: int) -> Mesh | None:
 
 def _usable_split(arrays: Sequence, axes: Sequence, batch: int, devices) -> Mesh | None:
     """:func:`split_mesh`, if a call capped at ``devices`` may run on all of it."""
+    _check_devices(devices)
     mesh = split_mesh(arrays, axes, batch)
     return mesh if mesh is not None and (devices is None or mesh.size <= devices) else None
 
@@ -462,22 +466,21 @@ def spread(
     ``shards``. Arrays spread over several devices in any other way are gathered to the
     host first.
     """
-    if devices is not None and not _is_count(devices):
-        raise ValueError(f"devices must be None or an integer ≥ 1, got {devices!r}")
     mesh = _usable_split(arrays, axes, batch, devices)
     if mesh is not None:
         return call(tuple(arrays), mesh)  # where the data lie, for their size: no bucket
-    if _tracing(arrays) and any(_explicitly_split(a) for a in arrays):
+    traced = _tracing(arrays)
+    if traced and any(_explicitly_split(a) for a in arrays):
         raise ValueError(
             "data split over a mesh with Explicit axes are not supported inside a caller's "
             "jit, vmap or grad; split them over a mesh with Auto axes (ihm_jax.split_batch "
             "does), or call outside the transformation"
         )
-    if not _tracing(arrays):  # spread over devices some other way: gathered first
-        arrays = [np.asarray(a) if _multi_device(a) else a for a in arrays]
     size = batch
-    if bucket and batch > 0 and not _tracing(arrays):
-        size = bucket_size(batch, per_shard)
+    if not traced:  # data spread over devices some other way are gathered first
+        arrays = [np.asarray(a) if _multi_device(a) else a for a in arrays]
+        if bucket and batch > 0:
+            size = bucket_size(batch, per_shard)
     shards = shard_count(arrays, size, per_shard or 1, devices)
     padded = size + (-size % shards)
     if padded != batch or shards > 1:
