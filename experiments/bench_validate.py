@@ -53,6 +53,13 @@ def main(argv=None) -> int:
         help="object–ground contacts (SimOptions.ground_contact): the box's geom, 4 "
         "contacts, or its two bottom edges in the finger's plane, 2",
     )
+    ap.add_argument(
+        "--impl",
+        choices=("jax", "warp"),
+        default="jax",
+        help="MJX implementation: JAX, or MuJoCo Warp through XLA's FFI (float32 only; "
+        "needs the warp extra)",
+    )
     ap.add_argument("--float64", action="store_true", help="default: float32 (GPU practice)")
     ap.add_argument(
         "--matmul-precision",
@@ -70,6 +77,8 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
+    if a.impl == "warp" and a.float64:
+        ap.error("--impl warp runs in float32 only (MuJoCo Warp is single precision)")
     if a.quick:
         a.n, a.steps, a.c_subset = 32, 10, 8
     import jax
@@ -84,7 +93,12 @@ def main(argv=None) -> int:
     from ihm_jax.planner import plan_batch
     from ihm_jax.presets import preset
     from ihm_jax.sim._mjx import load_mjx
-    from ihm_jax.sim.batch import make_batch_rollout, plan_inputs, verdict_counts
+    from ihm_jax.sim.batch import (
+        contacts_per_world,
+        make_batch_rollout,
+        plan_inputs,
+        verdict_counts,
+    )
     from ihm_jax.sim.model import SimOptions, build_model
     from ihm_jax.sim.rollout import open_loop
     from ihm_jax.variants import randomize
@@ -115,7 +129,7 @@ def main(argv=None) -> int:
     dtype = np.float64 if a.float64 else np.float32
     if not a.float64:
         jax.config.update("jax_enable_x64", False)
-    mx = mjx.put_model(sm.model)
+    mx = mjx.put_model(sm.model, impl=a.impl)
     fn = make_batch_rollout(sm, mx, sub)
     args, shards = fn.place((tau.astype(dtype), pose.astype(dtype), ok))
     t0 = time.perf_counter()
@@ -160,7 +174,8 @@ def main(argv=None) -> int:
             "matmul_precision": a.matmul_precision,
             "ground_contact": a.ground_contact,
             "contact_pairs": sm.model.npair,
-            "contacts": int(mjx.make_data(mx)._impl.ncon),  # MJX's static contact slots
+            "impl": a.impl,
+            "contacts": contacts_per_world(sm)[0],  # contact slots per world
             "timestep": sopts.timestep,
         },
         "plan_seconds": round(t_plan, 3),
@@ -180,7 +195,7 @@ def main(argv=None) -> int:
     rows = [
         "| engine | plans | physics steps/s | seconds | note |",
         "|---|---|---|---|---|",
-        f"| MJX ({summary['backend']}, {summary['dtype']}) | {a.n} | {mjx_rate:.3g} | "
+        f"| MJX {a.impl} ({summary['backend']}, {summary['dtype']}) | {a.n} | {mjx_rate:.3g} | "
         f"{t_mjx:.3g} | compile {t_compile:.1f} s; {shards} device(s); "
         f"{a.ground_contact} ground contact, {summary['solver']['contacts']} contacts |",
         f"| MuJoCo C loop | {k} of {a.n} | {c_rate:.3g} | {t_c:.3g} | rate extrapolated |",

@@ -22,6 +22,12 @@ Per-plan verdicts (:class:`Verdict`), worst first:
 - ``VALIDATED``: none of the above.
 
 Nothing raises inside jit/vmap; every flag is per element.
+
+Both of MJX's implementations run it: ``mjx.put_model(m)`` (JAX: every contact has a
+static slot) and ``mjx.put_model(m, impl="warp")`` (MuJoCo Warp, through XLA's FFI:
+contacts of all worlds in one list, found each step by geom pair and world). Warp
+needs ``warp-lang`` (the ``warp`` extra); its data are sized per block of worlds at
+trace time, ``contacts_per_world`` slots each.
 """
 
 from __future__ import annotations
@@ -133,6 +139,31 @@ def _contact_slots(mx, sm: SimModel):
     return i, int(efc[i])
 
 
+def _is_warp(mx) -> bool:
+    return getattr(mx, "impl", None) is not None and mx.impl.value == "warp"
+
+
+def _quiet_limits(mx):
+    """Warp prints a notice each step that ends at its iteration limits; these limits are
+    chosen (JAX's MJX never reports them), so only capacity overflows stay reported."""
+    from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+
+    quiet = OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS
+    impl = mx.opt._impl
+    opt = mx.opt.replace(_impl=impl.replace(warn_overflow=int(impl.warn_overflow) & ~int(quiet)))
+    return mx.replace(opt=opt)
+
+
+def contacts_per_world(sm: SimModel) -> tuple[int, int]:
+    """(contacts, constraint rows) one world can need: the static slots of MJX's JAX
+    layout of the same model, which counts every contact its collision pairs can make."""
+    from ._mjx import load_mjx
+
+    mjx = load_mjx()
+    d = mjx.make_data(mjx.put_model(sm.model))
+    return int(d._impl.ncon), int(d._impl.efc_J.shape[0])
+
+
 def make_batch_rollout(
     sm: SimModel,
     mx,
@@ -165,7 +196,13 @@ def make_batch_rollout(
 
     mjx = load_mjx()
 
-    slot, efc = _contact_slots(mx, sm)
+    warp = _is_warp(mx)
+    if warp:
+        mx = _quiet_limits(mx)
+        ncon, nefc = contacts_per_world(sm)
+        tip, obj = sm.model.geom("fingertip").id, sm.model.geom("object").id
+    else:
+        slot, efc = _contact_slots(mx, sm)
     link2 = sm.model.body("link2").id
     obj_body = sm.model.body("object").id
     start = jnp.asarray(sm.start)
@@ -183,24 +220,41 @@ def make_batch_rollout(
     # cone; the sum of the 4 facet forces of a pyramidal one.
     n_rows = 4 if sm.options.cone == "pyramidal" else 1
 
-    def observe(d):
-        con = d._impl.contact
-        fn = jnp.sum(d._impl.efc_force[efc : efc + n_rows])
-        pos = con.pos[slot]
-        n = con.frame[slot, 0]
+    def finger_contact(d, world):
+        """(normal force, point, normal, distance) of the fingertip–object contact."""
+        if not warp:
+            con = d._impl.contact
+            fn = jnp.sum(d._impl.efc_force[efc : efc + n_rows])
+            return fn, con.pos[slot], con.frame[slot, 0], con.dist[slot]
+        # Warp: one contact list for every world of the block, in no fixed order.
+        w = d._impl
+        g = w.contact__geom
+        hit = (
+            (w.contact__worldid == world)
+            & (jnp.arange(g.shape[0]) < w.nacon[0])
+            & (((g[:, 0] == tip) & (g[:, 1] == obj)) | ((g[:, 0] == obj) & (g[:, 1] == tip)))
+        )
+        i = jnp.argmax(hit)
+        found = jnp.any(hit)
+        rows = w.contact__efc_address[i, :n_rows]
+        fn = jnp.where(found, jnp.sum(w.efc__force[rows]), 0.0)
+        dist = jnp.where(found, w.contact__dist[i], jnp.inf)
+        return fn, w.contact__pos[i], w.contact__frame[i, 0], dist
+
+    def observe(d, world):
+        fn, pos, n, dist = finger_contact(d, world)
         j2, _ = mjx.jac(mx, d, pos, link2)
         j3, _ = mjx.jac(mx, d, pos, obj_body)
         dv = (j2 - j3).T @ d.qvel
         slip = jnp.linalg.norm(dv - jnp.dot(dv, n) * n)
-        depth = jnp.maximum(-con.dist[slot], 0.0)
+        depth = jnp.maximum(-dist, 0.0)
         pose = jnp.concatenate([start + d.qpos[2:4], d.qpos[4:5]])
         return pose, fn, slip, depth
 
-    def one(tau, pose_ref, ok):
+    def one(tau, pose_ref, ok, world, d0):
         dtype = mx.opt.timestep.dtype
         tau = jnp.where(ok, tau, jnp.zeros_like(tau)).astype(dtype)
-        d0 = mjx.make_data(mx).replace(qpos=jnp.asarray(sm.qpos0, dtype))
-        d0 = mjx.forward(mx, d0)
+        d0 = mjx.forward(mx, d0.replace(qpos=jnp.asarray(sm.qpos0, dtype)))
         n = tau.shape[0]
 
         def physics(d, u):
@@ -219,7 +273,7 @@ def make_batch_rollout(
                 u = tau[k][None] + frac[:, None] * (tau[k + 1] - tau[k])[None]
                 d, _ = jax.lax.scan(physics, d, jax.vmap(to_ctrl)(u))
                 acc = health(d, acc)
-                return (d, acc), observe(d)
+                return (d, acc), observe(d, world)
 
             steps = jnp.arange(n - 1)
             carry0 = (d0, (jnp.asarray(True), jnp.zeros((), dtype)))
@@ -249,7 +303,7 @@ def make_batch_rollout(
                     over = t + cl.period >= t_motion - 1e-9
                     done = done | (over & at_goal(popts.kind, cl, goal, pose, end))
                 acc = health(d_next, acc)
-                return (d_next, acc, cs, done), observe(d_next)
+                return (d_next, acc, cs, done), observe(d_next, world)
 
             loop0 = (
                 d0,
@@ -310,7 +364,15 @@ def make_batch_rollout(
             verdict=verdict,
         )
 
-    batched = jax.vmap(one)
+    def batched(tau, pose_ref, ok):
+        """One block of worlds (one device's)."""
+        b = tau.shape[0]
+        if warp:  # sized for this block: every world's contacts in one list
+            d0 = mjx.make_data(sm.model, impl="warp", naconmax=b * ncon, njmax=nefc)
+        else:
+            d0 = mjx.make_data(mx)
+        return jax.vmap(one, in_axes=(0, 0, 0, 0, None))(tau, pose_ref, ok, jnp.arange(b), d0)
+
     jitted = jax.jit(
         lambda arrays, shards: _devices.over_shards(batched, arrays, (0, 0, 0), shards),
         static_argnums=1,
