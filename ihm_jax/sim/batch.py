@@ -154,6 +154,21 @@ def _quiet_limits(mx):
     return mx.replace(opt=opt)
 
 
+def _traced(tree):
+    """Uniform arrays rebuilt as broadcasts: Warp's contact list for a block of many
+    worlds is tens of MB, which would otherwise be a constant in the compiled program."""
+
+    def one(x):
+        if isinstance(x, jax.core.Tracer):
+            return x
+        x = np.asarray(x)
+        if x.size > 1 and np.all(x == x.flat[0]):
+            return jnp.full(x.shape, x.flat[0], x.dtype)
+        return jnp.asarray(x)
+
+    return jax.tree.map(one, tree)
+
+
 def contacts_per_world(sm: SimModel) -> tuple[int, int]:
     """(contacts, constraint rows) one world can need: the static slots of MJX's JAX
     layout of the same model, which counts every contact its collision pairs can make."""
@@ -368,7 +383,7 @@ def make_batch_rollout(
         """One block of worlds (one device's)."""
         b = tau.shape[0]
         if warp:  # sized for this block: every world's contacts in one list
-            d0 = mjx.make_data(sm.model, impl="warp", naconmax=b * ncon, njmax=nefc)
+            d0 = _traced(mjx.make_data(sm.model, impl="warp", naconmax=b * ncon, njmax=nefc))
         else:
             d0 = mjx.make_data(mx)
         return jax.vmap(one, in_axes=(0, 0, 0, 0, None))(tau, pose_ref, ok, jnp.arange(b), d0)
