@@ -92,7 +92,7 @@ def main(argv=None) -> int:
     from ihm_jax.io import write_json
     from ihm_jax.planner import plan_batch
     from ihm_jax.presets import preset
-    from ihm_jax.sim._mjx import load_mjx
+    from ihm_jax.sim._mjx import put_model
     from ihm_jax.sim.batch import (
         contacts_per_world,
         make_batch_rollout,
@@ -102,8 +102,6 @@ def main(argv=None) -> int:
     from ihm_jax.sim.model import SimOptions, build_model
     from ihm_jax.sim.rollout import open_loop
     from ihm_jax.variants import randomize
-
-    mjx = load_mjx()
 
     prim, opts = preset("sliding")
     sopts = SimOptions(
@@ -129,7 +127,7 @@ def main(argv=None) -> int:
     dtype = np.float64 if a.float64 else np.float32
     if not a.float64:
         jax.config.update("jax_enable_x64", False)
-    mx = mjx.put_model(sm.model, impl=a.impl)
+    mx = put_model(sm.model, a.impl)
     fn = make_batch_rollout(sm, mx, sub)
     args, shards = fn.place((tau.astype(dtype), pose.astype(dtype), ok))
     t0 = time.perf_counter()

@@ -16,12 +16,12 @@ import pytest
 
 pytest.importorskip("warp", reason="MJX's Warp implementation needs warp-lang")
 
-from ihm_jax.planner import plan_batch  # noqa: E402
-from ihm_jax.presets import preset  # noqa: E402
-from ihm_jax.sim.batch import Verdict, make_batch_rollout, plan_inputs  # noqa: E402
-from ihm_jax.sim.model import build_model  # noqa: E402
-from ihm_jax.sim.rollout import open_loop  # noqa: E402
-from ihm_jax.variants import randomize  # noqa: E402
+from ihm_jax.planner import plan_batch
+from ihm_jax.presets import preset
+from ihm_jax.sim.batch import Verdict, make_batch_rollout, plan_inputs
+from ihm_jax.sim.model import build_model
+from ihm_jax.sim.rollout import open_loop
+from ihm_jax.variants import randomize
 
 STEPS = 4  # plan steps: 80 physics steps of 0.5 ms
 

@@ -37,3 +37,13 @@ def _import_quietly() -> None:
         kept = [ln for ln in buf.getvalue().splitlines() if not ln.startswith(_NOTICES)]
         if kept:
             print("\n".join(kept), file=sys.stderr)
+
+
+def put_model(model, impl: str = "jax"):
+    """``mjx.put_model(model, impl=impl)``; "warp" without warp-lang is a clear error."""
+    if impl not in ("jax", "warp"):
+        raise ValueError(f"MJX implementation must be 'jax' or 'warp', got {impl!r}")
+    mjx = load_mjx()
+    if impl == "warp" and not mjx.warp.WARP_INSTALLED:
+        raise RuntimeError("MJX's Warp implementation needs warp-lang: pip install 'ihm-jax[warp]'")
+    return mjx.put_model(model, impl=impl)

@@ -123,18 +123,17 @@ def cmd_validate(args: argparse.Namespace) -> int:
     jax.config.update("jax_enable_x64", not args.float32)
     import numpy as np
 
-    from ._mjx import load_mjx
-
-    mjx = load_mjx()
-
     from ..io import write_json, write_npz
     from ..planner import plan_batch
     from ..variants import randomize
+    from ._mjx import put_model
     from .batch import Thresholds, Verdict, make_batch_rollout, plan_inputs, verdict_counts
     from .model import SimOptions, build_model
 
     if args.n < 1 or args.chunk < 1:
         raise ValueError(f"--n and --chunk must be ≥ 1, got {args.n} and {args.chunk}")
+    if args.impl == "warp" and not args.float32:
+        raise ValueError("--impl warp needs --float32 (MuJoCo Warp is single precision)")
     _cfg, prim, opts = _load(args)
     sopts = SimOptions(
         timestep=args.timestep,
@@ -149,7 +148,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     )
     p = plan_batch(prims, opts)
     tau, pose, ok = plan_inputs(p)
-    mx = mjx.put_model(sm.model)
+    mx = put_model(sm.model, args.impl)
     sub = round(opts.dt / sopts.timestep)
     fn = make_batch_rollout(sm, mx, sub, Thresholds(final_error=args.tolerance))
     parts = []
@@ -185,6 +184,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
             "ls_iterations": sopts.ls_iterations,
             "timestep": sopts.timestep,
             "ground_contact": sopts.ground_contact,
+            "mjx_impl": args.impl,
         },
         "verdicts": counts,
         "counts_add_up": sum(counts.values()) == args.n,
@@ -250,4 +250,10 @@ def add_subcommands(sub) -> None:
     v.add_argument("--iterations", type=positive_int, default=50, help="Newton iterations")
     v.add_argument("--ls-iterations", type=positive_int, default=20, help="line-search iterations")
     v.add_argument("--float32", action="store_true")
+    v.add_argument(
+        "--impl",
+        choices=("jax", "warp"),
+        default="jax",
+        help="MJX implementation: JAX, or MuJoCo Warp (float32; needs ihm-jax[warp])",
+    )
     v.set_defaults(func=cmd_validate)
