@@ -25,7 +25,7 @@ Nothing raises inside jit/vmap; every flag is per element.
 
 Both of MJX's implementations run it: ``mjx.put_model(m)`` (JAX: every contact has a
 static slot) and ``mjx.put_model(m, impl="warp")`` (MuJoCo Warp, through XLA's FFI:
-contacts of all worlds in one list, found each step by geom pair and world). Warp
+contacts of all worlds in one list, each world's found through its constraint rows). Warp
 needs ``warp-lang`` (the ``warp`` extra); its data are sized per block of worlds at
 trace time, ``contacts_per_world`` slots each.
 """
@@ -39,6 +39,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from jax import Array
 
@@ -196,7 +197,8 @@ def make_batch_rollout(
 
     Args:
       sm: the compiled C model (for ids and the initial state).
-      mx: ``mujoco.mjx.put_model(sm.model)`` (its dtype sets the rollout's).
+      mx: ``mujoco.mjx.put_model(sm.model)`` (its dtype sets the rollout's), or
+        ``put_model(sm.model, impl="warp")`` (float32).
       substeps: physics steps per plan step (plan dt / timestep).
       thresholds: verdict limits.
       closed_loop: ``(prim, opts, cl, n_periods)``: re-plan every plan step from the
@@ -235,29 +237,41 @@ def make_batch_rollout(
     # cone; the sum of the 4 facet forces of a pyramidal one.
     n_rows = 4 if sm.options.cone == "pyramidal" else 1
 
-    def finger_contact(d, world):
+    contact_rows = [
+        int(mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS),
+        int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL),
+        int(mujoco.mjtConstraint.mjCNSTR_CONTACT_ELLIPTIC),
+    ]
+
+    def finger_contact(d):
         """(normal force, point, normal, distance) of the fingertip–object contact."""
         if not warp:
             con = d._impl.contact
             fn = jnp.sum(d._impl.efc_force[efc : efc + n_rows])
             return fn, con.pos[slot], con.frame[slot, 0], con.dist[slot]
-        # Warp: one contact list for every world of the block, in no fixed order.
+        # Warp: the contacts of every world of the block are one list, in no fixed
+        # order; a world's own constraint rows name theirs (efc id), so the search is
+        # over this world's rows, not over the block's list.
         w = d._impl
-        g = w.contact__geom
-        hit = (
-            (w.contact__worldid == world)
-            & (jnp.arange(g.shape[0]) < w.nacon[0])
+        cid = w.efc__id
+        g = w.contact__geom[cid]
+        tip_rows = (
+            (jnp.arange(cid.shape[0]) < w.nefc)
+            & jnp.isin(w.efc__type, jnp.asarray(contact_rows))
             & (((g[:, 0] == tip) & (g[:, 1] == obj)) | ((g[:, 0] == obj) & (g[:, 1] == tip)))
         )
-        i = jnp.argmax(hit)
-        found = jnp.any(hit)
-        rows = w.contact__efc_address[i, :n_rows]
-        fn = jnp.where(found, jnp.sum(w.efc__force[rows]), 0.0)
-        dist = jnp.where(found, w.contact__dist[i], jnp.inf)
-        return fn, w.contact__pos[i], w.contact__frame[i, 0], dist
+        first = jnp.argmax(tip_rows)
+        found = jnp.any(tip_rows)
+        c = cid[first]
+        if n_rows == 4:  # pyramidal: the facet rows' sum
+            fn = jnp.sum(jnp.where(tip_rows, w.efc__force, 0.0))
+        else:  # elliptic: the contact's first row is the normal
+            fn = jnp.where(found, w.efc__force[first], 0.0)
+        dist = jnp.where(found, w.contact__dist[c], jnp.inf)
+        return fn, w.contact__pos[c], w.contact__frame[c, 0], dist
 
-    def observe(d, world):
-        fn, pos, n, dist = finger_contact(d, world)
+    def observe(d):
+        fn, pos, n, dist = finger_contact(d)
         j2, _ = mjx.jac(mx, d, pos, link2)
         j3, _ = mjx.jac(mx, d, pos, obj_body)
         dv = (j2 - j3).T @ d.qvel
@@ -266,7 +280,7 @@ def make_batch_rollout(
         pose = jnp.concatenate([start + d.qpos[2:4], d.qpos[4:5]])
         return pose, fn, slip, depth
 
-    def one(tau, pose_ref, ok, world, d0):
+    def one(tau, pose_ref, ok, d0):
         dtype = mx.opt.timestep.dtype
         tau = jnp.where(ok, tau, jnp.zeros_like(tau)).astype(dtype)
         d0 = mjx.forward(mx, d0.replace(qpos=jnp.asarray(sm.qpos0, dtype)))
@@ -288,7 +302,7 @@ def make_batch_rollout(
                 u = tau[k][None] + frac[:, None] * (tau[k + 1] - tau[k])[None]
                 d, _ = jax.lax.scan(physics, d, jax.vmap(to_ctrl)(u))
                 acc = health(d, acc)
-                return (d, acc), observe(d, world)
+                return (d, acc), observe(d)
 
             steps = jnp.arange(n - 1)
             carry0 = (d0, (jnp.asarray(True), jnp.zeros((), dtype)))
@@ -318,7 +332,7 @@ def make_batch_rollout(
                     over = t + cl.period >= t_motion - 1e-9
                     done = done | (over & at_goal(popts.kind, cl, goal, pose, end))
                 acc = health(d_next, acc)
-                return (d_next, acc, cs, done), observe(d_next, world)
+                return (d_next, acc, cs, done), observe(d_next)
 
             loop0 = (
                 d0,
@@ -386,7 +400,7 @@ def make_batch_rollout(
             d0 = _traced(mjx.make_data(sm.model, impl="warp", naconmax=b * ncon, njmax=nefc))
         else:
             d0 = mjx.make_data(mx)
-        return jax.vmap(one, in_axes=(0, 0, 0, 0, None))(tau, pose_ref, ok, jnp.arange(b), d0)
+        return jax.vmap(one, in_axes=(0, 0, 0, None))(tau, pose_ref, ok, d0)
 
     jitted = jax.jit(
         lambda arrays, shards: _devices.over_shards(batched, arrays, (0, 0, 0), shards),
