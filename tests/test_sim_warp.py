@@ -1,10 +1,11 @@
 """Batched rollouts on MJX's Warp implementation (MuJoCo Warp through XLA's FFI), CPU.
 
 Warp keeps the contacts of every world of a block in one list, in no fixed order, so
-the rollout finds each world's finger contact by geom pair and world id. The checks
-here: each world agrees with its own C-engine rollout and with itself run alone (a
-wrong world id would read a neighbour's contact), the finger force is the C engine's,
-and planted failures are flagged in the batch without touching the other worlds.
+the rollout finds each world's finger contact through the world's own constraint rows
+(their efc id indexes the list). The checks here: each world agrees with JAX's MJX and
+its own C-engine rollout, and with itself run alone (a world reading a neighbour's
+contact would not); the finger force is JAX MJX's and the C engine's; planted failures
+are flagged in the batch without touching the other worlds.
 Warp is single precision: the bounds are float32's.
 """
 
@@ -13,8 +14,6 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
-
-pytest.importorskip("warp", reason="MJX's Warp implementation needs warp-lang")
 
 from ihm_jax.planner import plan_batch
 from ihm_jax.presets import preset
