@@ -146,3 +146,24 @@ def test_warp_model_counts_every_contact_slot():
     ncon, nefc = contacts_per_world(sm)
     assert ncon >= d.ncon and nefc >= d.nefc
     assert ncon == 5
+
+
+def test_simulate_cli_runs_on_warp_and_refuses_it_without_mjx(tmp_path):
+    """``simulate --engine mjx --impl warp``: the whole sliding primitive, open loop,
+    written and finite; ``--impl warp`` with the C engine is a one-line error."""
+    import json
+
+    from ihm_jax.cli import main
+
+    out = tmp_path / "warp"
+    args = ["simulate", "--preset", "sliding", "--engine", "mjx", "--no-figures"]
+    assert main([*args, "--impl", "warp", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["engine"] == "mjx (warp)"
+    assert np.isfinite(summary["metrics"]["final_position_error"])
+    assert summary["metrics"]["finite"]
+    with np.load(out / "trajectory.npz") as z:
+        assert np.isfinite(z["object_pose"]).all()
+    bad = tmp_path / "bad"
+    assert main(["simulate", "--preset", "sliding", "--impl", "warp", "--out", str(bad)]) == 2
+    assert not bad.exists()

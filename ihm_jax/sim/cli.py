@@ -34,6 +34,8 @@ def _round(d):
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     """Plan a primitive, simulate it (open or closed loop), write npz, summary, figures, GIF."""
+    if args.impl != "jax" and args.engine != "mjx":
+        raise ValueError(f"--impl {args.impl} is an MJX implementation: add --engine mjx")
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -62,17 +64,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         metrics: dict[str, Any] = tracking_metrics(r, p, sm, scene=prim.scene)
         arrays = {k: np.asarray(v) for k, v in r._asdict().items()}
     else:
-        from ._mjx import load_mjx
+        from ._mjx import put_model
         from .batch import make_batch_rollout, plan_inputs
-
-        mjx = load_mjx()
 
         tau, pose, ok = plan_inputs(p)
         sub = round(opts.dt / sopts.timestep)
         n_periods = round((float(np.sum(np.asarray(prim.durations))) + cl.settle_time) / cl.period)
         loop = (prim, opts, cl, n_periods) if args.closed_loop else None
         fn = make_batch_rollout(
-            sm, mjx.put_model(sm.model), sub, closed_loop=loop, stop_at_goal=not args.hold
+            sm, put_model(sm.model, args.impl), sub, closed_loop=loop, stop_at_goal=not args.hold
         )
         res = fn(tau, pose, ok)
         arrays = {k: np.asarray(v)[0] for k, v in res._asdict().items()}
@@ -95,7 +95,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - t0
     summary = {
         "config": str(args.config) if args.config else f"preset:{args.preset}",
-        "engine": args.engine,
+        "engine": args.engine if args.engine == "mujoco" else f"mjx ({args.impl})",
         "mode": "closed_loop" if args.closed_loop else "open_loop",
         "sim_options": {k: v for k, v in vars(sopts).items()},
         "metrics": _round(metrics),
@@ -132,8 +132,6 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
     if args.n < 1 or args.chunk < 1:
         raise ValueError(f"--n and --chunk must be ≥ 1, got {args.n} and {args.chunk}")
-    if args.impl == "warp" and not args.float32:
-        raise ValueError("--impl warp needs --float32 (MuJoCo Warp is single precision)")
     _cfg, prim, opts = _load(args)
     sopts = SimOptions(
         timestep=args.timestep,
@@ -222,6 +220,12 @@ def add_subcommands(sub) -> None:
         help="closed loop: keep re-planning for the whole settling time after the goal",
     )
     s.add_argument("--engine", choices=("mujoco", "mjx"), default="mujoco")
+    s.add_argument(
+        "--impl",
+        choices=("jax", "warp"),
+        default="jax",
+        help="with --engine mjx: JAX, or MuJoCo Warp (float32; needs ihm-jax[warp])",
+    )
     s.add_argument("--timestep", type=float, default=5e-4)
     add_ground_contact_option(s)
     s.add_argument("--no-figures", action="store_true")
@@ -254,6 +258,6 @@ def add_subcommands(sub) -> None:
         "--impl",
         choices=("jax", "warp"),
         default="jax",
-        help="MJX implementation: JAX, or MuJoCo Warp (float32; needs ihm-jax[warp])",
+        help="MJX implementation: JAX, or MuJoCo Warp (always float32; needs ihm-jax[warp])",
     )
     v.set_defaults(func=cmd_validate)
