@@ -88,9 +88,9 @@ def test_a_warp_world_is_the_same_alone_as_in_a_block(warp_batch):
 
 
 def test_warp_finger_force_is_read_from_the_right_contact():
-    """Physics step by step (the first plan torque held), the finger normal force read
-    from Warp's contact list against JAX MJX's static slot (float64) at every step, and
-    against the C engine's contact force at the first two (after those the impact
+    """Physics step by step (the first plan torque held), the finger normal force and
+    slip read from Warp's contact list against JAX MJX's static slot (float64) at every
+    step, and the force against the C engine's at the first two (after those the impact
     chatter separates the C engine's solution from both MJX implementations')."""
     from ihm_jax.planner import plan
     from ihm_jax.sim._mjx import load_mjx
@@ -100,10 +100,11 @@ def test_warp_finger_force_is_read_from_the_right_contact():
     sm = build_model(prim.scene, opts.kind, opts.elbow)
     tau, pose, ok = plan_inputs(plan(prim, opts))
     tau, pose = np.repeat(tau[:, :1], 8, 1), pose[:, :8]
-    fn = {}
+    fn, slip = {}, {}
     for impl in ("jax", "warp"):
         roll = make_batch_rollout(sm, mjx.put_model(sm.model, impl=impl), substeps=1)
-        fn[impl] = np.asarray(roll(tau.astype(np.float32), pose.astype(np.float32), ok)[1][0])
+        res = roll(tau.astype(np.float32), pose.astype(np.float32), ok)
+        fn[impl], slip[impl] = np.asarray(res.finger_normal[0]), np.asarray(res.slip[0])
     m = sm.model
     d = mujoco.MjData(m)
     d.qpos[:] = sm.qpos0
@@ -121,6 +122,8 @@ def test_warp_finger_force_is_read_from_the_right_contact():
     assert fn["warp"][1] > 0.1 and fn["warp"][3] > 1.0  # in contact, then pressed
     np.testing.assert_allclose(fn["warp"][1:], fn["jax"][1:], rtol=1e-3, atol=1e-4)
     np.testing.assert_allclose(fn["warp"][1:3], c, rtol=1e-3, atol=1e-4)
+    # Slip where the contact exists, 0 where it does not (step 2: the finger bounced).
+    np.testing.assert_allclose(slip["warp"], slip["jax"], rtol=1e-2, atol=1e-5)
 
 
 def test_warp_planted_failures_are_flagged(warp_batch):
@@ -167,3 +170,35 @@ def test_simulate_cli_runs_on_warp_and_refuses_it_without_mjx(tmp_path):
     bad = tmp_path / "bad"
     assert main(["simulate", "--preset", "sliding", "--impl", "warp", "--out", str(bad)]) == 2
     assert not bad.exists()
+
+
+def test_warp_closed_loop_stops_at_the_goal_like_jax_mjx():
+    """The closed loop on Warp (re-planning every period in JAX): it reaches the goal
+    within 1 mm, as JAX's MJX does, and the world at its goal is frozen there. Warp's
+    contact list belongs to the block, so freezing a world must leave it alone."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from ihm_jax.planner import plan
+    from ihm_jax.sim._mjx import load_mjx
+    from ihm_jax.sim.control import ClosedLoopOptions
+
+    mjx = load_mjx()
+    prim0, opts = preset("sliding")
+    sm = build_model(prim0.scene, opts.kind, opts.elbow)
+    prim = dataclasses.replace(prim0, waypoints=jnp.array([0.05, 0.06]), durations=jnp.array([0.3]))
+    cl = ClosedLoopOptions(period=opts.dt, settle_time=0.2)
+    n_periods = round((0.3 + cl.settle_time) / cl.period)
+    tau, pose, ok = plan_inputs(plan(prim, opts))
+    tau, pose, ok = (np.repeat(x, 2, 0) for x in (tau, pose, ok))
+    x = {}
+    for impl in ("jax", "warp"):
+        mx = mjx.put_model(sm.model, impl=impl)
+        fn = make_batch_rollout(sm, mx, 20, closed_loop=(prim, opts, cl, n_periods))
+        x[impl] = np.asarray(fn(tau, pose, ok).object_pose[:, :, 0])
+    for w in x["warp"]:
+        assert abs(w[-1] - 0.06) <= 1e-3
+        moved = np.flatnonzero(np.diff(w) != 0)
+        assert 30 <= moved[-1] + 1 < w.size - 2  # frozen after the motion, before the end
+    assert abs(x["warp"][0, -1] - x["jax"][0, -1]) <= 1e-3

@@ -27,7 +27,7 @@ Both of MJX's implementations run it: ``mjx.put_model(m)`` (JAX: every contact h
 static slot) and ``mjx.put_model(m, impl="warp")`` (MuJoCo Warp, through XLA's FFI:
 contacts of all worlds in one list, each world's found through its constraint rows). Warp
 needs ``warp-lang`` (the ``warp`` extra); its data are sized per block of worlds at
-trace time, ``contacts_per_world`` slots each.
+trace time, twice ``contacts_per_world`` slots each.
 """
 
 from __future__ import annotations
@@ -170,9 +170,16 @@ def _traced(tree):
     return jax.tree.map(one, tree)
 
 
+# Warp's capacity per world, in multiples of the JAX layout's slots: its box–plane
+# collision writes up to 8 corners (a box sunk through the plane) where JAX has 4, and
+# a world over its share would take the slots of others in the block's one list.
+_WARP_HEADROOM = 2
+
+
 def contacts_per_world(sm: SimModel) -> tuple[int, int]:
-    """(contacts, constraint rows) one world can need: the static slots of MJX's JAX
-    layout of the same model, which counts every contact its collision pairs can make."""
+    """(contacts, constraint rows) of one world in MJX's static JAX layout of the same
+    model: every contact its collision pairs make in a state that is not exploding
+    (Warp gets ``_WARP_HEADROOM`` times these)."""
     from ._mjx import load_mjx
 
     mjx = load_mjx()
@@ -244,11 +251,14 @@ def make_batch_rollout(
     ]
 
     def finger_contact(d):
-        """(normal force, point, normal, distance) of the fingertip–object contact."""
+        """(normal force, point, normal, distance, touching) of the fingertip–object
+        contact; touching as MuJoCo counts a contact (distance below its margin)."""
         if not warp:
             con = d._impl.contact
             fn = jnp.sum(d._impl.efc_force[efc : efc + n_rows])
-            return fn, con.pos[slot], con.frame[slot, 0], con.dist[slot]
+            dist = con.dist[slot]
+            touching = dist < con.includemargin[slot]
+            return fn, con.pos[slot], con.frame[slot, 0], dist, touching
         # Warp: the contacts of every world of the block are one list, in no fixed
         # order; a world's own constraint rows name theirs (efc id), so the search is
         # over this world's rows, not over the block's list.
@@ -268,14 +278,15 @@ def make_batch_rollout(
         else:  # elliptic: the contact's first row is the normal
             fn = jnp.where(found, w.efc__force[first], 0.0)
         dist = jnp.where(found, w.contact__dist[c], jnp.inf)
-        return fn, w.contact__pos[c], w.contact__frame[c, 0], dist
+        return fn, w.contact__pos[c], w.contact__frame[c, 0], dist, found
 
     def observe(d):
-        fn, pos, n, dist = finger_contact(d)
+        fn, pos, n, dist, touching = finger_contact(d)
         j2, _ = mjx.jac(mx, d, pos, link2)
         j3, _ = mjx.jac(mx, d, pos, obj_body)
         dv = (j2 - j3).T @ d.qvel
-        slip = jnp.linalg.norm(dv - jnp.dot(dv, n) * n)
+        # Slip only where the contact exists, as the C engine's rollout records it.
+        slip = jnp.where(touching, jnp.linalg.norm(dv - jnp.dot(dv, n) * n), 0.0)
         depth = jnp.maximum(-dist, 0.0)
         pose = jnp.concatenate([start + d.qpos[2:4], d.qpos[4:5]])
         return pose, fn, slip, depth
@@ -316,7 +327,7 @@ def make_batch_rollout(
             goal, t_motion = wp[-1], jnp.sum(dur)
 
             def period(carry, k):
-                d, acc, cs, done = carry
+                d, acc, cs, done, seen = carry
                 pose = jnp.concatenate([start + d.qpos[2:4], d.qpos[4:5]]).astype(dtype)
                 vel = d.qvel[2:5]
                 t = k * jnp.asarray(cl.period, dtype)
@@ -326,21 +337,25 @@ def make_batch_rollout(
                 tau_k = jnp.where(ok, tau_k, 0.0)
                 u = jnp.broadcast_to(to_ctrl(tau_k), (substeps, nu))
                 d_next, _ = jax.lax.scan(physics, d, u)
+                obs = observe(d_next)
                 if stop_at_goal:  # a world at its goal stays as it is (the loop stopped)
-                    d_next = jax.tree.map(lambda a, b: jnp.where(done, a, b), d, d_next)
+                    # Data.where: Warp's contact list is the block's, not the world's.
+                    d_next = d_next.where(done, d)
+                    obs = jax.tree.map(lambda a, b: jnp.where(done, a, b), seen, obs)
                     end = jnp.concatenate([start + d_next.qpos[2:4], d_next.qpos[4:5]])
                     over = t + cl.period >= t_motion - 1e-9
                     done = done | (over & at_goal(popts.kind, cl, goal, pose, end))
                 acc = health(d_next, acc)
-                return (d_next, acc, cs, done), observe(d_next)
+                return (d_next, acc, cs, done, obs), obs
 
             loop0 = (
                 d0,
                 (jnp.asarray(True), jnp.zeros((), dtype)),
                 initial_control_state(dtype),
                 jnp.asarray(False),
+                observe(d0),
             )
-            (_, (finite, vmax), _, _), obs = jax.lax.scan(period, loop0, jnp.arange(n_periods))
+            (_, (finite, vmax), _, _, _), obs = jax.lax.scan(period, loop0, jnp.arange(n_periods))
         pose0 = jnp.concatenate([start, jnp.zeros(1, start.dtype)]).astype(dtype)
         poses = jnp.concatenate([pose0[None], obs[0]])
         fn = jnp.concatenate([jnp.full((1,), jnp.inf, dtype), obs[1]])
@@ -397,7 +412,9 @@ def make_batch_rollout(
         """One block of worlds (one device's)."""
         b = tau.shape[0]
         if warp:  # sized for this block: every world's contacts in one list
-            d0 = _traced(mjx.make_data(sm.model, impl="warp", naconmax=b * ncon, njmax=nefc))
+            cap = _WARP_HEADROOM
+            d0 = mjx.make_data(sm.model, impl="warp", naconmax=cap * b * ncon, njmax=cap * nefc)
+            d0 = _traced(d0)
         else:
             d0 = mjx.make_data(mx)
         return jax.vmap(one, in_axes=(0, 0, 0, None))(tau, pose_ref, ok, d0)
