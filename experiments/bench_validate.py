@@ -38,6 +38,8 @@ from pathlib import Path
 
 
 def main(argv=None) -> int:
+    from ihm_jax._argtypes import add_impl_option
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=4096)
     ap.add_argument("--quick", action="store_true", help="n = 32, 10 plan steps, subset 8")
@@ -53,13 +55,7 @@ def main(argv=None) -> int:
         help="object–ground contacts (SimOptions.ground_contact): the box's geom, 4 "
         "contacts, or its two bottom edges in the finger's plane, 2",
     )
-    ap.add_argument(
-        "--impl",
-        choices=("jax", "warp"),
-        default="jax",
-        help="MJX implementation: JAX, or MuJoCo Warp through XLA's FFI (float32 only; "
-        "needs the warp extra)",
-    )
+    add_impl_option(ap)
     ap.add_argument("--float64", action="store_true", help="default: float32 (GPU practice)")
     ap.add_argument(
         "--matmul-precision",

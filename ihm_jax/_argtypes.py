@@ -41,3 +41,14 @@ def add_ground_contact_option(
         "section in the finger's plane (planar: a box's two bottom edges, a cylinder's "
         "lowest point; fewer contacts)",
     )
+
+
+def add_impl_option(parser: argparse.ArgumentParser) -> None:
+    """``--impl jax|warp``: MJX's implementation (:func:`ihm_jax.sim._mjx.put_model`)."""
+    parser.add_argument(
+        "--impl",
+        choices=("jax", "warp"),
+        default="jax",
+        help="MJX implementation: JAX, or MuJoCo Warp through XLA's FFI (always float32; "
+        "needs ihm-jax[warp])",
+    )

@@ -140,10 +140,6 @@ def _contact_slots(mx, sm: SimModel):
     return i, int(efc[i])
 
 
-def _is_warp(mx) -> bool:
-    return getattr(mx, "impl", None) is not None and mx.impl.value == "warp"
-
-
 def _quiet_limits(mx):
     """Warp prints a notice each step that ends at its iteration limits; these limits are
     chosen (JAX's MJX never reports them), so only capacity overflows stay reported."""
@@ -220,7 +216,7 @@ def make_batch_rollout(
 
     mjx = load_mjx()
 
-    warp = _is_warp(mx)
+    warp = mx.impl.value == "warp"
     if warp:
         mx = _quiet_limits(mx)
         ncon, nefc = contacts_per_world(sm)

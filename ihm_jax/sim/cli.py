@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .._argtypes import add_ground_contact_option, positive_float, positive_int
+from .._argtypes import add_ground_contact_option, add_impl_option, positive_float, positive_int
 
 
 def _load(args):
@@ -220,12 +220,7 @@ def add_subcommands(sub) -> None:
         help="closed loop: keep re-planning for the whole settling time after the goal",
     )
     s.add_argument("--engine", choices=("mujoco", "mjx"), default="mujoco")
-    s.add_argument(
-        "--impl",
-        choices=("jax", "warp"),
-        default="jax",
-        help="with --engine mjx: JAX, or MuJoCo Warp (float32; needs ihm-jax[warp])",
-    )
+    add_impl_option(s)  # with --engine mjx
     s.add_argument("--timestep", type=float, default=5e-4)
     add_ground_contact_option(s)
     s.add_argument("--no-figures", action="store_true")
@@ -254,10 +249,5 @@ def add_subcommands(sub) -> None:
     v.add_argument("--iterations", type=positive_int, default=50, help="Newton iterations")
     v.add_argument("--ls-iterations", type=positive_int, default=20, help="line-search iterations")
     v.add_argument("--float32", action="store_true")
-    v.add_argument(
-        "--impl",
-        choices=("jax", "warp"),
-        default="jax",
-        help="MJX implementation: JAX, or MuJoCo Warp (always float32; needs ihm-jax[warp])",
-    )
+    add_impl_option(v)
     v.set_defaults(func=cmd_validate)
