@@ -109,7 +109,7 @@ class PrimitiveSection(Section):
 
 
 class SolverSection(Section):
-    objective: Literal["sum", "max"] = "sum"
+    objective: Literal["sum", "max", "lightest", "margin"] = "sum"
     ground_model: Literal["thesis", "edges"] = "thesis"
     derivatives: Literal["analytic", "finite_difference"] = "analytic"
     cone: Literal["world", "contact"] = "world"
@@ -128,6 +128,16 @@ class LimitsSection(Section):
         return self
 
 
+class RobustSection(Section):
+    """Margins the plan keeps from the edges where physics flips it (docs/model.md)."""
+
+    friction_safety: tuple[
+        Annotated[float, Field(ge=1, allow_inf_nan=False)],
+        Annotated[float, Field(ge=1, allow_inf_nan=False)],
+    ] = (1.0, 1.0)  # the plan's cones use μ/s (finger, ground)
+    normal_floor: NonNeg = 0.0  # N: every contact's normal force at least this
+
+
 class Config(Section):
     finger: FingerSection
     object: ObjectSection
@@ -136,10 +146,26 @@ class Config(Section):
     primitive: PrimitiveSection
     solver: SolverSection = SolverSection()
     limits: LimitsSection = LimitsSection()
+    robust: RobustSection = RobustSection()
 
     @model_validator(mode="after")
     def _start_matches_path(self):
         p = self.primitive
+        if p.kind == "sliding" and self.robust.friction_safety[1] != 1.0:
+            raise ValueError(
+                f"robust.friction_safety[1] = {self.robust.friction_safety[1]} applies to a "
+                "static ground contact (rolling, tipping); sliding's ground friction is "
+                "kinetic, a law rather than a bound: leave it at 1"
+            )
+        if self.solver.objective == "margin" and not (
+            any(math.isfinite(t) for t in self.limits.torque_limit)
+            or math.isfinite(self.limits.force_limit)
+        ):
+            raise ValueError(
+                "solver.objective = 'margin' needs a finite limits.torque_limit or "
+                "limits.force_limit: without one the margins grow without bound as the "
+                "finger squeezes harder"
+            )
         if (
             p.kind in ("sliding", "rolling")
             and abs(self.object.position[0] - p.waypoints[0]) > 1e-9
@@ -301,6 +327,8 @@ class Config(Section):
             c_range=jnp.stack(pair("limits.c_range")),
             torque_limit=jnp.stack(pair("limits.torque_limit")),
             force_limit=v("limits.force_limit"),
+            friction_safety=jnp.stack(pair("robust.friction_safety")),
+            normal_floor=v("robust.normal_floor"),
         )
         return Primitive(scene=scene, waypoints=waypoints, durations=durations)
 
@@ -320,6 +348,7 @@ _UNITS = {
     "primitive.dt": "s",
     "limits.torque_limit": "N m",
     "limits.force_limit": "N",
+    "robust.normal_floor": "N",
 }
 
 

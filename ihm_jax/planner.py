@@ -27,7 +27,7 @@ from .dynamics.finger import (
     link_kinematics,
 )
 from .dynamics.objects import body_point_kinematics
-from .opt import LPStatus, solve_line_lp, solve_lp
+from .opt import LPStatus, solve_line_lp, solve_line_maximin, solve_lp
 from .trajectory import sample_svaj, svaj_coefficients, time_grid
 
 
@@ -41,6 +41,10 @@ class StepStatus(enum.IntEnum):
     SOLVER_FAILED = 4  # the LP solver did not converge (IPM path)
     PADDING = 5  # past the end of a shorter primitive in a padded batch
     INVALID_INPUT = 6  # NaN/inf in this step's data
+    UNBOUNDED = 7  # the objective has no finite optimum ("margin" with no limit that binds)
+
+
+OBJECTIVES = ("sum", "max", "lightest", "margin")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +57,12 @@ class PlanOptions:
         "edges" (two corner contacts, N ≥ 0 at both: no tipping).
       derivatives: "analytic" (from the polynomials and differentiated IK) or
         "finite_difference" (central differences of positions, the thesis's way).
-      objective: "sum" (|T1| + |T2|) or "max" (max |Ti|).
+      objective: the point of each step's feasible interval of torques that is planned:
+        "sum" (least |T1| + |T2|), "max" (least max |Ti|), "lightest" (least finger
+        normal force: the end where the finger force sits on its cone edge, or on
+        another limit) or "margin" (largest smallest friction-cone margin
+        μN − |F_t| over the contacts whose friction is static, within the torque and
+        force limits: it needs a limit that binds, else the step is UNBOUNDED).
       cone: finger friction cone in "world" axes (thesis) or about the "contact" normal.
       elbow: IK branch, "up" or "down".
       actuation: sign branch of T2 for the transmission range: "positive", "negative"
@@ -79,7 +88,7 @@ class PlanOptions:
             "kind": mech.KINDS,
             "ground_model": mech.GROUND_MODELS,
             "derivatives": ("analytic", "finite_difference"),
-            "objective": ("sum", "max"),
+            "objective": OBJECTIVES,
             "cone": mech.CONES,
             "elbow": ("up", "down"),
             "actuation": ("positive", "negative", "either"),
@@ -140,7 +149,7 @@ class Plan(NamedTuple):
     c_defined: Array  # (n,)
     finger_margin: Array  # (n,) μ N − |F_t| at the finger contact (≥ 0 inside the cone)
     ground_margin: Array  # (n,) same at the ground (static), or the normal force (sliding)
-    objective: Array  # (n,)
+    objective: Array  # (n,) |T1|+|T2|, max|Ti|, finger normal force [N] or margin [N]
     ne_residual: Array  # (n,) max |A x − b| of the Newton–Euler rows
     status: Array  # (n,) StepStatus
 
@@ -209,42 +218,111 @@ def step_lp(
     return mech.dense_lp(opts.kind, opts.ground_model, scene, geo, actuation)
 
 
-def _ipm_data(lp: mech.StepLP, objective: str):
-    """Add |T| auxiliaries: x̂ = [x (10), u1, u2]; minimise u1 + u2 or u1 (max)."""
+# Rows of mech.inequality_lhs that are friction cones (their slack is the margin μN − |F_t|):
+# the finger's two, and the ground's two where its friction is static.
+FRICTION_ROWS = {"sliding": (0, 1), "rolling": (0, 1, 2, 3), "tipping": (0, 1, 2, 3)}
+
+
+def _ipm_data(lp: mech.StepLP, objective: str, kind: str | None = None):
+    """The step LP for ``solve_lp``: x̂ = [x (10), a1, a2], minimising the step's cost.
+
+    sum: a1 + a2 with |T1| ≤ a1, |T2| ≤ a2. max: a1 with |Ti| ≤ a1 (a2 fixed at 0).
+    lightest: the finger normal force n·F23 (a1, a2 fixed at 0). margin: −a1 with
+    a1 ≤ μN − |F_t| on every friction row of ``kind`` (a2 fixed at 0), i.e. the largest
+    smallest margin. The cost is :func:`_step_cost`'s, so the paths compare directly.
+    """
     dt = lp.A.dtype
     z = jnp.zeros
     A = jnp.concatenate([lp.A, z((mech.N_EQ, 2), dt)], axis=1)
     G = jnp.concatenate([lp.G, z((mech.N_INEQ, 2), dt)], axis=1)
     e = jnp.eye(12, dtype=dt)
+    h_aux = z(4, dt)
+    lb = jnp.full(12, -jnp.inf, dt).at[10:].set(0.0)
+    ub = jnp.full(12, jnp.inf, dt).at[11].set(0.0)
     if objective == "sum":
         aux = jnp.stack([e[8] - e[10], -e[8] - e[10], e[9] - e[11], -e[9] - e[11]])
         c = e[10] + e[11]
         ub = jnp.full(12, jnp.inf, dt)
-    else:
+    elif objective == "max":
         aux = jnp.stack([e[8] - e[10], -e[8] - e[10], e[9] - e[10], -e[9] - e[10]])
         c = e[10]
-        ub = jnp.full(12, jnp.inf, dt).at[11].set(0.0)
-    lb = jnp.full(12, -jnp.inf, dt).at[10:].set(0.0)
+    elif objective == "lightest":
+        aux = z((4, 12), dt)
+        h_aux = jnp.full(4, 1e30, dt)
+        c = jnp.zeros(12, dt).at[4:6].set(lp.normal)
+        ub = ub.at[10].set(0.0)
+    elif objective == "margin":
+        if kind is None:
+            raise ValueError("_ipm_data: objective 'margin' needs the primitive's kind")
+        rows = FRICTION_ROWS[kind]
+        aux = jnp.stack([G[i] + e[10] for i in rows] + [z(12, dt)] * (4 - len(rows)))
+        h_aux = jnp.concatenate([lp.h[jnp.asarray(rows)], jnp.full(4 - len(rows), 1e30, dt)])
+        c = -e[10]
+        lb = lb.at[10].set(-jnp.inf)
+    else:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     G = jnp.concatenate([G, aux])
-    h = jnp.concatenate([jnp.where(jnp.isfinite(lp.h), lp.h, 1e30), z(4, dt)])
+    h = jnp.concatenate([jnp.where(jnp.isfinite(lp.h), lp.h, 1e30), h_aux])
     return dict(c=c, A_eq=A, b_eq=lp.b, G=G, h=h, lb=lb, ub=ub)
 
 
+def _reported(objective: str, cost: Array) -> Array:
+    """Plan.objective from the minimised cost: the margin itself for "margin"."""
+    return -cost if objective == "margin" else cost
+
+
 def _best_branch(results):
-    """The lowest-objective SOLVED result over the actuation branches."""
+    """The lowest-cost SOLVED result over the actuation branches; if any branch is
+    unbounded (DUAL_INFEASIBLE), so is the step; else the first branch's status."""
     x, obj, st = results[0]
     obj = jnp.where(st == LPStatus.SOLVED, obj, jnp.inf)
     for x2, obj2, st2 in results[1:]:
         obj2 = jnp.where(st2 == LPStatus.SOLVED, obj2, jnp.inf)
-        take = obj2 < obj
+        unb, unb2 = st == LPStatus.DUAL_INFEASIBLE, st2 == LPStatus.DUAL_INFEASIBLE
+        take = ((obj2 < obj) & ~unb) | (unb2 & ~unb)
         x = jnp.where(take[..., None], x2, x)
         st = jnp.where(take, st2, st)
-        obj = jnp.minimum(obj, obj2)
+        obj = jnp.where(take, obj2, obj)
     return x, obj, st
 
 
+def _line_choice(objective: str, kind: str, geo, x0, d, g, r):
+    """The planned point t on one branch's line, its cost and its LPStatus.
+
+    The feasible interval and the sum/max optimum come from :func:`solve_line_lp`;
+    "lightest" takes the end with the least finger normal force n·F23 (the least-torque
+    point where that force is constant along the line); "margin" maximises the
+    smallest friction slack over the interval (:func:`solve_line_maximin`).
+    """
+    line_kind = objective if objective in ("sum", "max") else "sum"
+    sol = solve_line_lp(g, r, x0[8:10], d[8:10], line_kind)
+    solved = sol.status == LPStatus.SOLVED
+    if objective in ("sum", "max"):
+        return sol.t, sol.objective, sol.status
+    lo, hi = sol.t_lower, sol.t_upper
+    if objective == "lightest":
+        n = geo.normal
+        fn0 = n[0] * x0[4] + n[1] * x0[5]
+        fnd = n[0] * d[4] + n[1] * d[5]
+        tiny = 1e-12 * (jnp.abs(d[4]) + jnp.abs(d[5]))
+        end = jnp.where(fnd > 0, lo, hi)
+        t = jnp.where(jnp.abs(fnd) > tiny, end, sol.t)
+        bounded = jnp.isfinite(t)
+        t = jnp.where(solved & bounded, t, 0.0)
+        cost = fn0 + fnd * t
+    else:
+        rows = jnp.asarray(FRICTION_ROWS[kind])
+        mm = solve_line_maximin(g[rows], r[rows], lo, hi)
+        bounded = mm.bounded
+        t = jnp.where(solved & bounded, mm.t, 0.0)
+        cost = -mm.value
+    status = jnp.where(solved & ~bounded, LPStatus.DUAL_INFEASIBLE, sol.status)
+    cost = jnp.where(status == LPStatus.SOLVED, cost, jnp.inf)
+    return t, cost, status
+
+
 def _exact_step(scene: mech.Scene, opts: PlanOptions, geo: mech.StepGeometry, branches):
-    """One step by the line LP: x (10,), objective (), LPStatus (); no matrices formed."""
+    """One step by the line LP: x (10,), cost (), LPStatus (); no matrices formed."""
     kind, gm = opts.kind, opts.ground_model
     x0, d, ok = mech.line_of_solutions(kind, gm, scene, geo)
     h = mech.inequality_rhs(kind, gm, scene)
@@ -252,14 +330,14 @@ def _exact_step(scene: mech.Scene, opts: PlanOptions, geo: mech.StepGeometry, br
     for sa in branches:
         g = mech.inequality_lhs(kind, gm, scene, geo, d, sa)
         r = h - mech.inequality_lhs(kind, gm, scene, geo, x0, sa)
-        sol = solve_line_lp(g, r, x0[8:10], d[8:10], opts.objective)
-        status = jnp.where(ok, sol.status, LPStatus.NUMERICAL_ERROR)
-        results.append((x0 + sol.t * d, sol.objective, status))
+        t, cost, status = _line_choice(opts.objective, kind, geo, x0, d, g, r)
+        status = jnp.where(ok, status, LPStatus.NUMERICAL_ERROR)
+        results.append((x0 + t * d, cost, status))
     return _best_branch(results)
 
 
 def _ipm_steps(scene: mech.Scene, opts: PlanOptions, geos: mech.StepGeometry, branches):
-    """All steps through ``solve_lp``: x (n, 10), objective (n,), LPStatus (n,)."""
+    """All steps through ``solve_lp``: x (n, 10), cost (n,), LPStatus (n,)."""
     # Tighter than the solver default so the IPM path matches the exact one to ~1e-10.
     tol = 1e-11 if geos.b.dtype == jnp.float64 else None
     results = []
@@ -267,7 +345,9 @@ def _ipm_steps(scene: mech.Scene, opts: PlanOptions, geos: mech.StepGeometry, br
 
         def data_of(g, sa=sa):
             return _ipm_data(
-                mech.dense_lp(opts.kind, opts.ground_model, scene, g, sa), opts.objective
+                mech.dense_lp(opts.kind, opts.ground_model, scene, g, sa),
+                opts.objective,
+                opts.kind,
             )
 
         data = jax.vmap(data_of)(geos)
@@ -286,8 +366,9 @@ def _step_status(lp_status: Array, reachable: Array, singular: Array, valid=True
             lp_status == LPStatus.SOLVED,
             lp_status == LPStatus.PRIMAL_INFEASIBLE,
             lp_status == LPStatus.INVALID_INPUT,
+            lp_status == LPStatus.DUAL_INFEASIBLE,
         ],
-        [StepStatus.OK, StepStatus.INFEASIBLE, StepStatus.INVALID_INPUT],
+        [StepStatus.OK, StepStatus.INFEASIBLE, StepStatus.INVALID_INPUT, StepStatus.UNBOUNDED],
         StepStatus.SOLVER_FAILED,
     )
     return jnp.select(
@@ -336,6 +417,7 @@ def solve_step(
     else:
         one = jax.tree.map(lambda a: a[None], geo)
         x, obj, st = jax.tree.map(lambda a: a[0], _ipm_steps(scene, opts, one, branches))
+    obj = _reported(opts.objective, obj)
     return StepSolution(x, x[8:10], obj, _step_status(st, reachable, singular))
 
 
@@ -393,7 +475,7 @@ def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
         c_defined=c_defined,
         finger_margin=finger_margin,
         ground_margin=ground_margin,
-        objective=obj,
+        objective=_reported(opts.objective, obj),
         ne_residual=resid,
         status=status,
     )
@@ -432,7 +514,7 @@ def _torque_segments(prim: Primitive, opts: PlanOptions, n_steps: int) -> Torque
         r = mech.inequality_rhs(kind, gm, scene) - mech.inequality_lhs(
             kind, gm, scene, geo, x0, 1.0
         )
-        sol = solve_line_lp(g, r, x0[8:10], d[8:10], opts.objective)
+        sol = solve_line_lp(g, r, x0[8:10], d[8:10], "sum")  # the interval only
         return x0[8:10], d[8:10], sol.t_lower, sol.t_upper, regular, sol.status
 
     tau0, dtau, lo, hi, regular, st = jax.vmap(one)(geos)

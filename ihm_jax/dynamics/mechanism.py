@@ -34,7 +34,8 @@ from .finger import FingerParams
 
 N_VARS = 10
 N_EQ = 9
-N_INEQ = 12  # 2 finger cone, 2 ground, 3 transmission, 4 torque limits, 1 normal-force limit
+# 2 finger cone, 2 ground, 3 transmission, 4 torque limits, 1 normal-force limit, 2 floors
+N_INEQ = 14
 
 KINDS = ("sliding", "rolling", "tipping")
 GROUND_MODELS = ("thesis", "edges")
@@ -56,6 +57,10 @@ class Scene:
       c_range: (2,) [c_min, c_max] of the transmission coefficient c = T1/T2 (±inf: none).
       torque_limit: (2,) |T1|, |T2| limits [N m] (inf: none).
       force_limit: () limit on the contact normal force [N] (inf: none).
+      friction_safety: (2,) safety factors s ≥ 1 on the finger and ground friction: the
+        plan's cones use μ/s (the ground's only where its friction is static: rolling,
+        tipping; sliding's kinetic friction is a law, not a bound).
+      normal_floor: () the least normal force every contact must carry [N] (0: none).
     """
 
     finger: FingerParams
@@ -70,6 +75,8 @@ class Scene:
     c_range: Array
     torque_limit: Array
     force_limit: Array
+    friction_safety: Array
+    normal_floor: Array
 
 
 jax.tree_util.register_dataclass(
@@ -275,11 +282,24 @@ def equality_lhs(kind: str, ground_model: str, scene: Scene, geo: StepGeometry, 
     )
 
 
+def planning_mu(scene: Scene) -> tuple[Array, Array]:
+    """(μ_finger / s_finger, μ_ground / s_ground): the friction coefficients of the plan's
+    cones (:attr:`Scene.friction_safety`)."""
+    return (
+        scene.mu_finger / scene.friction_safety[0],
+        scene.mu_ground / scene.friction_safety[1],
+    )
+
+
 def inequality_lhs(
     kind: str, ground_model: str, scene: Scene, geo: StepGeometry, x: Array, actuation: float
 ) -> Array:
-    """G x (12,): finger cone (2), ground (2), transmission (3), torque (4), normal force (1).
+    """G x (14,): finger cone (2), ground (2), transmission (3), torque (4), normal-force
+    limit (1), normal-force floors (2: finger, ground).
 
+    The cones use the planning coefficients of :func:`planning_mu`. Ground rows: static
+    friction (rolling, tipping), the corners' N ≥ floor (edges sliding) or N ≥ floor
+    (thesis sliding); the last row is the ground's floor where its rows 2–3 are a cone.
     ``actuation`` (static ±1) is the sign branch of T2 used by the transmission rows
     ``c_min s T2 ≤ s T1 ≤ c_max s T2, s T2 ≥ 0`` (Eq 2.32 made linear); rows that a
     bound does not use are zero (their h is +inf).
@@ -287,16 +307,19 @@ def inequality_lhs(
     F23, X, T1, T2 = x[4:6], x[6:8], x[8], x[9]
     n = geo.normal
     t = jnp.stack([n[1], -n[0]])
-    mu = scene.mu_finger
+    mu, mu_g = planning_mu(scene)
     fn = n[0] * F23[0] + n[1] * F23[1]
     ft = t[0] * F23[0] + t[1] * F23[1]
     zero = jnp.zeros_like(T1)
-    if kind == "sliding" and ground_model == "edges":  # N_L, N_R ≥ 0: no tipping
+    if kind == "sliding" and ground_model == "edges":  # N_L, N_R ≥ floor: no tipping
         ground = [-X[0], -X[1]]
+        ground_floor = zero
     elif kind == "sliding":
         ground = [-X[1], zero]
+        ground_floor = zero
     else:  # static friction at the ground contact (rolling without slip, pivot holds)
-        ground = [X[0] - scene.mu_ground * X[1], -X[0] - scene.mu_ground * X[1]]
+        ground = [X[0] - mu_g * X[1], -X[0] - mu_g * X[1]]
+        ground_floor = -X[1]
     sa = float(actuation)
     cmin, cmax = scene.c_range[0], scene.c_range[1]
     on_min, on_max = jnp.isfinite(cmin), jnp.isfinite(cmax)
@@ -306,15 +329,24 @@ def inequality_lhs(
         jnp.where(on_min, sa * (jnp.where(on_min, cmin, 0.0) * T2 - T1), 0.0),
         jnp.where(on_max, sa * (T1 - jnp.where(on_max, cmax, 0.0) * T2), 0.0),
     ]
-    return jnp.stack([ft - mu * fn, -ft - mu * fn, *ground, *transmission, T1, -T1, T2, -T2, fn])
+    return jnp.stack(
+        [ft - mu * fn, -ft - mu * fn, *ground, *transmission, T1, -T1, T2, -T2, fn, -fn]
+        + [ground_floor]
+    )
 
 
 def inequality_rhs(kind: str, ground_model: str, scene: Scene) -> Array:
-    """h (12,) of :func:`inequality_lhs` (+inf where a row is unused)."""
+    """h (14,) of :func:`inequality_lhs` (+inf where a row is unused)."""
     dt = scene.mass.dtype
     zero = jnp.zeros((), dt)
     inf = jnp.asarray(jnp.inf, dt)
-    ground_hi = inf if (kind == "sliding" and ground_model == "thesis") else zero
+    floor = -jnp.asarray(scene.normal_floor, dt)
+    if kind == "sliding":  # rows 2–3 are the ground's sign rows: N ≥ floor there
+        ground = [floor, inf if ground_model == "thesis" else floor]
+        ground_floor = inf
+    else:
+        ground = [zero, zero]
+        ground_floor = floor
     cmin, cmax = scene.c_range[0], scene.c_range[1]
     on_min, on_max = jnp.isfinite(cmin), jnp.isfinite(cmax)
     lim = scene.torque_limit
@@ -322,8 +354,7 @@ def inequality_rhs(kind: str, ground_model: str, scene: Scene) -> Array:
         [
             zero,
             zero,
-            zero,
-            ground_hi,
+            *ground,
             jnp.where(on_min | on_max, zero, inf),
             jnp.where(on_min, zero, inf),
             jnp.where(on_max, zero, inf),
@@ -332,6 +363,8 @@ def inequality_rhs(kind: str, ground_model: str, scene: Scene) -> Array:
             lim[1],
             lim[1],
             scene.force_limit,
+            floor,
+            ground_floor,
         ]
     ).astype(dt)
 

@@ -31,6 +31,8 @@ __all__ = [
 ]
 
 from ._line import LineSolution as LineSolution
+from ._line import LineMaximin as LineMaximin
+from ._line import solve_line_maximin as solve_line_maximin
 from ._line import solve_line_lp as solve_line_lp
 
-__all__ += ["LineSolution", "solve_line_lp"]
+__all__ += ["LineMaximin", "LineSolution", "solve_line_lp", "solve_line_maximin"]

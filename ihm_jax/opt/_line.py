@@ -103,3 +103,45 @@ def solve_line_lp(
         t_upper=t_hi,
         status=status.astype(jnp.int32),
     )
+
+
+class LineMaximin(NamedTuple):
+    t: Array  # () the maximiser (0 where there is none)
+    value: Array  # () min_i (r_i − g_i t) there
+    bounded: Array  # () False when the value grows without bound on the interval
+
+
+def solve_line_maximin(g: Array, r: Array, t_lower: Array, t_upper: Array) -> LineMaximin:
+    r"""Maximise the smallest slack :math:`m(t) = \min_i (r_i - g_i t)` over an interval.
+
+    m is concave and piecewise linear, so its maximum over :math:`[t_-, t_+]` is at a
+    finite end or where two slacks of opposite slopes cross: every candidate is
+    evaluated, O(k²) flops for k rows, branch-free. It is unbounded when the interval
+    is open on a side along which every slack grows (all :math:`g_i < 0` with
+    :math:`t_+ = \infty`, or all :math:`g_i > 0` with :math:`t_- = -\infty`).
+
+    Args:
+      g, r: (k,) the slack rows (k ≥ 1, finite).
+      t_lower, t_upper: () the interval (ends may be ±inf; t_lower ≤ t_upper).
+    """
+    dt = g.dtype
+    scale = jnp.max(jnp.abs(g)) + jnp.asarray(1e-300 if dt == jnp.float64 else 1e-30, dt)
+    tiny = 1e-14 * scale
+    unbounded = (jnp.isinf(t_upper) & jnp.all(g < -tiny)) | (
+        jnp.isinf(t_lower) & jnp.all(g > tiny)
+    )
+    i, j = jnp.triu_indices(g.shape[0], 1)
+    den = g[i] - g[j]
+    ok = jnp.abs(den) > tiny
+    cross = jnp.where(ok, (r[i] - r[j]) / jnp.where(ok, den, 1.0), jnp.nan)
+    fallback = jnp.clip(0.0, t_lower, t_upper)
+    ends = jnp.stack([t_lower, t_upper, fallback])
+    cand = jnp.clip(jnp.concatenate([ends, cross]), t_lower, t_upper)
+    cand = jnp.where(jnp.isfinite(cand), cand, fallback)
+    vals = jnp.min(r[None, :] - g[None, :] * cand[:, None], axis=1)
+    best = jnp.argmax(jnp.where(jnp.isnan(vals), -jnp.inf, vals))
+    return LineMaximin(
+        t=jnp.where(unbounded, 0.0, cand[best]),
+        value=jnp.where(unbounded, jnp.inf, vals[best]),
+        bounded=~unbounded,
+    )

@@ -1,31 +1,41 @@
-r"""One control step of the re-planning loop (thesis Fig 3.1), written in JAX.
+r"""One control period of the closed loop (thesis Fig 3.1), written in JAX.
 
-Every control period Δ the loop reads the simulated object state, re-plans the rest of
-the current segment and applies the first torques of the new plan:
+Every control period Δ the loop reads the simulated state, decides the path
+acceleration the object should have over the coming period, and solves the
+mechanism LP of that instant (the planner's own exact step,
+:func:`ihm_jax.planner.solve_step`) for the torques it holds over the period.
 
 1. Measured path coordinate s and rate ṡ (COM x for sliding and rolling, tilt θ for
    tipping).
-2. Segment j containing t, goal :math:`s_g = w_{j+1}`, remaining time
-   :math:`T = \max(t_{j+1} - t,\ T_{min})` (past the end of the primitive: the last
-   waypoint with :math:`T = T_{min}`). The floor keeps the polynomial from demanding
-   unbounded accelerations as :math:`T \to 0` (the overshoot the thesis met, §3.2).
-3. A new quintic SVAJ segment (:func:`ihm_jax.trajectory.svaj_coefficients`, non-rest
-   boundary conditions) from :math:`(s, \dot s, a_0)` to :math:`(s_g, 0, 0)` over T,
-   with :math:`a_0` the previous period's reference acceleration (the command stays
-   continuous; a measured acceleration through stiff contacts is noisy).
-4. The commanded acceleration is the new segment's mean over the period,
-   :math:`a_{cmd} = (v(\Delta) - \dot s)/\Delta`, plus the feedback correction
-   :math:`a_{cmd} \mathrel{+}= -\hat d`, where :math:`\hat d` estimates the
-   acceleration the model misses (soft contact, rolling fingertip, friction creep):
+2. The commanded acceleration, by ``ClosedLoopOptions.law``:
+
+   - ``"track"`` (default): computed-torque tracking of the nominal path. With the
+     plan's SVAJ sample :math:`(s_r, \dot s_r, \ddot s_r)` at the period's middle
+     :math:`t + \Delta/2` (the last waypoint at rest once the motion is over),
+
+     .. math:: a_{cmd} = \ddot s_r + 2\zeta\omega(\dot s_r - \dot s) + \omega^2 (s_r - s) - \hat d,
+
+     a critically damped second-order error for ζ = 1 (``bandwidth`` ω, ``damping`` ζ).
+   - ``"replan"``: the thesis's re-planning. A new quintic SVAJ segment
+     (:func:`ihm_jax.trajectory.svaj_coefficients`, non-rest boundary conditions)
+     from :math:`(s, \dot s, a_0)` to the segment's goal waypoint at rest over
+     :math:`T = \max(t_{j+1} - t, T_{min})`, with :math:`a_0` the previous period's
+     reference acceleration; :math:`a_{cmd}` is its mean acceleration over the period
+     minus :math:`\hat d`. The floor :math:`T_{min}` keeps the polynomial from demanding
+     unbounded accelerations as :math:`T \to 0` (the overshoot the thesis met, §3.2).
+
+   In both, :math:`\hat d` estimates the acceleration the model misses (soft contact,
+   rolling fingertip, friction creep), a first-order disturbance observer:
    :math:`\hat d_{k} = \hat d_{k-1} + k_d\,(a_{meas} - a_{cmd,k-1} - \hat d_{k-1})`,
-   with :math:`a_{meas}` the measured mean acceleration of the last period. It is a
-   first-order disturbance observer: it removes the steady model error that a pure
-   re-plan leaves (the thesis used an ad-hoc gain on the torques near the goal).
-5. The object motion (pose from the primitive's law at the measured s, measured
-   velocity, commanded acceleration) → contact point → IK → the mechanism LP of
-   :func:`ihm_jax.planner.solve_step` (the planner's own exact step, both actuation
-   branches, the cheaper kept). If that step is not OK (infeasible, unreachable, singular),
-   the previous torques are held and the status says so.
+   with :math:`a_{meas}` the measured mean acceleration of the last period.
+3. The object motion (pose from the primitive's law at the measured s, velocity at the
+   period's mean rate :math:`\dot s + a_{cmd}\Delta/2` so the kinetic-friction direction
+   is the one the object will move in, acceleration :math:`a_{cmd}`) → contact point →
+   IK → the step LP, with the primitive's own options: the objective, the friction
+   safety factors and normal-force floor of its scene, the transmission range
+   :math:`[c_{min}, c_{max}]` (the applied T1/T2 stays inside it), the torque limits.
+   If that step is not OK (infeasible, unreachable, singular, unbounded), the previous
+   torques are held and the status says so.
 """
 
 from __future__ import annotations
@@ -43,6 +53,7 @@ from ..planner import solve_step as planner_solve_step
 from ..trajectory import sample_svaj, svaj_coefficients
 
 __all__ = [
+    "LAWS",
     "ClosedLoopOptions",
     "ControlState",
     "at_goal",
@@ -52,13 +63,19 @@ __all__ = [
 ]
 
 
+LAWS = ("track", "replan")
+
+
 @dataclasses.dataclass(frozen=True)
 class ClosedLoopOptions:
-    """Settings of the re-planning loop (static).
+    """Settings of the closed loop (static).
 
     Attributes:
       period: control period Δ [s] (the plan's dt by default in the callers).
-      min_horizon: T_min, the shortest re-plan horizon [s].
+      law: "track" (computed-torque tracking of the nominal path, the default) or
+        "replan" (the thesis's re-planned quintic to the segment's goal).
+      bandwidth, damping: ω [rad/s] and ζ of the tracking law's error dynamics.
+      min_horizon: T_min, the shortest re-plan horizon [s] ("replan").
       settle_time: time allowed after the primitive's end to reach the goal [s].
       observer_gain: k_d of the disturbance observer (0 turns it off), per period.
       goal_tolerance: position tolerance at the goal [m] (tilt: [rad]).
@@ -74,6 +91,9 @@ class ClosedLoopOptions:
     """
 
     period: float = 0.01
+    law: str = "track"
+    bandwidth: float = 20.0
+    damping: float = 1.0
     min_horizon: float = 0.15
     settle_time: float = 0.5
     observer_gain: float = 0.3
@@ -84,7 +104,9 @@ class ClosedLoopOptions:
     rest_acceleration: float = 0.0
 
     def __post_init__(self):
-        for name in ("period", "min_horizon"):
+        if self.law not in LAWS:
+            raise ValueError(f"ClosedLoopOptions.law must be one of {LAWS}, got {self.law!r}")
+        for name in ("period", "min_horizon", "bandwidth", "damping"):
             v = getattr(self, name)
             if not (v > 0):
                 raise ValueError(f"ClosedLoopOptions.{name} must be > 0, got {v!r}")
@@ -155,7 +177,7 @@ def control_step(
     state: ControlState,
     first: Array,
 ) -> tuple[Array, Array, ControlState, Array]:
-    """One period of the loop: torques to hold over [t, t + Δ).
+    """One period of the loop: torques to hold over [t, t + Δ) (module docstring).
 
     Args:
       scene, waypoints (S+1,), durations (S,): the primitive.
@@ -165,28 +187,39 @@ def control_step(
       first: () bool, True in the first period (no measured acceleration yet).
 
     Returns:
-      (tau (2,), status () StepStatus, new state, reference s_g of this period).
+      (tau (2,), status () StepStatus, new state, reference: the path coordinate
+      tracked this period ("track") or the goal waypoint driven to ("replan")).
     """
     dt = cl.period
     s, v = path_coordinate(opts.kind, pose, vel)
     ends = jnp.cumsum(durations)
     n_seg = durations.shape[0]
     j = jnp.clip(jnp.searchsorted(ends, t, side="right"), 0, n_seg - 1)
-    goal = waypoints[j + 1]
-    horizon = jnp.maximum(ends[j] - t, cl.min_horizon)
     # Disturbance observer on the acceleration the last command missed.
     a_meas = (v - state.v_prev) / dt
     innov = jnp.where(first, 0.0, a_meas - state.a_cmd - state.disturbance)
     dist = state.disturbance + cl.observer_gain * innov
-    a0 = jnp.where(first, 0.0, state.a_ref)
-    coeffs = svaj_coefficients(
-        jnp.stack([s, goal]),
-        horizon[None],
-        velocities=jnp.stack([v, jnp.zeros_like(v)]),
-        accelerations=jnp.stack([a0, jnp.zeros_like(a0)]),
-    )
-    v_next = sample_svaj(coeffs, horizon[None], jnp.asarray(dt, coeffs.dtype)).v
-    a_ref = (v_next - v) / dt
+    if cl.law == "track":
+        ref = sample_svaj(
+            svaj_coefficients(waypoints, durations),
+            durations,
+            jnp.clip(t + 0.5 * dt, 0.0, ends[-1]),
+        )
+        w = cl.bandwidth
+        a_ref = ref.a + 2.0 * cl.damping * w * (ref.v - v) + w * w * (ref.s - s)
+        goal = ref.s
+    else:
+        goal = waypoints[j + 1]
+        horizon = jnp.maximum(ends[j] - t, cl.min_horizon)
+        a0 = jnp.where(first, 0.0, state.a_ref)
+        coeffs = svaj_coefficients(
+            jnp.stack([s, goal]),
+            horizon[None],
+            velocities=jnp.stack([v, jnp.zeros_like(v)]),
+            accelerations=jnp.stack([a0, jnp.zeros_like(a0)]),
+        )
+        v_next = sample_svaj(coeffs, horizon[None], jnp.asarray(dt, coeffs.dtype)).v
+        a_ref = (v_next - v) / dt
     a_cmd = a_ref - dist
     # The torques are held over the coming period: evaluate the dynamics at its mean
     # rate, so the kinetic-friction direction is the one the object will move in (at a

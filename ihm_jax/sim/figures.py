@@ -74,7 +74,7 @@ def simulation_figures(r, p, scene, kind: str, out, label: str = "simulation") -
         axes[0].plot(pl["t"], pl["object_pose"][:, col], "k--", lw=1, label=f"plan {name}")
         axes[0].plot(t, s["object_pose"][:, col], lw=1.2, label=f"{label} {name}")
         if np.isfinite(s["reference"]).any():
-            axes[0].plot(t, s["reference"], ":", color="0.5", lw=1, label="goal being driven to")
+            axes[0].plot(t, s["reference"], ":", color="0.5", lw=1, label="loop's reference")
         axes[0].set_ylabel(f"{name} [{unit}]")
         ref = np.interp(t, pl["t"], pl["object_pose"][:, col])
         axes[1].plot(t, s["object_pose"][:, col] - ref, color="tab:red", lw=1, label="sim − plan")

@@ -74,11 +74,13 @@ class SimOptions:
         default 20 ms lets a 4 N push sink millimetres into the object; 5 ms let the
         sliding finger lose the object open loop. At 2 ms the box still rocks on its
         bottom edges at ~400 Hz (force chatter; docs/validation.md).
-        The default 20 ms lets a 4 N push sink millimetres into the object.
       solimp: contact impedance (d0, d_width, width [m], mid, power). d near 1 makes
         the contact nearly hard; the penetration at the thesis's forces is ~10 µm.
-      impratio: frictional-to-normal impedance ratio; > 1 makes elliptic-cone friction
-        stickier (less creep at a contact that should stick).
+      impratio: frictional-to-normal impedance ratio of elliptic cones (MuJoCo's
+        default 1). Larger values make friction stickier, but at 10 the light objects'
+        rotation (a disk of 1e-5 kg m² between the finger and the ground) is driven
+        unstable: every rolling run spun the disk out within 0.1 s, at any timestep
+        from 0.5 to 0.1 ms (docs/validation.md, "Contact settings").
       solver: "Newton" (reference) or "CG".
       cone: friction cone, "elliptic" (reference: the thesis's circular cone, exactly)
         or "pyramidal" (4 facets per contact; cheaper per iteration in MJX).
@@ -99,7 +101,7 @@ class SimOptions:
     timestep: float = 5e-4
     solref: tuple[float, float] = (0.002, 1.0)
     solimp: tuple[float, float, float, float, float] = (0.99, 0.999, 1e-4, 0.5, 2.0)
-    impratio: float = 10.0
+    impratio: float = 1.0
     solver: str = "Newton"
     cone: str = "elliptic"
     iterations: int = 50

@@ -57,7 +57,8 @@ class Rollout(NamedTuple):
       finger_depth, ground_depth: (N,) penetration [m].
       status: (N,) StepStatus of the control step that set the torques (open loop:
         the plan step's).
-      reference: (N,) the goal waypoint being driven to (closed loop), else NaN.
+      reference: (N,) closed loop: the path coordinate tracked (law "track") or the goal
+        waypoint driven to ("replan"); open loop: NaN.
     """
 
     t: np.ndarray
@@ -295,7 +296,8 @@ def closed_loop(
     p: Plan | None = None,
     stop_at_goal: bool = True,
 ) -> Rollout:
-    """Re-plan every control period from the simulated state (thesis Fig 3.1).
+    """Close the loop every control period from the simulated state (thesis Fig 3.1;
+    :mod:`ihm_jax.sim.control`).
 
     Runs until the object is at the last waypoint within ``cl.goal_tolerance`` and at
     rest (its net displacement over the last period below tolerance / 0.1 s × the
@@ -310,7 +312,7 @@ def closed_loop(
       cl: loop options; p: the nominal plan, if given checked feasible first.
 
     Returns:
-      :class:`Rollout` (status: the StepStatus of each period's re-plan).
+      :class:`Rollout` (status: the StepStatus of each period's step LP).
     """
     cl = ClosedLoopOptions(period=opts.dt) if cl is None else cl
     if p is not None:
