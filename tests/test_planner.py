@@ -206,3 +206,151 @@ def test_line_of_solutions_spans_the_equalities():
             assert np.linalg.matrix_rank(A) == 9
             for t in (0.0, 1.0, -3.0):
                 np.testing.assert_allclose(A @ (x0 + t * d), geo.b, atol=1e-12)
+
+
+def _robust_variants(name):
+    """The preset and two random variants, with friction safety factors, a normal-force
+    floor and torque limits that bind (the margin objective needs one)."""
+    from ihm_jax.presets import randomized
+
+    prim0, _ = preset(name)
+    prims, opts = randomized(name, 2, seed=3, spread=0.2)
+    prims = jax.tree.map(lambda a, b: jnp.concatenate([jnp.asarray(a)[None], b]), prim0, prims)
+    s_ground = 1.0 if name == "sliding" else 1.3
+    scene = dataclasses.replace(
+        prims.scene,
+        friction_safety=jnp.asarray([[1.0, 1.0], [1.5, s_ground], [1.2, s_ground]]),
+        normal_floor=jnp.asarray([0.0, 0.3, 0.1]),
+        torque_limit=jnp.asarray([[0.6, 0.4], [0.5, 0.5], [0.8, 0.3]]),
+    )
+    return dataclasses.replace(prims, scene=scene), opts
+
+
+@pytest.mark.parametrize("objective", ["lightest", "margin"])
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0]}-{c[1]}")
+def test_robust_objectives_exact_equal_ipm_and_highs(case, objective):
+    """lightest and margin, with safety factors, a floor and torque limits: the exact
+    line path, the IPM and HiGHS find the same optimum, and it is what it claims."""
+    from ihm_jax.dynamics import mechanism as mech
+    from ihm_jax.planner import FRICTION_ROWS, _ipm_data, step_lp
+
+    name, ground = case
+    prims, opts = _robust_variants(name)
+    opts = dataclasses.replace(opts, ground_model=ground, objective=objective)
+    p = plan_batch(prims, opts)
+    q = plan_batch(prims, dataclasses.replace(opts, solver="ipm"))
+    sp, sq = np.asarray(p.status), np.asarray(q.status)
+    ok = sp == StepStatus.OK
+    assert ok.sum() > 100, np.bincount(sp.ravel())
+    np.testing.assert_array_equal(sq[ok], StepStatus.OK)
+    np.testing.assert_allclose(np.asarray(q.objective)[ok], np.asarray(p.objective)[ok], atol=1e-8)
+    assert float(np.max(np.asarray(p.ne_residual)[ok])) <= 1e-9
+    # The claim of each objective, from the plan's own forces.
+    scene = prims.scene
+    mu_f = np.asarray(scene.mu_finger / scene.friction_safety[:, 0])[:, None]
+    mu_g = np.asarray(scene.mu_ground / scene.friction_safety[:, 1])[:, None]
+    F23, F34 = np.asarray(p.F23), np.asarray(p.F34)
+    normal = np.array([0.0, 1.0])  # the thesis's world cone (opts.cone = "world")
+    fn = F23 @ normal
+    ft = F23[..., 0]
+    margins = [mu_f * fn - np.abs(ft)]
+    if name != "sliding":
+        margins.append(mu_g * F34[..., 1] - np.abs(F34[..., 0]))
+    smallest = np.min(margins, axis=0)
+    floor = np.asarray(scene.normal_floor)[:, None]
+    assert np.all((fn >= floor - 1e-9)[ok])
+    assert np.all((smallest >= -1e-9)[ok])
+    if objective == "lightest":
+        np.testing.assert_allclose(np.asarray(p.objective)[ok], fn[ok], atol=1e-12)
+    else:
+        np.testing.assert_allclose(np.asarray(p.objective)[ok], smallest[ok], atol=1e-9)
+    # HiGHS on every 11th step of every primitive, both actuation branches.
+    cost_sign = -1.0 if objective == "margin" else 1.0
+    for i in range(3):
+        prim = jax.tree.map(lambda a, i=i: a[i], prims)
+        for k in range(0, p.t.shape[1], 11):
+            if not ok[i, k]:
+                continue
+            motion = mech.ObjectMotion(p.object_pose[i, k], p.object_vel[i, k], p.object_acc[i, k])
+            best = np.inf
+            for sa in (1.0, -1.0):
+                lp = step_lp(prim.scene, opts, p.q[i, k], p.qd[i, k], p.qdd[i, k], motion, sa)
+                d = {
+                    k2: np.asarray(v) for k2, v in _ipm_data(lp, objective, opts.kind).items()
+                }
+                status, obj = highs(d["c"], d["A_eq"], d["b_eq"], d["G"], d["h"], d["lb"], d["ub"])
+                if status == 0:
+                    best = min(best, obj)
+            ref = cost_sign * float(p.objective[i, k])
+            assert abs(best - ref) <= 1e-7 * (1 + abs(best)), (i, k, best, ref)
+    assert FRICTION_ROWS[name] == ((0, 1) if name == "sliding" else (0, 1, 2, 3))
+
+
+def test_safety_factor_and_floor_leave_physical_margin():
+    """With μ/s in the plan and a floor N_min, the plan's physical margins (true μ) are at
+    least (1 − 1/s) μ N and every normal force at least N_min; sum and lightest alike."""
+    for name in ("sliding", "rolling", "tipping"):
+        prim, opts = preset(name)
+        s_f, s_g = 1.5, (1.0 if name == "sliding" else 1.25)
+        scene = dataclasses.replace(
+            prim.scene,
+            friction_safety=jnp.asarray([s_f, s_g]),
+            normal_floor=jnp.asarray(0.2),
+        )
+        for objective in ("sum", "lightest"):
+            o = dataclasses.replace(opts, objective=objective)
+            p = plan(dataclasses.replace(prim, scene=scene), o)
+            assert (np.asarray(p.status) == StepStatus.OK).all(), (name, objective)
+            fn = np.asarray(p.F23)[:, 1]
+            mu = float(prim.scene.mu_finger)
+            assert np.all(np.asarray(p.finger_margin) >= (1 - 1 / s_f) * mu * fn - 1e-9)
+            assert np.all(fn >= 0.2 - 1e-9)
+            N = np.asarray(p.F34)[:, 1]
+            assert np.all(N >= 0.2 - 1e-9)
+            if name != "sliding":
+                mu_g = float(prim.scene.mu_ground)
+                assert np.all(np.asarray(p.ground_margin) >= (1 - 1 / s_g) * mu_g * N - 1e-9)
+
+
+def test_margin_without_a_binding_limit_is_unbounded_not_solved():
+    prim, opts = preset("rolling")
+    p = plan(prim, dataclasses.replace(opts, objective="margin"))
+    st = np.asarray(p.status)
+    assert (st == StepStatus.UNBOUNDED).sum() > 10
+    assert np.all(np.isin(st, [StepStatus.OK, StepStatus.UNBOUNDED]))
+    q = plan(prim, dataclasses.replace(opts, objective="margin", solver="ipm"))
+    np.testing.assert_array_equal(np.asarray(q.status)[st == StepStatus.UNBOUNDED], StepStatus.UNBOUNDED)
+
+
+def test_line_maximin_matches_highs_and_a_grid():
+    from ihm_jax.opt import solve_line_maximin
+
+    rng = np.random.default_rng(0)
+    seen_unbounded = 0
+    for _ in range(200):
+        k = int(rng.integers(1, 5))
+        g, r = rng.normal(size=k), rng.normal(size=k)
+        lo, hi = np.sort(rng.normal(size=2) * 3)
+        lo = -np.inf if rng.random() < 0.3 else lo
+        hi = np.inf if rng.random() < 0.3 else hi
+        mm = solve_line_maximin(jnp.asarray(g), jnp.asarray(r), jnp.asarray(lo), jnp.asarray(hi))
+        # max z s.t. z + g_i t ≤ r_i, lo ≤ t ≤ hi: variables (t, z), minimise −z.
+        from scipy.optimize import linprog
+
+        res = linprog(
+            [0.0, -1.0],
+            A_ub=np.stack([g, np.ones(k)], axis=1),
+            b_ub=r,
+            bounds=[(None if np.isinf(lo) else lo, None if np.isinf(hi) else hi), (None, None)],
+            method="highs",
+        )
+        if res.status == 3:
+            assert not bool(mm.bounded)
+            seen_unbounded += 1
+            continue
+        assert res.status == 0 and bool(mm.bounded)
+        np.testing.assert_allclose(float(mm.value), -res.fun, rtol=1e-10, atol=1e-10)
+        t = float(mm.t)
+        assert lo - 1e-12 <= t <= hi + 1e-12
+        np.testing.assert_allclose(np.min(r - g * t), float(mm.value), atol=1e-10)
+    assert seen_unbounded > 5

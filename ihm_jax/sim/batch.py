@@ -15,13 +15,23 @@ Per-plan verdicts (:class:`Verdict`), worst first:
 - ``NON_FINITE``: a NaN or inf anywhere in qpos or qvel;
 - ``EXPLODED``: |qvel| above ``max_qvel`` or the object displaced by more than
   ``max_displacement`` (a diverging state that has not reached inf yet);
+- ``CONTROL_FAILED``: closed loop: the step LP of some control period was not OK
+  (infeasible, unreachable, singular, unbounded): its torques were held, so the run
+  is not counted as executed;
 - ``CONTACT_LOST``: finger normal force below ``lost_force`` at more than
-  ``max_contact_loss`` of the recorded steps;
+  ``max_contact_loss`` of the recorded steps (closed loop: of every physics step);
 - ``SLIPPED``: the largest sampled slip speed above ``max_slip``;
-- ``TRACKING_ERROR``: final or max object position error above its tolerance;
+- ``TRACKING_ERROR``: final or max object error above its tolerance (COM position, or
+  the tilt with ``Thresholds.angle``);
 - ``VALIDATED``: none of the above.
 
-Nothing raises inside jit/vmap; every flag is per element.
+Nothing raises inside jit/vmap; every flag is per element. :meth:`Thresholds.execution`
+is the execution criterion of docs/validation.md, and :func:`verdict_of_metrics` applies
+the same limits to a C-engine rollout's :func:`~ihm_jax.sim.rollout.tracking_metrics`.
+
+In closed loop every world may carry its own primitive and its own model (masses,
+inertias, friction: :func:`variant_models`); the loop is a scan over control periods
+around a vmap over the worlds, so a progress callback runs once per period.
 
 Both of MJX's implementations run it: ``mjx.put_model(m)`` (JAX: every contact has a
 static slot) and ``mjx.put_model(m, impl="warp")`` (MuJoCo Warp, through XLA's FFI:
@@ -34,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -49,12 +60,15 @@ from .control import ClosedLoopOptions, at_goal, control_step, initial_control_s
 from .model import SimModel
 
 __all__ = [
+    "MODEL_FIELDS",
     "BatchResult",
     "BatchRollout",
     "Thresholds",
     "Verdict",
     "make_batch_rollout",
+    "variant_models",
     "verdict_counts",
+    "verdict_of_metrics",
 ]
 
 
@@ -68,6 +82,7 @@ class Verdict(enum.IntEnum):
     EXPLODED = 4
     NON_FINITE = 5
     PLAN_INFEASIBLE = 6
+    CONTROL_FAILED = 7
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,9 +90,10 @@ class Thresholds:
     """Verdict limits (static).
 
     Attributes:
-      final_error: final object position error [m].
-      max_error: largest object position error along the plan [m].
-      max_slip: largest sampled finger slip speed [m/s].
+      final_error, max_error: final and largest object error along the plan: COM
+        position [m], or with ``angle`` the tilt [rad].
+      angle: judge the tracking by the tilt (tipping) instead of the COM position.
+      max_slip: largest sampled finger slip speed [m/s] (inf: not a criterion).
       lost_force: finger normal force below which contact counts as lost [N].
       max_contact_loss: tolerated fraction of recorded steps with lost contact.
       max_qvel: |qvel| above which the state is exploding [rad/s, m/s].
@@ -86,18 +102,53 @@ class Thresholds:
 
     final_error: float = 2e-3
     max_error: float = 1e-2
+    angle: bool = False
     max_slip: float = 0.05
     lost_force: float = 1e-3
     max_contact_loss: float = 0.05
     max_qvel: float = 100.0
     max_displacement: float = 0.5
 
+    @classmethod
+    def execution(cls, kind: str) -> Thresholds:
+        """The execution criterion (docs/validation.md): finite, finger contact on ≥ 95 %
+        of physics steps, every control step OK, and the COM within 5 mm all along and
+        1 mm at the end (sliding, rolling) or the tilt within 0.05 rad and 0.01 rad
+        (tipping). Slip is recorded, not judged."""
+        if kind == "tipping":
+            return cls(final_error=0.01, max_error=0.05, angle=True, max_slip=math.inf)
+        return cls(final_error=1e-3, max_error=5e-3, max_slip=math.inf)
+
+
+def verdict_of_metrics(m: dict, th: Thresholds, plan_ok: bool = True) -> Verdict:
+    """The :class:`Verdict` of a C-engine rollout from its
+    :func:`~ihm_jax.sim.rollout.tracking_metrics`, by the same rules as the batch."""
+    key = "angle_error_rad" if th.angle else "position_error_m"
+    final, top = m[f"final_{key}"], m[f"max_{key}"]
+    if not plan_ok:
+        return Verdict.PLAN_INFEASIBLE
+    if not m["finite"]:
+        return Verdict.NON_FINITE
+    if m["max_abs_qvel"] > th.max_qvel or m["max_displacement_m"] > th.max_displacement:
+        return Verdict.EXPLODED
+    if m.get("control_failure_steps", 0) > 0:
+        return Verdict.CONTROL_FAILED
+    if not m["contact_loss_fraction"] <= th.max_contact_loss:
+        return Verdict.CONTACT_LOST
+    if m["max_slip_m_s"] > th.max_slip:
+        return Verdict.SLIPPED
+    if not (final <= th.final_error and top <= th.max_error):
+        return Verdict.TRACKING_ERROR
+    return Verdict.VALIDATED
+
 
 class BatchResult(NamedTuple):
     """Per-plan results (B leading).
 
     object_pose (B, n, 3), finger_normal (B, n), slip (B, n) are the recorded
-    trajectories; the rest are (B,) metrics and the verdict.
+    trajectories; the rest are (B,) metrics and the verdict. ``control_failure_steps``
+    counts the physics steps run under a control step that was not OK (closed loop;
+    0 open loop).
     """
 
     object_pose: Array
@@ -106,11 +157,14 @@ class BatchResult(NamedTuple):
     max_position_error: Array
     rms_position_error: Array
     final_position_error: Array
+    max_angle_error: Array
+    final_angle_error: Array
     max_slip: Array
     contact_loss_fraction: Array
     max_finger_penetration: Array
     max_abs_qvel: Array
     finite: Array
+    control_failure_steps: Array
     verdict: Array
 
 
@@ -183,6 +237,66 @@ def contacts_per_world(sm: SimModel) -> tuple[int, int]:
     return int(d._impl.ncon), int(d._impl.efc_J.shape[0])
 
 
+MODEL_FIELDS = (
+    "actuator_acc0",
+    "body_inertia",
+    "body_invweight0",
+    "body_mass",
+    "body_subtreemass",
+    "dof_M0",
+    "dof_invweight0",
+    "pair_friction",
+)
+"""The MJX model fields a variant's masses, inertias and friction change (with what
+MuJoCo derives from them); a batched model carries them per world."""
+
+_GEOMETRY = ("size", "start", "contact", "normal")
+
+
+def variant_models(sm: SimModel, scene0, scenes, progress: Callable | None = None) -> dict:
+    """Per-world MJX model fields (B leading) of variant scenes of one model.
+
+    Each variant's MJCF is built and compiled by the C engine, exactly as its own
+    :func:`~ihm_jax.sim.model.build_model` would, and its :data:`MODEL_FIELDS` are
+    kept. The variants must share the geometry of ``scene0`` (link lengths, object size,
+    start, contact point and normal, gravity), which the batch's one contact layout
+    needs; masses, inertias and friction may differ.
+
+    Args:
+      sm: the nominal compiled model (of ``scene0``); scene0: its scene.
+      scenes: the variants' scenes, a leading batch axis on every leaf.
+      progress: called as ``progress(done, total)`` every 256 models.
+
+    Raises:
+      ValueError: a variant's geometry differs from ``scene0``'s.
+    """
+    from .model import build_mjcf
+
+    host = jax.tree.map(np.asarray, scenes)
+    ref = jax.tree.map(np.asarray, scene0)
+    b = int(np.shape(host.mass)[0])
+    geo0 = [getattr(ref, k) for k in _GEOMETRY] + [ref.finger.l1, ref.finger.l2]
+    geo0 += [ref.finger.lc1, ref.finger.lc2, ref.finger.gravity]
+    out: dict[str, list] = {k: [] for k in MODEL_FIELDS}
+    for i in range(b):
+        sc = jax.tree.map(lambda a, i=i: a[i], host)
+        geo = [getattr(sc, k) for k in _GEOMETRY] + [sc.finger.l1, sc.finger.l2]
+        geo += [sc.finger.lc1, sc.finger.lc2, sc.finger.gravity]
+        if not all(np.allclose(u, v, rtol=1e-12, atol=1e-15) for u, v in zip(geo, geo0)):
+            raise ValueError(
+                f"variant {i} changes the geometry (link lengths, object size, start, "
+                "contact, normal or gravity); one batched model carries masses, inertias "
+                "and friction only: simulate such variants with their own models"
+            )
+        xml, _q0, _ = build_mjcf(sc, sm.kind, "up" if sm.qpos0[1] <= 0 else "down", sm.options)
+        m = mujoco.MjModel.from_xml_string(xml)
+        for k in MODEL_FIELDS:
+            out[k].append(np.array(getattr(m, k)))
+        if progress is not None and ((i + 1) % 256 == 0 or i + 1 == b):
+            progress(i + 1, b)
+    return {k: np.stack(v) for k, v in out.items()}
+
+
 def make_batch_rollout(
     sm: SimModel,
     mx,
@@ -191,9 +305,10 @@ def make_batch_rollout(
     closed_loop: tuple[Primitive, PlanOptions, ClosedLoopOptions, int] | None = None,
     stop_at_goal: bool = True,
     devices: int | None = None,
+    progress: Callable | None = None,
 ):
-    """A :class:`BatchRollout`: ``(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,)) →
-    BatchResult``.
+    """A :class:`BatchRollout`: ``(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,),
+    prims=None, model_fields=None) → BatchResult``.
 
     The worlds are split over at most ``devices`` local devices (None: all; CPU cores
     count after :func:`ihm_jax.use_cpu_cores`), one jitted, vmapped block per device.
@@ -204,13 +319,19 @@ def make_batch_rollout(
         ``put_model(sm.model, impl="warp")`` (float32).
       substeps: physics steps per plan step (plan dt / timestep).
       thresholds: verdict limits.
-      closed_loop: ``(prim, opts, cl, n_periods)``: re-plan every plan step from the
-        simulated state for ``n_periods`` periods (torques then come from the
-        controller, ``tau`` is ignored except to size the batch).
+      closed_loop: ``(prim, opts, cl, n_periods)``: close the loop every plan step from
+        the simulated state for ``n_periods`` periods (:mod:`ihm_jax.sim.control`;
+        torques then come from the controller, ``tau`` only sizes the batch). ``prims``
+        passed to the call (a leading batch axis) give every world its own primitive.
       stop_at_goal: closed loop only: a world whose object is at the last waypoint
         within ``cl.goal_tolerance`` and at rest (mean rate over the period) after the
         primitive's time is frozen there, as :func:`ihm_jax.sim.rollout.closed_loop`
         stops.
+      progress: closed loop only: ``progress(period, n_periods)`` is called from the
+        running program every 10 periods (once per device block).
+
+    The call's ``model_fields`` (:func:`variant_models`, JAX implementation only) give
+    every world its own masses, inertias and friction.
     """
     from ._mjx import load_mjx
 
@@ -287,71 +408,13 @@ def make_batch_rollout(
         pose = jnp.concatenate([start + d.qpos[2:4], d.qpos[4:5]])
         return pose, fn, slip, depth
 
-    def one(tau, pose_ref, ok, d0):
-        dtype = mx.opt.timestep.dtype
-        tau = jnp.where(ok, tau, jnp.zeros_like(tau)).astype(dtype)
-        d0 = mjx.forward(mx, d0.replace(qpos=jnp.asarray(sm.qpos0, dtype)))
-        n = tau.shape[0]
+    def health(d, acc):
+        finite, vmax = acc
+        q_ok = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+        return finite & q_ok, jnp.maximum(vmax, jnp.max(jnp.abs(d.qvel)))
 
-        def physics(d, u):
-            return mjx.step(mx, d.replace(ctrl=u)), None
-
-        def health(d, acc):
-            finite, vmax = acc
-            q_ok = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
-            return finite & q_ok, jnp.maximum(vmax, jnp.max(jnp.abs(d.qvel)))
-
-        if closed_loop is None:
-
-            def interval(carry, k):
-                d, acc = carry
-                frac = jnp.arange(substeps, dtype=dtype) / substeps
-                u = tau[k][None] + frac[:, None] * (tau[k + 1] - tau[k])[None]
-                d, _ = jax.lax.scan(physics, d, jax.vmap(to_ctrl)(u))
-                acc = health(d, acc)
-                return (d, acc), observe(d)
-
-            steps = jnp.arange(n - 1)
-            carry0 = (d0, (jnp.asarray(True), jnp.zeros((), dtype)))
-            (_, (finite, vmax)), obs = jax.lax.scan(interval, carry0, steps)
-        else:
-            prim, popts, cl, n_periods = closed_loop
-            scene = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), prim.scene)
-            wp = jnp.asarray(prim.waypoints, dtype)
-            dur = jnp.asarray(prim.durations, dtype)
-
-            goal, t_motion = wp[-1], jnp.sum(dur)
-
-            def period(carry, k):
-                d, acc, cs, done, seen = carry
-                pose = jnp.concatenate([start + d.qpos[2:4], d.qpos[4:5]]).astype(dtype)
-                vel = d.qvel[2:5]
-                t = k * jnp.asarray(cl.period, dtype)
-                tau_k, _status, cs, _ = control_step(
-                    scene, wp, dur, popts, cl, t, pose, vel, cs, k == 0
-                )
-                tau_k = jnp.where(ok, tau_k, 0.0)
-                u = jnp.broadcast_to(to_ctrl(tau_k), (substeps, nu))
-                d_next, _ = jax.lax.scan(physics, d, u)
-                obs = observe(d_next)
-                if stop_at_goal:  # a world at its goal stays as it is (the loop stopped)
-                    # Data.where: Warp's contact list is the block's, not the world's.
-                    d_next = d_next.where(done, d)
-                    obs = jax.tree.map(lambda a, b: jnp.where(done, a, b), seen, obs)
-                    end = jnp.concatenate([start + d_next.qpos[2:4], d_next.qpos[4:5]])
-                    over = t + cl.period >= t_motion - 1e-9
-                    done = done | (over & at_goal(popts.kind, cl, goal, pose, end))
-                acc = health(d_next, acc)
-                return (d_next, acc, cs, done, obs), obs
-
-            loop0 = (
-                d0,
-                (jnp.asarray(True), jnp.zeros((), dtype)),
-                initial_control_state(dtype),
-                jnp.asarray(False),
-                observe(d0),
-            )
-            (_, (finite, vmax), _, _, _), obs = jax.lax.scan(period, loop0, jnp.arange(n_periods))
+    def judge(obs, pose_ref, ok, finite, vmax, lost, failures, dtype) -> BatchResult:
+        """Metrics and verdict of one world from its per-period observations."""
         pose0 = jnp.concatenate([start, jnp.zeros(1, start.dtype)]).astype(dtype)
         poses = jnp.concatenate([pose0[None], obs[0]])
         fn = jnp.concatenate([jnp.full((1,), jnp.inf, dtype), obs[1]])
@@ -360,24 +423,29 @@ def make_batch_rollout(
         m = min(poses.shape[0], pose_ref.shape[0])
         err = jnp.linalg.norm(poses[:m, :2] - pose_ref[:m, :2], axis=1)
         final = jnp.linalg.norm(poses[-1, :2] - pose_ref[-1, :2])
-        lost = jnp.mean(fn[1:] < th.lost_force)
+        ang = jnp.abs(poses[:m, 2] - pose_ref[:m, 2])
+        final_ang = jnp.abs(poses[-1, 2] - pose_ref[-1, 2])
+        lost = jnp.mean(fn[1:] < th.lost_force) if lost is None else lost
         disp = jnp.max(jnp.abs(poses[:, :2] - start))
         finite = finite & jnp.all(jnp.isfinite(poses))
         exploded = (vmax > th.max_qvel) | (disp > th.max_displacement) | ~jnp.isfinite(vmax)
-        max_err = jnp.max(err)
+        max_err, max_ang = jnp.max(err), jnp.max(ang)
+        e_final, e_max = (final_ang, max_ang) if th.angle else (final, max_err)
         verdict = jnp.select(
             [
                 ~ok,
                 ~finite,
                 exploded,
-                lost > th.max_contact_loss,
+                failures > 0,
+                ~(lost <= th.max_contact_loss),
                 jnp.max(slip) > th.max_slip,
-                (final > th.final_error) | (max_err > th.max_error),
+                ~((e_final <= th.final_error) & (e_max <= th.max_error)),
             ],
             [
                 Verdict.PLAN_INFEASIBLE,
                 Verdict.NON_FINITE,
                 Verdict.EXPLODED,
+                Verdict.CONTROL_FAILED,
                 Verdict.CONTACT_LOST,
                 Verdict.SLIPPED,
                 Verdict.TRACKING_ERROR,
@@ -396,15 +464,127 @@ def make_batch_rollout(
             max_position_error=mask(max_err),
             rms_position_error=mask(jnp.sqrt(jnp.mean(err**2))),
             final_position_error=mask(final),
+            max_angle_error=mask(max_ang),
+            final_angle_error=mask(final_ang),
             max_slip=mask(jnp.max(slip)),
             contact_loss_fraction=mask(lost),
             max_finger_penetration=mask(depth),
             max_abs_qvel=mask(vmax),
             finite=finite,
+            control_failure_steps=jnp.asarray(failures, jnp.int32),
             verdict=verdict,
         )
 
-    def batched(tau, pose_ref, ok):
+    def open_world(tau, pose_ref, ok, d0):
+        dtype = mx.opt.timestep.dtype
+        tau = jnp.where(ok, tau, jnp.zeros_like(tau)).astype(dtype)
+        d0 = mjx.forward(mx, d0.replace(qpos=jnp.asarray(sm.qpos0, dtype)))
+        n = tau.shape[0]
+
+        def physics(d, u):
+            return mjx.step(mx, d.replace(ctrl=u)), None
+
+        def interval(carry, k):
+            d, acc = carry
+            frac = jnp.arange(substeps, dtype=dtype) / substeps
+            u = tau[k][None] + frac[:, None] * (tau[k + 1] - tau[k])[None]
+            d, _ = jax.lax.scan(physics, d, jax.vmap(to_ctrl)(u))
+            acc = health(d, acc)
+            return (d, acc), observe(d)
+
+        carry0 = (d0, (jnp.asarray(True), jnp.zeros((), dtype)))
+        (_, (finite, vmax)), obs = jax.lax.scan(interval, carry0, jnp.arange(n - 1))
+        return judge(obs, pose_ref, ok, finite, vmax, None, jnp.zeros((), jnp.int32), dtype)
+
+    def closed_block(tau, pose_ref, ok, d0, prims, fields):
+        """The closed loop of a block of worlds: a scan over periods around a vmap."""
+        prim0, popts, cl, n_periods = closed_loop
+        dtype = mx.opt.timestep.dtype
+        b = tau.shape[0]
+        cast = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+        prim_axis = None if prims is None else 0
+        prims = jax.tree.map(cast, prim0 if prims is None else prims)
+        mxb, m_axes = mx, None
+        if fields:
+            mxb = mx.replace(**{k: jnp.asarray(v, dtype) for k, v in fields.items()})
+            m_axes = jax.tree.map(lambda _: None, mx).replace(**{k: 0 for k in fields})
+        qpos0 = jnp.asarray(sm.qpos0, dtype)
+        d = jax.vmap(
+            lambda m: mjx.forward(m, d0.replace(qpos=qpos0)), in_axes=(m_axes,), axis_size=b
+        )(mxb)
+        cs0 = jax.tree.map(
+            lambda x: jnp.broadcast_to(x, (b, *x.shape)), initial_control_state(dtype)
+        )
+        period_s = jnp.asarray(cl.period, dtype)
+
+        def world(m, prim, ok, d, cs, done, seen, k):
+            pose = jnp.concatenate([start + d.qpos[2:4], d.qpos[4:5]]).astype(dtype)
+            t = k * period_s
+            tau_k, status, cs, _ = control_step(
+                prim.scene,
+                prim.waypoints,
+                prim.durations,
+                popts,
+                cl,
+                t,
+                pose,
+                d.qvel[2:5],
+                cs,
+                k == 0,
+            )
+            tau_k = jnp.where(ok, tau_k, 0.0)
+            u = to_ctrl(tau_k)
+
+            def physics(carry, _):
+                d, lost = carry
+                d = mjx.step(m, d.replace(ctrl=u))
+                return (d, lost + (finger_contact(d)[0] < th.lost_force)), None
+
+            (d_next, lost), _ = jax.lax.scan(
+                physics, (d, jnp.zeros((), jnp.int32)), None, length=substeps
+            )
+            obs = observe(d_next)
+            running = ~done
+            failed = jnp.where(running & (status != StepStatus.OK), substeps, 0)
+            lost = jnp.where(running, lost, 0)
+            steps = jnp.where(running, substeps, 0)
+            if stop_at_goal:  # a world at its goal stays as it is (the loop stopped)
+                # Data.where: Warp's contact list is the block's, not the world's.
+                d_next = d_next.where(done, d)
+                obs = jax.tree.map(lambda a, b: jnp.where(done, a, b), seen, obs)
+                end = jnp.concatenate([start + d_next.qpos[2:4], d_next.qpos[4:5]])
+                over = t + cl.period >= jnp.sum(prim.durations) - 1e-9
+                done = done | (over & at_goal(popts.kind, cl, prim.waypoints[-1], pose, end))
+            return d_next, cs, done, obs, lost, steps, failed
+
+        def period(carry, k):
+            d, acc, cs, done, seen, lost, steps, failed = carry
+            d, cs, done, obs, dl, ds, df = jax.vmap(
+                world, in_axes=(m_axes, prim_axis, 0, 0, 0, 0, 0, None)
+            )(mxb, prims, ok, d, cs, done, seen, k)
+            acc = jax.vmap(health)(d, acc)
+            if progress is not None:
+                jax.lax.cond(
+                    (k + 1) % 10 == 0,
+                    lambda: jax.debug.callback(progress, k + 1, n_periods),
+                    lambda: None,
+                )
+            return (d, acc, cs, done, obs, lost + dl, steps + ds, failed + df), obs
+
+        zero_i = jnp.zeros(b, jnp.int32)
+        acc0 = (jnp.ones(b, bool), jnp.zeros(b, dtype))
+        seen0 = jax.vmap(observe)(d)
+        carry0 = (d, acc0, cs0, jnp.zeros(b, bool), seen0, zero_i, zero_i, zero_i)
+        (_, (finite, vmax), _, _, _, lost, steps, failed), obs = jax.lax.scan(
+            period, carry0, jnp.arange(n_periods)
+        )
+        obs = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), obs)  # (B, periods, ...)
+        lost_frac = lost / jnp.maximum(steps, 1)
+        return jax.vmap(lambda o, r, k, f, v, lf, fl: judge(o, r, k, f, v, lf, fl, dtype))(
+            obs, pose_ref, ok, finite, vmax, lost_frac, failed
+        )
+
+    def batched(tau, pose_ref, ok, prim_leaves, field_leaves, prim_tree, field_names):
         """One block of worlds (one device's)."""
         b = tau.shape[0]
         if warp:  # sized for this block: every world's contacts in one list
@@ -413,32 +593,69 @@ def make_batch_rollout(
             d0 = _traced(d0)
         else:
             d0 = mjx.make_data(mx)
-        return jax.vmap(one, in_axes=(0, 0, 0, None))(tau, pose_ref, ok, d0)
+        if closed_loop is None:
+            return jax.vmap(open_world, in_axes=(0, 0, 0, None))(tau, pose_ref, ok, d0)
+        prims = None if prim_tree is None else jax.tree.unflatten(prim_tree, prim_leaves)
+        fields = dict(zip(field_names, field_leaves))
+        return closed_block(tau, pose_ref, ok, d0, prims, fields)
 
-    jitted = jax.jit(
-        lambda arrays, shards: _devices.over_shards(batched, arrays, (0, 0, 0), shards),
-        static_argnums=1,
-    )
-    return BatchRollout(jitted, devices)
+    def program(arrays, shards, prim_tree, field_names):
+        n_prim = 0 if prim_tree is None else prim_tree.num_leaves
+        tau, pose_ref, ok, *rest = arrays
+
+        def block(tau, pose_ref, ok, *rest):
+            return batched(tau, pose_ref, ok, rest[:n_prim], rest[n_prim:], prim_tree, field_names)
+
+        return _devices.over_shards(block, (tau, pose_ref, ok, *rest), (0,) * len(arrays), shards)
+
+    jitted = jax.jit(program, static_argnums=(1, 2, 3))
+    return BatchRollout(jitted, devices, warp)
 
 
 @dataclasses.dataclass(frozen=True)
 class BatchRollout:
-    """``fn(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,)) → BatchResult``.
+    """``fn(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,), prims=None,
+    model_fields=None) → BatchResult``.
 
-    ``jitted(arrays, shards)`` is the compiled program (for ``.lower`` ahead of time),
-    fed by ``place(arrays) → (arrays, shards)``.
+    ``jitted(arrays, shards, prim_tree, field_names)`` is the compiled program (for
+    ``.lower`` ahead of time), fed by ``place(arrays) → (arrays, shards)`` with
+    ``arrays = inputs(...)``.
     """
 
     jitted: Callable
     devices: int | None
+    warp: bool = False
+
+    def inputs(self, tau, pose_ref, plan_ok, prims=None, model_fields=None):
+        """(arrays, prim_tree, field_names): the flat batched inputs of one call."""
+        if model_fields and self.warp:
+            raise ValueError(
+                "per-world models (model_fields) need MJX's JAX implementation; the Warp "
+                "implementation runs one model for every world"
+            )
+        prim_leaves, prim_tree = ([], None) if prims is None else jax.tree.flatten(prims)
+        names = tuple(sorted(model_fields or {}))
+        fields = [np.asarray(model_fields[k]) for k in names]
+        arrays = (tau, pose_ref, plan_ok, *prim_leaves, *fields)
+        b = len(tau)
+        for a in arrays[1:]:
+            if np.shape(a)[:1] != (b,):
+                raise ValueError(
+                    f"every batched input needs the leading batch axis of tau ({b}), "
+                    f"got shape {np.shape(a)}"
+                )
+        return arrays, prim_tree, names
 
     def place(self, arrays) -> tuple[tuple, int]:
-        return _devices.place(arrays, (0, 0, 0), len(arrays[0]), 1, self.devices)
+        return _devices.place(arrays, (0,) * len(arrays), len(arrays[0]), 1, self.devices)
 
-    def __call__(self, tau, pose_ref, plan_ok) -> BatchResult:
-        arrays = (tau, pose_ref, plan_ok)
-        return _devices.spread(self.jitted, arrays, (0, 0, 0), len(tau), 1, self.devices)
+    def __call__(self, tau, pose_ref, plan_ok, prims=None, model_fields=None) -> BatchResult:
+        arrays, tree, names = self.inputs(tau, pose_ref, plan_ok, prims, model_fields)
+
+        def call(arrs, shards):
+            return self.jitted(arrs, shards, tree, names)
+
+        return _devices.spread(call, arrays, (0,) * len(arrays), len(tau), 1, self.devices)
 
 
 def plan_inputs(p: Plan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

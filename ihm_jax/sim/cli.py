@@ -7,6 +7,7 @@ written atomically, so a bad input leaves the output folder as it was.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -116,22 +117,66 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0 if metrics.get("finite", True) else 1
 
 
+def _progress(label: str, units: str):
+    """A progress line on stderr; the rate (and ETA) from the first report on, so that
+    compiling is not counted as running; repeated reports of several device blocks are
+    shown once."""
+    first: list = []
+    last = [-1]
+
+    def show(done, total):
+        done, total = int(done), int(total)
+        if done <= last[0]:
+            return
+        last[0] = done
+        now = time.perf_counter()
+        if not first:
+            first.extend([now, done])
+        t1, d1 = first
+        eta = (now - t1) / (done - d1) * (total - done) if done > d1 else float("nan")
+        eta_text = f", ETA {eta:.0f} s" if eta == eta else ""
+        print(
+            f"\r{label}: {done}/{total} {units}{eta_text}   ",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return show
+
+
 def cmd_validate(args: argparse.Namespace) -> int:
-    """A batch of perturbed plans of one primitive on MJX: per-plan verdicts."""
+    """A batch of variants of one primitive on MJX, open or closed loop: per-plan verdicts."""
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)
+    import math
+
     import numpy as np
 
     from ..io import write_json, write_npz
     from ..planner import plan_batch
     from ..variants import randomize
     from ._mjx import put_model
-    from .batch import Thresholds, Verdict, make_batch_rollout, plan_inputs, verdict_counts
+    from .batch import (
+        Thresholds,
+        Verdict,
+        make_batch_rollout,
+        plan_inputs,
+        variant_models,
+        verdict_counts,
+    )
+    from .control import ClosedLoopOptions
     from .model import SimOptions, build_model
 
-    if args.n < 1 or args.chunk < 1:
+    closed = args.closed_loop
+    if args.n < 1 or (args.chunk is not None and args.chunk < 1):
         raise ValueError(f"--n and --chunk must be ≥ 1, got {args.n} and {args.chunk}")
+    if closed and args.impl == "warp" and args.vary_scene:
+        raise ValueError(
+            "--closed-loop --impl warp runs one model for every world: add --no-vary-scene "
+            "(waypoints and durations vary), or use --impl jax for per-variant models"
+        )
     _cfg, prim, opts = _load(args)
     sopts = SimOptions(
         timestep=args.timestep,
@@ -141,30 +186,72 @@ def cmd_validate(args: argparse.Namespace) -> int:
         ground_contact=args.ground_contact,
     )
     sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
+    vary_scene = closed and args.vary_scene
     prims = randomize(
-        prim, args.n, seed=args.seed, spread=args.spread, vary_scene=False, keep_total_duration=True
+        prim,
+        args.n,
+        seed=args.seed,
+        spread=args.spread,
+        vary_scene=vary_scene,
+        keep_total_duration=not closed,
     )
     p = plan_batch(prims, opts)
     tau, pose, ok = plan_inputs(p)
     mx = put_model(sm.model, args.impl)
     sub = round(opts.dt / sopts.timestep)
-    fn = make_batch_rollout(sm, mx, sub, Thresholds(final_error=args.tolerance))
-    parts = []
     t0 = time.perf_counter()
-    for i in range(0, args.n, args.chunk):
-        sl = slice(i, min(i + args.chunk, args.n))
-        b = sl.stop - sl.start
-        pad = args.chunk - b  # keep one compiled shape
-        res = fn(*(np.concatenate([x[sl], np.repeat(x[sl][-1:], pad, 0)]) for x in (tau, pose, ok)))
-        parts.append({k: np.asarray(v)[:b] for k, v in res._asdict().items()})
-        done = sl.stop
-        print(
-            f"\rvalidate: {done}/{args.n} plans, {time.perf_counter() - t0:.1f} s",
-            end="",
-            file=sys.stderr,
-            flush=True,
+    extra: dict = {}
+    if closed:
+        fields = None
+        if vary_scene:
+            fields = variant_models(
+                sm, prim.scene, prims.scene, progress=_progress("models", "variants")
+            )
+            print(file=sys.stderr)
+        cl = ClosedLoopOptions(period=opts.dt)
+        longest = float(np.max(np.sum(np.asarray(prims.durations), axis=1)))
+        n_periods = math.floor((longest + cl.settle_time) / cl.period + 1e-9)
+        thresholds = Thresholds.execution(opts.kind)
+        fn = make_batch_rollout(
+            sm,
+            mx,
+            sub,
+            thresholds,
+            closed_loop=(prim, opts, cl, n_periods),
+            progress=_progress("validate --closed-loop", "control periods"),
         )
+        extra = dict(prims=prims, model_fields=fields)
+        chunk = args.chunk or args.n
+    else:
+        thresholds = Thresholds(final_error=args.tolerance)
+        fn = make_batch_rollout(sm, mx, sub, thresholds)
+        chunk = args.chunk or 64
+    parts = []
+    for i in range(0, args.n, chunk):
+        sl = slice(i, min(i + chunk, args.n))
+        b = sl.stop - sl.start
+        pad = chunk - b  # keep one compiled shape
+
+        def cut(x, sl=sl, pad=pad):
+            x = np.asarray(x)[sl]
+            return np.concatenate([x, np.repeat(x[-1:], pad, 0)])
+
+        kw = {}
+        if closed:
+            kw["prims"] = jax.tree.map(cut, extra["prims"])
+            if extra["model_fields"] is not None:
+                kw["model_fields"] = {k: cut(v) for k, v in extra["model_fields"].items()}
+        res = fn(*(cut(x) for x in (tau, pose, ok)), **kw)
+        parts.append({k: np.asarray(v)[:b] for k, v in res._asdict().items()})
+        if not closed:
+            print(
+                f"\rvalidate: {sl.stop}/{args.n} plans, {time.perf_counter() - t0:.1f} s",
+                end="",
+                file=sys.stderr,
+                flush=True,
+            )
     print(file=sys.stderr)
+    elapsed = time.perf_counter() - t0
     allres = {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
     counts = verdict_counts(allres["verdict"])
     bad = {
@@ -172,10 +259,21 @@ def cmd_validate(args: argparse.Namespace) -> int:
         for name, v in Verdict.__members__.items()
         if v != Verdict.VALIDATED and counts[name]
     }
+    if closed:
+        mode = (
+            "closed loop: the feedback loop of docs/validation.md in every world; verdicts "
+            "by its execution criterion"
+        )
+    else:
+        mode = "open loop: the planned torques applied without feedback (docs/validation.md)"
+    err = "final_angle_error" if thresholds.angle else "final_position_error"
     summary = {
         "config": str(args.config) if args.config else f"preset:{args.preset}",
         "n": args.n,
-        "mode": "open loop: the planned torques applied without feedback (docs/validation.md)",
+        "mode": mode,
+        "seed": args.seed,
+        "spread": args.spread,
+        "varied": ["waypoints", "durations"] + (["masses", "inertias", "mu"] if vary_scene else []),
         "solver": {
             "cone": sopts.cone,
             "iterations": sopts.iterations,
@@ -184,23 +282,29 @@ def cmd_validate(args: argparse.Namespace) -> int:
             "ground_contact": sopts.ground_contact,
             "mjx_impl": args.impl,
         },
+        "thresholds": dataclasses.asdict(thresholds),
         "verdicts": counts,
+        "validated_fraction": counts["VALIDATED"] / args.n,
         "counts_add_up": sum(counts.values()) == args.n,
         "first_indices_by_verdict": bad,
-        "median_final_error_m": float(np.nanmedian(allres["final_position_error"])),
-        "seconds": round(time.perf_counter() - t0, 3),
+        f"median_{err}": float(np.nanmedian(allres[err])),
+        "seconds": round(elapsed, 3),
     }
     out = Path(args.out)
-    write_npz(
-        out / "verdicts.npz",
-        waypoints=np.asarray(prims.waypoints),
-        durations=np.asarray(prims.durations),
-        **allres,
-    )
+    arrays = dict(waypoints=np.asarray(prims.waypoints), durations=np.asarray(prims.durations))
+    if vary_scene:
+        s = prims.scene
+        arrays |= dict(
+            object_mass=np.asarray(s.mass),
+            link_masses=np.stack([np.asarray(s.finger.m1), np.asarray(s.finger.m2)], 1),
+            mu_finger=np.asarray(s.mu_finger),
+            mu_ground=np.asarray(s.mu_ground),
+        )
+    write_npz(out / "verdicts.npz", **arrays, **allres)
     write_json(out / "summary.json", summary)
     print(
         json.dumps(
-            {k: summary[k] for k in ("n", "mode", "verdicts", "median_final_error_m")}, indent=2
+            {k: summary[k] for k in ("n", "mode", "verdicts", "validated_fraction")}, indent=2
         )
     )
     return 0
@@ -226,13 +330,31 @@ def add_subcommands(sub) -> None:
     s.add_argument("--no-figures", action="store_true")
     s.set_defaults(func=cmd_simulate)
     v = sub.add_parser(
-        "validate", help="simulate a batch of perturbed plans on MJX, open loop (no re-planning)"
+        "validate",
+        help="simulate a batch of variants of a primitive on MJX, open or closed loop",
     )
     v.add_argument("config", nargs="?", help="TOML config of the base primitive")
     v.add_argument("--preset", choices=presets, default=None)
     v.add_argument("--out", default="out/validate")
     v.add_argument("--n", type=positive_int, default=64, help="number of plans")
-    v.add_argument("--chunk", type=positive_int, default=64, help="plans per jitted call")
+    v.add_argument(
+        "--chunk",
+        type=positive_int,
+        default=None,
+        help="plans per jitted call (default: 64 open loop, all of them closed loop)",
+    )
+    v.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="run the feedback loop in every world (docs/validation.md) and judge by the "
+        "execution criterion; variants differ in masses, inertias and μ too",
+    )
+    v.add_argument(
+        "--no-vary-scene",
+        dest="vary_scene",
+        action="store_false",
+        help="closed loop: vary waypoints and durations only (one model for every world)",
+    )
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--spread", type=float, default=0.3)
     v.add_argument(

@@ -50,6 +50,7 @@ import dataclasses
 import math
 from typing import NamedTuple
 
+import jax
 import mujoco
 import numpy as np
 
@@ -256,6 +257,9 @@ def _ground_contact(kind: str, w: float, h: float, opts: SimOptions, attrs: str)
     return geoms, f'<pair name="object_ground" geom1="ground" geom2="ground_section" {attrs}/>'
 
 
+_ik = jax.jit(inverse_kinematics, static_argnames="elbow")  # one dispatch per model built
+
+
 def build_mjcf(scene: Scene, kind: str, elbow: Elbow = "up", opts: SimOptions = SimOptions()):
     """MJCF text and the initial state of one primitive's scene.
 
@@ -282,7 +286,7 @@ def build_mjcf(scene: Scene, kind: str, elbow: Elbow = "up", opts: SimOptions = 
     start = np.asarray(scene.start, float)
     ground_y = float(start[1] - 0.5 * h)
     tip0 = contact_point(scene, [start[0], start[1], 0.0])
-    q, reachable = inverse_kinematics(f, np.asarray(tip0), elbow)
+    q, reachable = _ik(f, np.asarray(tip0), elbow)
     q0 = np.asarray(q, float)
     if not bool(reachable):
         raise ValueError(

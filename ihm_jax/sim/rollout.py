@@ -381,7 +381,9 @@ def tracking_metrics(
     Returns:
       dict with max/rms/final position and angle errors, max and RMS slip [m/s],
       contact-loss fraction and count, max finger/ground penetration [m], the
-      largest |qvel| and whether every state is finite. After a divergence
+      largest |qvel| and object displacement from its start [m], the physics steps
+      run under a control step that was not OK (closed loop), and whether every state
+      is finite. After a divergence
       (``diverged_at_s`` not NaN) the max/RMS values are over the states before it
       and the final errors are NaN.
     """
@@ -420,6 +422,8 @@ def tracking_metrics(
         "max_finger_penetration_m": top(r.finger_depth),
         "max_ground_penetration_m": top(r.ground_depth),
         "max_abs_qvel": top(np.abs(r.qvel).ravel()),
+        "max_displacement_m": top(np.abs(r.object_pose[:, :2] - sm.start).ravel()),
+        "control_failure_steps": int(np.sum(r.status[1:] != StepStatus.OK)),
         "finite": bool(bad.size == 0),
         "diverged_at_s": float(r.t[bad[0]]) if bad.size else math.nan,
         "duration_s": float(r.t[-1]),
