@@ -275,9 +275,7 @@ def test_robust_objectives_exact_equal_ipm_and_highs(case, objective):
             best = np.inf
             for sa in (1.0, -1.0):
                 lp = step_lp(prim.scene, opts, p.q[i, k], p.qd[i, k], p.qdd[i, k], motion, sa)
-                d = {
-                    k2: np.asarray(v) for k2, v in _ipm_data(lp, objective, opts.kind).items()
-                }
+                d = {k2: np.asarray(v) for k2, v in _ipm_data(lp, objective, opts.kind).items()}
                 status, obj = highs(d["c"], d["A_eq"], d["b_eq"], d["G"], d["h"], d["lb"], d["ub"])
                 if status == 0:
                     best = min(best, obj)
@@ -319,7 +317,9 @@ def test_margin_without_a_binding_limit_is_unbounded_not_solved():
     assert (st == StepStatus.UNBOUNDED).sum() > 10
     assert np.all(np.isin(st, [StepStatus.OK, StepStatus.UNBOUNDED]))
     q = plan(prim, dataclasses.replace(opts, objective="margin", solver="ipm"))
-    np.testing.assert_array_equal(np.asarray(q.status)[st == StepStatus.UNBOUNDED], StepStatus.UNBOUNDED)
+    np.testing.assert_array_equal(
+        np.asarray(q.status)[st == StepStatus.UNBOUNDED], StepStatus.UNBOUNDED
+    )
 
 
 def test_line_maximin_matches_highs_and_a_grid():

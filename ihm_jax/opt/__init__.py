@@ -30,9 +30,9 @@ __all__ = [
     "validate_socp",
 ]
 
-from ._line import LineSolution as LineSolution
 from ._line import LineMaximin as LineMaximin
-from ._line import solve_line_maximin as solve_line_maximin
+from ._line import LineSolution as LineSolution
 from ._line import solve_line_lp as solve_line_lp
+from ._line import solve_line_maximin as solve_line_maximin
 
 __all__ += ["LineMaximin", "LineSolution", "solve_line_lp", "solve_line_maximin"]

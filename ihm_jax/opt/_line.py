@@ -127,9 +127,7 @@ def solve_line_maximin(g: Array, r: Array, t_lower: Array, t_upper: Array) -> Li
     dt = g.dtype
     scale = jnp.max(jnp.abs(g)) + jnp.asarray(1e-300 if dt == jnp.float64 else 1e-30, dt)
     tiny = 1e-14 * scale
-    unbounded = (jnp.isinf(t_upper) & jnp.all(g < -tiny)) | (
-        jnp.isinf(t_lower) & jnp.all(g > tiny)
-    )
+    unbounded = (jnp.isinf(t_upper) & jnp.all(g < -tiny)) | (jnp.isinf(t_lower) & jnp.all(g > tiny))
     i, j = jnp.triu_indices(g.shape[0], 1)
     den = g[i] - g[j]
     ok = jnp.abs(den) > tiny

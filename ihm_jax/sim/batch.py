@@ -498,6 +498,7 @@ def make_batch_rollout(
 
     def closed_block(tau, pose_ref, ok, d0, prims, fields):
         """The closed loop of a block of worlds: a scan over periods around a vmap."""
+        assert closed_loop is not None
         prim0, popts, cl, n_periods = closed_loop
         dtype = mx.opt.timestep.dtype
         b = tau.shape[0]

@@ -44,7 +44,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     from ..io import write_json, write_npz
     from ..planner import plan
-    from .control import ClosedLoopOptions
+    from .batch import Thresholds, Verdict, verdict_of_metrics
+    from .control import ClosedLoopOptions, loop_periods
     from .model import SimOptions, build_model
     from .rollout import check_plan, closed_loop, open_loop, tracking_metrics
 
@@ -63,6 +64,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             else open_loop(sm, p)
         )
         metrics: dict[str, Any] = tracking_metrics(r, p, sm, scene=prim.scene)
+        metrics["verdict"] = verdict_of_metrics(metrics, Thresholds.execution(opts.kind)).name
         arrays = {k: np.asarray(v) for k, v in r._asdict().items()}
     else:
         from ._mjx import put_model
@@ -70,10 +72,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         tau, pose, ok = plan_inputs(p)
         sub = round(opts.dt / sopts.timestep)
-        n_periods = round((float(np.sum(np.asarray(prim.durations))) + cl.settle_time) / cl.period)
-        loop = (prim, opts, cl, n_periods) if args.closed_loop else None
+        loop = (prim, opts, cl, loop_periods(prim.durations, cl)) if args.closed_loop else None
         fn = make_batch_rollout(
-            sm, put_model(sm.model, args.impl), sub, closed_loop=loop, stop_at_goal=not args.hold
+            sm,
+            put_model(sm.model, args.impl),
+            sub,
+            Thresholds.execution(opts.kind) if args.closed_loop else Thresholds(),
+            closed_loop=loop,
+            stop_at_goal=not args.hold,
         )
         res = fn(tau, pose, ok)
         arrays = {k: np.asarray(v)[0] for k, v in res._asdict().items()}
@@ -83,14 +89,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 "max_position_error",
                 "rms_position_error",
                 "final_position_error",
+                "max_angle_error",
+                "final_angle_error",
                 "max_slip",
                 "contact_loss_fraction",
                 "max_finger_penetration",
                 "max_abs_qvel",
             )
         }
-        from .batch import Verdict
-
+        metrics["control_failure_steps"] = int(arrays["control_failure_steps"])
         metrics["verdict"] = Verdict(int(arrays["verdict"])).name
         metrics["finite"] = bool(arrays["finite"])
     elapsed = time.perf_counter() - t0
@@ -100,6 +107,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         "mode": "closed_loop" if args.closed_loop else "open_loop",
         "sim_options": {k: v for k, v in vars(sopts).items()},
         "metrics": _round(metrics),
+        "execution": {
+            "verdict": metrics["verdict"],
+            "success": metrics["verdict"] == Verdict.VALIDATED.name,
+            "criterion": dataclasses.asdict(Thresholds.execution(opts.kind)),
+        },
         "seconds": round(elapsed, 3),
     }
     figures = []
@@ -150,8 +162,6 @@ def cmd_validate(args: argparse.Namespace) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)
-    import math
-
     import numpy as np
 
     from ..io import write_json, write_npz
@@ -166,7 +176,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         variant_models,
         verdict_counts,
     )
-    from .control import ClosedLoopOptions
+    from .control import ClosedLoopOptions, loop_periods
     from .model import SimOptions, build_model
 
     closed = args.closed_loop
@@ -209,8 +219,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
             )
             print(file=sys.stderr)
         cl = ClosedLoopOptions(period=opts.dt)
-        longest = float(np.max(np.sum(np.asarray(prims.durations), axis=1)))
-        n_periods = math.floor((longest + cl.settle_time) / cl.period + 1e-9)
+        n_periods = loop_periods(prims.durations, cl)
         thresholds = Thresholds.execution(opts.kind)
         fn = make_batch_rollout(
             sm,

@@ -41,10 +41,12 @@ mechanism LP of that instant (the planner's own exact step,
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from ..dynamics import mechanism as mech
@@ -58,6 +60,7 @@ __all__ = [
     "ControlState",
     "at_goal",
     "control_step",
+    "loop_periods",
     "path_coordinate",
     "solve_step",
 ]
@@ -132,6 +135,14 @@ class ControlState(NamedTuple):
     v_prev: Array  # ṡ measured at the last period's start
     disturbance: Array  # d̂
     tau: Array  # (2,) torques applied last period
+
+
+def loop_periods(durations, cl: ClosedLoopOptions) -> int:
+    """Control periods of a closed-loop run: the motion plus the settling time, whole
+    periods (the same count in the C engine and on MJX). ``durations``: (S,) or (B, S),
+    the longest primitive's."""
+    total = float(np.max(np.sum(np.asarray(durations), axis=-1)))
+    return math.floor((total + cl.settle_time) / cl.period + 1e-9)
 
 
 def initial_control_state(dtype=float) -> ControlState:

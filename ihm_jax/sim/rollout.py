@@ -29,6 +29,7 @@ from .control import (
     at_goal,
     control_step_jit,
     initial_control_state,
+    loop_periods,
 )
 from .model import SimModel, contact_point, object_pose
 
@@ -327,7 +328,7 @@ def closed_loop(
             f"the control period {cl.period} s must be a whole number of physics steps ({h} s)"
         )
     total = float(np.sum(np.asarray(prim.durations))) + cl.settle_time
-    n_periods = math.floor(total / cl.period + 1e-9)
+    n_periods = loop_periods(prim.durations, cl)
     goal = float(np.asarray(prim.waypoints)[-1])
     d = _reset(sm)
     rec = _Recorder(sm)

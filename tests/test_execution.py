@@ -1,0 +1,173 @@
+"""Execution: the thesis primitives and variants of them under feedback, in MuJoCo's C
+engine and on MJX, judged by the execution criterion of docs/validation.md.
+
+The criterion is written out here from the issue that set it, not read from the code
+under test: finite throughout, finger contact on ≥ 95 % of physics steps, every
+control step OK, COM error ≤ 5 mm all along and ≤ 1 mm at the end (sliding, rolling),
+tilt error ≤ 0.05 rad all along and ≤ 0.01 rad at the end (tipping).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ihm_jax.cli import main
+from ihm_jax.planner import StepStatus, plan, plan_batch
+from ihm_jax.presets import preset, randomized
+from ihm_jax.sim.batch import (
+    Thresholds,
+    Verdict,
+    make_batch_rollout,
+    plan_inputs,
+    variant_models,
+    verdict_of_metrics,
+)
+from ihm_jax.sim.control import ClosedLoopOptions, loop_periods
+from ihm_jax.sim.model import SimOptions, build_model
+from ihm_jax.sim.rollout import closed_loop, tracking_metrics
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "thesis"
+
+
+def executed(kind: str, m: dict) -> bool:
+    """The issue's success criterion on a C-engine rollout's metrics."""
+    if not m["finite"] or m["contact_loss_fraction"] > 0.05 or m["control_failure_steps"]:
+        return False
+    if kind == "tipping":
+        return m["max_angle_error_rad"] <= 0.05 and m["final_angle_error_rad"] <= 0.01
+    return m["max_position_error_m"] <= 5e-3 and m["final_position_error_m"] <= 1e-3
+
+
+@pytest.mark.parametrize("kind", ["sliding", "rolling", "tipping"])
+def test_thesis_preset_executes_closed_loop(kind, tmp_path):
+    """`ihm-jax simulate configs/thesis/<kind>.toml --closed-loop`, default settings, the
+    solid ground contact: the primitive executes."""
+    out = tmp_path / kind
+    assert main(["simulate", str(CONFIGS / f"{kind}.toml"), "--closed-loop", "--no-figures",
+                 "--out", str(out)]) == 0  # fmt: skip
+    s = json.loads((out / "summary.json").read_text())
+    assert s["sim_options"]["ground_contact"] == "solid"
+    m = s["metrics"]
+    assert executed(kind, m), m
+    assert s["execution"]["verdict"] == "VALIDATED" and s["execution"]["success"]
+    # The run went through the whole motion (not stopped early) and the object moved.
+    npz = np.load(out / "trajectory.npz")
+    assert npz["t"][-1] >= 0.99 * (1.5 if kind == "sliding" else 1.0 if kind == "rolling" else 1.6)
+    travel = np.ptp(npz["object_pose"][:, 2 if kind == "tipping" else 0])
+    assert travel > (0.7 if kind == "tipping" else 0.004)
+
+
+def test_failures_are_reported_as_such_in_both_engines():
+    """A control step that becomes infeasible, a lost contact and poisoned data are
+    verdicts of their own, the same in the C engine and on MJX, never VALIDATED."""
+    from ihm_jax.sim._mjx import load_mjx
+
+    mjx = load_mjx()
+    prim0, opts = preset("tipping")
+    cl = ClosedLoopOptions(period=opts.dt, settle_time=0.1)
+    sopts = SimOptions()
+    th = Thresholds.execution("tipping")
+    sm = build_model(prim0.scene, "tipping", opts.elbow, sopts)
+    # 1. Torque limits 2 % above the plan's peaks, and a box 4× heavier in physics than
+    #    planned: feedback asks for torques beyond the limits, and those periods' steps
+    #    are infeasible (torques held).
+    peak = np.max(np.abs(np.asarray(plan(prim0, opts).tau)), axis=0)
+    tight = dataclasses.replace(
+        prim0, scene=dataclasses.replace(prim0.scene, torque_limit=jnp.asarray(1.02 * peak))
+    )
+    heavy = dataclasses.replace(
+        prim0.scene, mass=4 * prim0.scene.mass, inertia=4 * prim0.scene.inertia
+    )
+    sm_heavy = build_model(heavy, "tipping", opts.elbow, sopts)
+    p = plan(tight, opts)
+    assert (np.asarray(p.status) == StepStatus.OK).all()  # a feasible plan
+    m = tracking_metrics(closed_loop(sm_heavy, tight, opts, cl, p), p, sm_heavy)
+    assert m["control_failure_steps"] > 0 and not executed("tipping", m)
+    failed = (Verdict.CONTROL_FAILED, Verdict.EXPLODED, Verdict.NON_FINITE)  # worst first
+    assert verdict_of_metrics(m, th) in failed
+    # 2. The finger force on its cone edge (objective "lightest"): the box is lost.
+    light = dataclasses.replace(opts, objective="lightest")
+    p = plan(prim0, light)
+    m = tracking_metrics(closed_loop(sm, prim0, light, cl, p), p, sm)
+    assert not executed("tipping", m), m
+    assert verdict_of_metrics(m, th) in (
+        Verdict.CONTACT_LOST,
+        Verdict.NON_FINITE,
+        Verdict.EXPLODED,
+        Verdict.CONTROL_FAILED,
+        Verdict.TRACKING_ERROR,
+    )
+    # 3. MJX, one batch: the heavy world of case 1 (its own model), and a world poisoned
+    #    by a NaN torque limit (every step INVALID_INPUT: torques held at 0).
+    prims = jax.tree.map(lambda a: jnp.stack([a, a]), tight)
+    nan_lim = prims.scene.torque_limit.at[1].set(jnp.nan)
+    prims = dataclasses.replace(prims, scene=dataclasses.replace(prims.scene, torque_limit=nan_lim))
+    scenes = jax.tree.map(lambda a, b: jnp.stack([a, b]), heavy, prim0.scene)
+    fields = variant_models(sm, prim0.scene, scenes)
+    tau, pose, ok = plan_inputs(plan_batch(jax.tree.map(lambda a: jnp.stack([a, a]), tight), opts))
+    fn = make_batch_rollout(
+        sm,
+        mjx.put_model(sm.model),
+        round(opts.dt / sopts.timestep),
+        th,
+        closed_loop=(prim0, opts, cl, loop_periods(prim0.durations, cl)),
+    )
+    res = fn(tau, pose, ok, prims=prims, model_fields=fields)
+    v = [Verdict(int(x)) for x in np.asarray(res.verdict)]
+    assert v[0] in failed and v[1] == Verdict.CONTROL_FAILED, v
+    assert np.all(np.asarray(res.control_failure_steps) > 0)
+
+
+def test_mjx_closed_loop_with_variant_models_agrees_with_the_c_engine():
+    """Three rolling variants (masses, inertias, μ, durations, travel), each world with
+    its own model on MJX: every verdict and error as in each variant's own C-engine
+    model; the per-world models matter (the nominal model gives other trajectories)."""
+    from ihm_jax.sim._mjx import load_mjx
+
+    mjx = load_mjx()
+    prim0, opts = preset("rolling")
+    prims, _ = randomized("rolling", 3, seed=5, spread=0.2)
+    sopts = SimOptions()
+    sm = build_model(prim0.scene, "rolling", opts.elbow, sopts)
+    fields = variant_models(sm, prim0.scene, prims.scene)
+    assert np.ptp(fields["body_mass"], axis=0).max() > 0.01  # they differ
+    cl = ClosedLoopOptions(period=opts.dt)
+    pb = plan_batch(prims, opts)
+    tau, pose, ok = plan_inputs(pb)
+    fn = make_batch_rollout(
+        sm,
+        mjx.put_model(sm.model),
+        round(opts.dt / sopts.timestep),
+        Thresholds.execution("rolling"),
+        closed_loop=(prim0, opts, cl, loop_periods(prims.durations, cl)),
+    )
+    res = fn(tau, pose, ok, prims=prims, model_fields=fields)
+    nominal = fn(tau, pose, ok, prims=prims)  # the same program, the nominal model
+    for i in range(3):
+        prim = jax.tree.map(lambda a, i=i: a[i], prims)
+        p = plan(prim, opts)
+        smi = build_model(prim.scene, "rolling", opts.elbow, sopts)
+        r = closed_loop(smi, prim, opts, cl, p)
+        m = tracking_metrics(r, p, smi)
+        assert executed("rolling", m), m
+        assert Verdict(int(res.verdict[i])) == verdict_of_metrics(
+            m, Thresholds.execution("rolling")
+        )
+        assert Verdict(int(res.verdict[i])) == Verdict.VALIDATED
+        # The trajectories agree with the C engine's within MJX's qpos tolerance, 1e-4 m,
+        # over the whole run (measured: 2e-5 m, from the first period's contact transient).
+        n = min(res.object_pose.shape[1], p.t.shape[0])
+        idx = np.clip(np.searchsorted(r.t, np.asarray(p.t)[:n] + 1e-9, side="right") - 1, 0, None)
+        gap = np.abs(np.asarray(res.object_pose[i, :n, 0]) - r.object_pose[idx, 0])
+        assert gap.max() <= 1e-4, gap.max()
+        gap_nominal = np.abs(np.asarray(nominal.object_pose[i, :n, 0]) - r.object_pose[idx, 0])
+        # (a world planned with 14 % more finger mass and 16 % more ground friction than
+        # the nominal model has loses the disk there: NaN)
+        assert not np.all(np.isfinite(gap_nominal)) or gap_nominal.max() > 3 * gap.max()
