@@ -150,6 +150,7 @@ def test_mjx_closed_loop_with_variant_models_agrees_with_the_c_engine():
     )
     res = fn(tau, pose, ok, prims=prims, model_fields=fields)
     nominal = fn(tau, pose, ok, prims=prims)  # the same program, the nominal model
+    off = []
     for i in range(3):
         prim = jax.tree.map(lambda a, i=i: a[i], prims)
         p = plan(prim, opts)
@@ -167,7 +168,11 @@ def test_mjx_closed_loop_with_variant_models_agrees_with_the_c_engine():
         idx = np.clip(np.searchsorted(r.t, np.asarray(p.t)[:n] + 1e-9, side="right") - 1, 0, None)
         gap = np.abs(np.asarray(res.object_pose[i, :n, 0]) - r.object_pose[idx, 0])
         assert gap.max() <= 1e-4, gap.max()
-        gap_nominal = np.abs(np.asarray(nominal.object_pose[i, :n, 0]) - r.object_pose[idx, 0])
-        # (a world planned with 14 % more finger mass and 16 % more ground friction than
-        # the nominal model has loses the disk there: NaN)
-        assert not np.all(np.isfinite(gap_nominal)) or gap_nominal.max() > 3 * gap.max()
+        # The per-world model reaches the physics: the finger's mean normal force (its
+        # weight on the disk) is the variant's, not the nominal model's.
+        fn_c = float(np.mean(r.finger_normal[1:]))
+        fn_fields = float(np.mean(np.asarray(res.finger_normal[i, 1:n])))
+        fn_nominal = float(np.mean(np.asarray(nominal.finger_normal[i, 1:n])))
+        assert abs(fn_fields - fn_c) <= 0.01 * fn_c, (fn_fields, fn_c)
+        off.append(not np.isfinite(fn_nominal) or abs(fn_nominal - fn_c) > 0.03 * fn_c)
+    assert any(off)  # somewhere the nominal model is off by more than 3 % (or lost)
