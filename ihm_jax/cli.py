@@ -76,6 +76,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         if getattr(args, k) is not None
     }
     opts = dataclasses.replace(opts, **overrides)
+    cfg.check_objective(opts.objective)
     out = Path(args.out)
     t0 = time.perf_counter()
     p = plan(prim, opts)
@@ -229,7 +230,14 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--solver", choices=("exact", "ipm"), default=None)
     pl.add_argument("--derivatives", choices=("analytic", "finite_difference"), default=None)
     pl.add_argument("--cone", choices=("world", "contact"), default=None)
-    pl.add_argument("--objective", choices=("sum", "max"), default=None)
+    pl.add_argument(
+        "--objective",
+        choices=("sum", "max", "lightest", "margin"),
+        default=None,
+        help="the point of each step's feasible torques that is planned: least |T1|+|T2|, "
+        "least max|Ti|, least finger force, or largest friction margin (needs a torque or "
+        "force limit in the config)",
+    )
     pl.add_argument("--ground-model", choices=("thesis", "edges"), default=None)
     pl.add_argument("--no-figures", action="store_true")
     pl.set_defaults(func=_cmd_plan)

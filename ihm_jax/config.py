@@ -157,15 +157,7 @@ class Config(Section):
                 "static ground contact (rolling, tipping); sliding's ground friction is "
                 "kinetic, a law rather than a bound: leave it at 1"
             )
-        if self.solver.objective == "margin" and not (
-            any(math.isfinite(t) for t in self.limits.torque_limit)
-            or math.isfinite(self.limits.force_limit)
-        ):
-            raise ValueError(
-                "solver.objective = 'margin' needs a finite limits.torque_limit or "
-                "limits.force_limit: without one the margins grow without bound as the "
-                "finger squeezes harder"
-            )
+        self.check_objective(self.solver.objective)
         if (
             p.kind in ("sliding", "rolling")
             and abs(self.object.position[0] - p.waypoints[0]) > 1e-9
@@ -188,6 +180,19 @@ class Config(Section):
             raise ValueError(f"primitive.kind = '{p.kind}' needs object.shape = 'box'")
         self._contact_on_surface()
         return self
+
+    def check_objective(self, objective: str) -> None:
+        """ValueError if ``objective`` cannot be planned with this config's limits:
+        "margin" needs a finite torque or force limit, else the margins grow without
+        bound as the finger squeezes harder."""
+        lim = self.limits
+        if objective == "margin" and not (
+            any(math.isfinite(t) for t in lim.torque_limit) or math.isfinite(lim.force_limit)
+        ):
+            raise ValueError(
+                "objective 'margin' needs a finite limits.torque_limit or limits.force_limit: "
+                "without one the margins grow without bound as the finger squeezes harder"
+            )
 
     def _contact_on_surface(self) -> None:
         """The fingertip touches the object: the contact point lies on its boundary

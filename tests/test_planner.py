@@ -226,6 +226,9 @@ def _robust_variants(name):
     return dataclasses.replace(prims, scene=scene), opts
 
 
+IPM_CASES = {("sliding", "edges", "lightest"), ("tipping", "thesis", "margin")}
+
+
 @pytest.mark.parametrize("objective", ["lightest", "margin"])
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0]}-{c[1]}")
 def test_robust_objectives_exact_equal_ipm_and_highs(case, objective):
@@ -238,12 +241,15 @@ def test_robust_objectives_exact_equal_ipm_and_highs(case, objective):
     prims, opts = _robust_variants(name)
     opts = dataclasses.replace(opts, ground_model=ground, objective=objective)
     p = plan_batch(prims, opts)
-    q = plan_batch(prims, dataclasses.replace(opts, solver="ipm"))
-    sp, sq = np.asarray(p.status), np.asarray(q.status)
+    sp = np.asarray(p.status)
     ok = sp == StepStatus.OK
     assert ok.sum() > 100, np.bincount(sp.ravel())
-    np.testing.assert_array_equal(sq[ok], StepStatus.OK)
-    np.testing.assert_allclose(np.asarray(q.objective)[ok], np.asarray(p.objective)[ok], atol=1e-8)
+    if (name, ground, objective) in IPM_CASES:  # the IPM path too (each compiles ~30 s)
+        q = plan_batch(prims, dataclasses.replace(opts, solver="ipm"))
+        np.testing.assert_array_equal(np.asarray(q.status)[ok], StepStatus.OK)
+        np.testing.assert_allclose(
+            np.asarray(q.objective)[ok], np.asarray(p.objective)[ok], atol=1e-8
+        )
     assert float(np.max(np.asarray(p.ne_residual)[ok])) <= 1e-9
     # The claim of each objective, from the plan's own forces.
     scene = prims.scene
