@@ -2,6 +2,17 @@
 
     python -m experiments.bench_validate --n 32768 --out results/bench_validate
     python -m experiments.bench_validate --quick --out /tmp/bv       # small, CPU
+    python -m experiments.bench_validate --closed-loop --kind tipping --n 4096 --out DIR
+
+``--closed-loop``: the feedback loop of docs/validation.md in every world, over variants
+of ``--kind`` that differ in masses, inertias, μ, durations and travel (× U(0.8, 1.2)),
+each world with its own model (:func:`ihm_jax.sim.batch.variant_models`; above
+``--distinct`` variants the worlds repeat them, so that building the models on the
+host stays short), for the whole motion plus the settling time. The C subset runs the
+same loop on each variant's own model with the reference settings, and both are judged
+by the execution criterion; the verdicts are compared world by world. The rate counts
+every physics step the program computes, a world's after it reached its goal too (they
+are computed and discarded, as a world stays frozen there).
 
 Plans: ``ihm_jax.variants.randomize`` of the sliding preset (waypoint excursions ×U(0.7, 1.3)),
 planned with ``plan_batch``, first ``--steps`` plan steps (dt = 10 ms, 20 physics steps
@@ -71,8 +82,21 @@ def main(argv=None) -> int:
         help="CPU backend: JAX devices the worlds are split over (0: one per usable CPU; "
         "1: JAX's single device). The C loop is one core either way.",
     )
+    ap.add_argument("--closed-loop", action="store_true", help="the feedback loop, variants")
+    ap.add_argument("--kind", choices=("sliding", "rolling", "tipping"), default="sliding")
+    ap.add_argument(
+        "--distinct", type=int, default=4096, help="closed loop: distinct variant models"
+    )
+    ap.add_argument(
+        "--no-warmup",
+        dest="warmup",
+        action="store_false",
+        help="closed loop: time the first run of the compiled program (no second run)",
+    )
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
+    if a.closed_loop:
+        return _closed_loop(a)
     if a.impl == "warp" and a.float64:
         ap.error("--impl warp runs in float32 only (MuJoCo Warp is single precision)")
     if a.quick:
@@ -201,11 +225,166 @@ def main(argv=None) -> int:
     ]
     out = Path(a.out)
     write_json(out / "bench_validate.json", summary)
-    from ihm_jax.plots import write_bytes
+    from ihm_jax.io import write_bytes
 
     write_bytes(out / "bench_validate.md", ("\n".join(rows) + "\n").encode())
     print("\n".join(rows))
     print(json.dumps(summary["verdicts"]))
+    return 0
+
+
+def _closed_loop(a) -> int:
+    """The closed-loop benchmark (module docstring)."""
+    if a.impl == "warp":
+        raise SystemExit("--closed-loop runs per-variant models: MJX's JAX implementation only")
+    if a.quick:
+        a.n, a.c_subset = 32, 8
+    import jax
+
+    from ihm_jax import use_cpu_cores
+
+    use_cpu_cores(a.cpu_devices or None)
+    jax.config.update("jax_enable_x64", True)  # plans in float64
+    import numpy as np
+
+    from ihm_jax.io import write_json
+    from ihm_jax.planner import plan, plan_batch
+    from ihm_jax.presets import preset
+    from ihm_jax.sim._mjx import put_model
+    from ihm_jax.sim.batch import (
+        Thresholds,
+        Verdict,
+        make_batch_rollout,
+        plan_inputs,
+        variant_models,
+        verdict_counts,
+        verdict_of_metrics,
+    )
+    from ihm_jax.sim.control import ClosedLoopOptions, loop_periods
+    from ihm_jax.sim.model import SimOptions, build_model
+    from ihm_jax.sim.rollout import closed_loop, tracking_metrics
+    from ihm_jax.variants import randomize
+
+    prim, opts = preset(a.kind)
+    fast = SimOptions(
+        iterations=a.iterations,
+        ls_iterations=a.ls_iterations,
+        tolerance=1e-8,
+        cone=a.cone,
+        ground_contact=a.ground_contact,
+    )
+    ref = SimOptions(cone=a.cone, ground_contact=a.ground_contact)
+    sm = build_model(prim.scene, opts.kind, opts.elbow, fast)
+    k = min(a.distinct, a.n)
+    t0 = time.perf_counter()
+    prims = randomize(prim, k, seed=0, spread=0.2)
+    p = plan_batch(prims, opts)
+    t_plan = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fields = variant_models(sm, prim.scene, prims.scene)
+    t_models = time.perf_counter() - t0
+    reps = -(-a.n // k)
+    tile = lambda x: np.concatenate([np.asarray(x)] * reps)[: a.n]  # noqa: E731
+    tau, pose, ok = (tile(x) for x in plan_inputs(p))
+    world_prims = jax.tree.map(tile, prims)
+    world_fields = {f: tile(v) for f, v in fields.items()}
+    cl = ClosedLoopOptions(period=opts.dt)
+    n_periods = loop_periods(prims.durations, cl)
+    sub = round(opts.dt / fast.timestep)
+    dtype = np.float64 if a.float64 else np.float32
+    if not a.float64:
+        jax.config.update("jax_enable_x64", False)
+        world_prims = jax.tree.map(lambda x: np.asarray(x, np.float32), world_prims)
+        world_fields = {f: np.asarray(v, np.float32) for f, v in world_fields.items()}
+        tau, pose = tau.astype(np.float32), pose.astype(np.float32)
+        prim = jax.tree.map(lambda x: np.asarray(x, np.float32), prim)
+    mx = put_model(sm.model)
+    th = Thresholds.execution(a.kind)
+    roll = make_batch_rollout(sm, mx, sub, th, closed_loop=(prim, opts, cl, n_periods))
+    arrays, tree, names = roll.inputs(tau, pose, ok, world_prims, world_fields)
+    args, shards = roll.place(arrays)
+    t0 = time.perf_counter()
+    with jax.default_matmul_precision(None if a.matmul_precision == "default" else "highest"):
+        fn = roll.jitted.lower(args, shards, tree, names).compile()
+    t_compile = time.perf_counter() - t0
+    if a.warmup:
+        jax.block_until_ready(fn(args))
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(fn(args))
+    t_mjx = time.perf_counter() - t0
+    res = jax.tree.map(lambda x: np.asarray(x)[: a.n], res)
+    phys = a.n * n_periods * sub
+    jax.config.update("jax_enable_x64", True)
+    # C engine: the same loop on each variant's own model, reference settings.
+    c = min(a.c_subset, k)
+    t0 = time.perf_counter()
+    c_verdicts, steps = [], 0
+    for b in range(c):
+        pb = jax.tree.map(lambda x, b=b: np.asarray(x)[b], prims)
+        pl = plan(pb, opts)
+        smb = build_model(pb.scene, opts.kind, opts.elbow, ref)
+        r = closed_loop(smb, pb, opts, cl, pl)
+        steps += r.t.size - 1
+        c_verdicts.append(verdict_of_metrics(tracking_metrics(r, pl, smb), th))
+    t_c = time.perf_counter() - t0
+    mjx_v = [Verdict(int(v)) for v in res.verdict[:c]]
+    same = sum(x == y for x, y in zip(mjx_v, c_verdicts))
+    c_ok = sum(v == Verdict.VALIDATED for v in c_verdicts)
+    mjx_rate = phys / t_mjx
+    c_rate = steps / t_c
+    counts = verdict_counts(res.verdict)
+    summary = {
+        "device": str(jax.devices()[0].device_kind),
+        "backend": jax.default_backend(),
+        "jax": jax.__version__,
+        "devices": shards,
+        "kind": a.kind,
+        "n_worlds": a.n,
+        "distinct_variants": k,
+        "control_periods": n_periods,
+        "physics_steps_per_world": n_periods * sub,
+        "dtype": np.dtype(dtype).name,
+        "solver": {
+            "iterations": a.iterations,
+            "ls_iterations": a.ls_iterations,
+            "cone": a.cone,
+            "ground_contact": a.ground_contact,
+            "matmul_precision": a.matmul_precision,
+            "timestep": fast.timestep,
+        },
+        "plan_seconds": round(t_plan, 3),
+        "model_seconds": round(t_models, 3),
+        "mjx_compile_seconds": round(t_compile, 3),
+        "mjx_seconds": round(t_mjx, 4),
+        "mjx_warmed_up": a.warmup,
+        "mjx_physics_steps_per_s": mjx_rate,
+        "verdicts": counts,
+        "validated_fraction": counts["VALIDATED"] / a.n,
+        "c_subset": c,
+        "c_validated_fraction": c_ok / max(c, 1),
+        "mjx_validated_fraction_on_subset": sum(v == Verdict.VALIDATED for v in mjx_v) / max(c, 1),
+        "verdicts_equal_on_subset": same,
+        "c_physics_steps_per_s": c_rate,
+        "ratio_mjx_over_c": mjx_rate / c_rate,
+    }
+    rows = [
+        "| engine | worlds | physics steps/s | VALIDATED | note |",
+        "|---|---|---|---|---|",
+        f"| MJX closed loop ({summary['backend']}, {summary['dtype']}) | {a.n} | "
+        f"{mjx_rate:.3g} | {100 * summary['validated_fraction']:.1f} % | compile "
+        f"{t_compile:.1f} s; {a.cone} {a.iterations}/{a.ls_iterations}; {k} distinct |",
+        f"| MuJoCo C loop, reference settings | {c} | {c_rate:.3g} | "
+        f"{100 * summary['c_validated_fraction']:.1f} % | the first {c} variants |",
+        "",
+        f"verdicts equal world by world on the subset: {same}/{c}",
+    ]
+    out = Path(a.out)
+    write_json(out / "bench_validate.json", summary)
+    from ihm_jax.io import write_bytes
+
+    write_bytes(out / "bench_validate.md", ("\n".join(rows) + "\n").encode())
+    print("\n".join(rows))
+    print(json.dumps(counts))
     return 0
 
 

@@ -54,7 +54,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     check_plan(p)  # an infeasible plan is refused, never simulated as if valid
     sopts = SimOptions(timestep=args.timestep, ground_contact=args.ground_contact)
     sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
-    cl = ClosedLoopOptions(period=opts.dt)
+    cl = ClosedLoopOptions(period=opts.dt, law=args.law)
     out = Path(args.out)
     t0 = time.perf_counter()
     if args.engine == "mujoco":
@@ -106,6 +106,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         "engine": args.engine if args.engine == "mujoco" else f"mjx ({args.impl})",
         "mode": "closed_loop" if args.closed_loop else "open_loop",
         "sim_options": {k: v for k, v in vars(sopts).items()},
+        "loop_options": dataclasses.asdict(cl) if args.closed_loop else None,
         "metrics": _round(metrics),
         "execution": {
             "verdict": metrics["verdict"],
@@ -326,7 +327,18 @@ def add_subcommands(sub) -> None:
     s.add_argument("config", nargs="?", help="TOML config (see configs/thesis/)")
     s.add_argument("--preset", choices=presets, default=None)
     s.add_argument("--out", default="out/simulate")
-    s.add_argument("--closed-loop", action="store_true", help="re-plan every control period")
+    s.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="close the loop every control period (docs/validation.md)",
+    )
+    s.add_argument(
+        "--law",
+        choices=("track", "replan"),
+        default="track",
+        help="closed loop: track the nominal path (computed torque + observer) or re-plan "
+        "a quintic to each segment's goal (the thesis's way)",
+    )
     s.add_argument(
         "--hold",
         action="store_true",

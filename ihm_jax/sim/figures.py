@@ -81,9 +81,7 @@ def simulation_figures(r, p, scene, kind: str, out, label: str = "simulation") -
         axes[1].set_ylabel(f"error [{unit}]")
 
     files.append(
-        _fig(
-            2, f"Fig 3.3 kind: {kind} object position and error", out / "sim_position.png", position
-        )
+        _fig(2, f"Fig 3.3 ({kind}): object position and error", out / "sim_position.png", position)
     )
 
     def torques(axes):
@@ -102,7 +100,7 @@ def simulation_figures(r, p, scene, kind: str, out, label: str = "simulation") -
     files.append(
         _fig(
             2,
-            f"Figs 3.4–3.5 kind: {kind} torques and transmission coefficient",
+            f"Figs 3.4–3.5 ({kind}): torques and transmission coefficient",
             out / "sim_torques.png",
             torques,
         )
@@ -120,7 +118,7 @@ def simulation_figures(r, p, scene, kind: str, out, label: str = "simulation") -
             ax.set_ylabel(f"{title} [N]")
 
     files.append(
-        _fig(2, f"Figs 3.6–3.7 kind: {kind} contact forces", out / "sim_contact_forces.png", forces)
+        _fig(2, f"Figs 3.6–3.7 ({kind}): contact forces", out / "sim_contact_forces.png", forces)
     )
 
     acc = np.gradient(s["object_vel"], t, axis=0) if t.size > 2 else np.zeros_like(s["object_vel"])
@@ -138,7 +136,7 @@ def simulation_figures(r, p, scene, kind: str, out, label: str = "simulation") -
     files.append(
         _fig(
             2,
-            f"Figs 3.8–3.9 kind: {kind} object velocity and acceleration",
+            f"Figs 3.8–3.9 ({kind}): object velocity and acceleration",
             out / "sim_object_motion.png",
             motion,
         )
@@ -166,7 +164,7 @@ def simulation_figures(r, p, scene, kind: str, out, label: str = "simulation") -
     files.append(
         _fig(
             2,
-            f"Figs 3.10–3.11 kind: {kind} links 1, 2 and object",
+            f"Figs 3.10–3.11 ({kind}): links 1, 2 and object",
             out / "sim_angular.png",
             angular,
         )
