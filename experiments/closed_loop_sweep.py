@@ -167,7 +167,15 @@ def main(argv=None) -> int:
                 f"{100 * m['contact_loss_fraction']:.1f} %)"
             )
         table[kind] = {"n": len(mine), "executed": ok, "failures": fails}
-        rows.append(f"| {kind} | {ok}/{len(mine)} | {'; '.join(fails) or '—'} |")
+        if len(fails) > 6:  # many: counted by verdict
+            by = {}
+            for _, _, v, _ in mine:
+                if v != "VALIDATED":
+                    by[v] = by.get(v, 0) + 1
+            text = ", ".join(f"{v} × {c}" for v, c in sorted(by.items(), key=lambda x: -x[1]))
+        else:
+            text = "; ".join(fails) or "—"
+        rows.append(f"| {kind} | {ok}/{len(mine)} | {text} |")
     out = Path(a.out)
     from ihm_jax.io import write_json
     from ihm_jax.plots import write_bytes

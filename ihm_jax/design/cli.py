@@ -207,7 +207,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
 def _simulate(
     prim0, prim1, opts, p0, p1, min_horizon: float | None, ground_contact: str = "solid"
 ) -> dict:
-    """Both plans in MuJoCo's C engine, open loop and re-planning closed loop."""
+    """Both plans in MuJoCo's C engine, open loop and closed loop (tracking; the thesis's
+    re-planning law with ``min_horizon``)."""
     from ..sim.control import ClosedLoopOptions
     from ..sim.model import SimOptions, build_model
     from ..sim.rollout import closed_loop, open_loop, tracking_metrics
@@ -222,9 +223,13 @@ def _simulate(
     )
     cl = ClosedLoopOptions(period=opts.dt)
     if min_horizon is not None:
-        cl = dataclasses.replace(cl, min_horizon=min_horizon)
+        cl = dataclasses.replace(cl, law="replan", min_horizon=min_horizon)
     out: dict[str, Any] = {
-        "closed_loop_options": {"period": cl.period, "min_horizon": cl.min_horizon},
+        "closed_loop_options": {
+            "period": cl.period,
+            "law": cl.law,
+            "min_horizon": cl.min_horizon if cl.law == "replan" else None,
+        },
         "ground_contact": ground_contact,
     }
     sopts = SimOptions(ground_contact=ground_contact)
@@ -509,8 +514,9 @@ def add_subcommands(sub) -> None:
         "--min-horizon",
         type=float,
         default=None,
-        help="--simulate: the closed loop's shortest re-plan horizon T_min [s] (default: "
-        "the loop's, 0.15; fast tuned segments need a shorter one, docs/design.md)",
+        help="--simulate: close the loop by the thesis's re-planning law with this shortest "
+        "horizon T_min [s] instead of tracking the plan (fast tuned segments need a short "
+        "one, docs/design.md)",
     )
     add_ground_contact_option(t, default=None)
     t.set_defaults(func=cmd_tune)
