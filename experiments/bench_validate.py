@@ -58,6 +58,7 @@ def main(argv=None) -> int:
     ap.add_argument("--c-subset", type=int, default=64)
     ap.add_argument("--iterations", type=int, default=8)
     ap.add_argument("--ls-iterations", type=int, default=8)
+    ap.add_argument("--tolerance", type=float, default=1e-8, help="MJX solver tolerance")
     ap.add_argument("--cone", choices=("elliptic", "pyramidal"), default="elliptic")
     ap.add_argument(
         "--ground-contact",
@@ -269,7 +270,7 @@ def _closed_loop(a) -> int:
     fast = SimOptions(
         iterations=a.iterations,
         ls_iterations=a.ls_iterations,
-        tolerance=1e-8,
+        tolerance=a.tolerance,
         cone=a.cone,
         ground_contact=a.ground_contact,
     )
@@ -347,6 +348,7 @@ def _closed_loop(a) -> int:
         "solver": {
             "iterations": a.iterations,
             "ls_iterations": a.ls_iterations,
+            "tolerance": a.tolerance,
             "cone": a.cone,
             "ground_contact": a.ground_contact,
             "matmul_precision": a.matmul_precision,

@@ -176,3 +176,22 @@ def test_mjx_closed_loop_with_variant_models_agrees_with_the_c_engine():
         assert abs(fn_fields - fn_c) <= 0.01 * fn_c, (fn_fields, fn_c)
         off.append(not np.isfinite(fn_nominal) or abs(fn_nominal - fn_c) > 0.03 * fn_c)
     assert any(off)  # somewhere the nominal model is off by more than 3 % (or lost)
+
+
+@pytest.mark.parametrize(("kind", "c_range"), [("rolling", (3.0, 6.0)), ("sliding", (1.0, 3.0))])
+def test_closed_loop_keeps_the_transmission_range(kind, c_range):
+    """With a hand's range [c_min, c_max], every torque pair the loop applies has its
+    ratio inside it (T2 ≠ 0), and the primitive still executes."""
+    prim0, opts = preset(kind)
+    prim = dataclasses.replace(
+        prim0, scene=dataclasses.replace(prim0.scene, c_range=jnp.asarray(c_range))
+    )
+    p = plan(prim, opts)
+    assert (np.asarray(p.status) == StepStatus.OK).all()
+    sm = build_model(prim.scene, kind, opts.elbow)
+    r = closed_loop(sm, prim, opts, ClosedLoopOptions(period=opts.dt), p)
+    assert executed(kind, tracking_metrics(r, p, sm))
+    T1, T2 = r.tau[1:].T
+    assert np.all(np.abs(T2) > 1e-3)  # c is defined at every applied step
+    c = T1 / T2
+    assert c.min() >= c_range[0] - 1e-6 and c.max() <= c_range[1] + 1e-6, (c.min(), c.max())

@@ -198,11 +198,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
     )
     sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
     vary_scene = closed and args.vary_scene
+    spread = args.spread if args.spread is not None else (0.2 if closed else 0.3)
     prims = randomize(
         prim,
         args.n,
         seed=args.seed,
-        spread=args.spread,
+        spread=spread,
         vary_scene=vary_scene,
         keep_total_duration=not closed,
     )
@@ -282,7 +283,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         "n": args.n,
         "mode": mode,
         "seed": args.seed,
-        "spread": args.spread,
+        "spread": spread,
         "varied": ["waypoints", "durations"] + (["masses", "inertias", "mu"] if vary_scene else []),
         "solver": {
             "cone": sopts.cone,
@@ -377,7 +378,12 @@ def add_subcommands(sub) -> None:
         help="closed loop: vary waypoints and durations only (one model for every world)",
     )
     v.add_argument("--seed", type=int, default=0)
-    v.add_argument("--spread", type=float, default=0.3)
+    v.add_argument(
+        "--spread",
+        type=float,
+        default=None,
+        help="variants' factors × U(1 − s, 1 + s) (default: 0.3 open loop, 0.2 closed loop)",
+    )
     v.add_argument(
         "--tolerance", type=positive_float, default=2e-3, help="final error tolerance [m]"
     )
