@@ -128,7 +128,7 @@ def main(argv=None) -> int:
     sopts = SimOptions(
         iterations=a.iterations,
         ls_iterations=a.ls_iterations,
-        tolerance=1e-8,
+        tolerance=a.tolerance,
         cone=a.cone,
         ground_contact=a.ground_contact,
     )

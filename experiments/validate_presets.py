@@ -33,15 +33,16 @@ def main(argv=None) -> int:
     from ihm_jax.planner import plan
     from ihm_jax.plots import write_bytes
     from ihm_jax.presets import PRESETS, preset
+    from ihm_jax.sim.batch import Thresholds, verdict_of_metrics
     from ihm_jax.sim.control import ClosedLoopOptions
     from ihm_jax.sim.model import SimOptions, build_model
     from ihm_jax.sim.rollout import closed_loop, open_loop, tracking_metrics
 
     results = {}
     rows = [
-        "| preset | mode | final error | max error | RMS error | max tilt error [rad] | "
+        "| preset | mode | verdict | final error | max error | RMS error | max tilt error [rad] | "
         "max slip [m/s] | contact lost | max penetration finger/ground [m] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name in PRESETS:
         prim, opts = preset(name)
@@ -54,6 +55,7 @@ def main(argv=None) -> int:
             else:
                 r = closed_loop(sm, prim, opts, ClosedLoopOptions(period=opts.dt), p)
             m = tracking_metrics(r, p, sm, scene=prim.scene)
+            m["verdict"] = verdict_of_metrics(m, Thresholds.execution(name)).name
             results[f"{name}/{mode}"] = m
             unit = "rad" if name == "tipping" else "m"
             if name == "tipping":
@@ -70,7 +72,8 @@ def main(argv=None) -> int:
                 )
             final = f"{fe:.2e} {unit}" if m["finite"] else f"diverged at {m['diverged_at_s']:.2f} s"
             rows.append(
-                f"| {name} | {mode.replace('_', ' ')} | {final} | {me:.2e} {unit} | "
+                f"| {name} | {mode.replace('_', ' ')} | {m['verdict']} | {final} | "
+                f"{me:.2e} {unit} | "
                 f"{re_:.2e} {unit} | {m['max_angle_error_rad']:.2e} | {m['max_slip_m_s']:.2e} | "
                 f"{100 * m['contact_loss_fraction']:.1f} % | {m['max_finger_penetration_m']:.1e} / "
                 f"{m['max_ground_penetration_m']:.1e} |"
@@ -83,7 +86,8 @@ def main(argv=None) -> int:
 
                 tmp = Path(a.out) / "figs" / f"{name}_{mode}"
                 simulation_figures(r, p, prim.scene, opts.kind, tmp, label=mode.replace("_", " "))
-                dest = Path(a.figures) / f"{name}_{mode}_position.png"
+                tag = "_planar" if a.ground_contact == "planar" else ""
+                dest = Path(a.figures) / f"{name}_{mode}{tag}_position.png"
                 write_bytes(dest, (tmp / "sim_position.png").read_bytes())
     out = Path(a.out)
     write_json(out / "validate_presets.json", results)
