@@ -140,6 +140,7 @@ def main(argv=None) -> int:
                 lambda scene, q, qd, qdd, pose, vel, acc, sa: _ipm_data(
                     step_lp(scene, o, q, qd, qdd, mech.ObjectMotion(pose, vel, acc), sa),
                     opts.objective,
+                    opts.kind,
                 ),
                 in_axes=(None, 0, 0, 0, 0, 0, 0, None),
             ),

@@ -58,7 +58,7 @@ def step_lps(prims, opts, p, n_lps: int, sa: float = 1.0):
         prim = jax.tree.map(lambda a: a[i], prims)
         motion = mech.ObjectMotion(p.object_pose[i, k], p.object_vel[i, k], p.object_acc[i, k])
         lp = step_lp(prim.scene, opts, p.q[i, k], p.qd[i, k], p.qdd[i, k], motion, sa)
-        return _ipm_data(lp, opts.objective)
+        return _ipm_data(lp, opts.objective, opts.kind)
 
     d = jax.vmap(one)(jnp.asarray(idx[:, 0]), jnp.asarray(idx[:, 1]))
     lp = types.SimpleNamespace(**{k: np.asarray(v) for k, v in d.items()})

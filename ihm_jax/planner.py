@@ -61,8 +61,9 @@ class PlanOptions:
         "sum" (least |T1| + |T2|), "max" (least max |Ti|), "lightest" (least finger
         normal force: the end where the finger force sits on its cone edge, or on
         another limit) or "margin" (largest smallest friction-cone margin
-        μN − |F_t| over the contacts whose friction is static, within the torque and
-        force limits: it needs a limit that binds, else the step is UNBOUNDED).
+        μN/s − |F_t| of the planning cones over the contacts whose friction is
+        static, within the torque and force limits: it needs a limit that binds,
+        else the step is UNBOUNDED).
       cone: finger friction cone in "world" axes (thesis) or about the "contact" normal.
       elbow: IK branch, "up" or "down".
       actuation: sign branch of T2 for the transmission range: "positive", "negative"
@@ -149,7 +150,9 @@ class Plan(NamedTuple):
     c_defined: Array  # (n,)
     finger_margin: Array  # (n,) μ N − |F_t| at the finger contact (≥ 0 inside the cone)
     ground_margin: Array  # (n,) same at the ground (static), or the normal force (sliding)
-    objective: Array  # (n,) |T1|+|T2|, max|Ti|, finger normal force [N] or margin [N]
+    # (n,) |T1|+|T2|, max|Ti|, the finger normal force [N] or the smallest margin of the
+    # planning cones (μ/s) [N], by PlanOptions.objective; ±inf where a step is not OK
+    objective: Array
     ne_residual: Array  # (n,) max |A x − b| of the Newton–Euler rows
     status: Array  # (n,) StepStatus
 
@@ -229,7 +232,8 @@ def _ipm_data(lp: mech.StepLP, objective: str, kind: str | None = None):
     sum: a1 + a2 with |T1| ≤ a1, |T2| ≤ a2. max: a1 with |Ti| ≤ a1 (a2 fixed at 0).
     lightest: the finger normal force n·F23 (a1, a2 fixed at 0). margin: −a1 with
     a1 ≤ μN − |F_t| on every friction row of ``kind`` (a2 fixed at 0), i.e. the largest
-    smallest margin. The cost is :func:`_step_cost`'s, so the paths compare directly.
+    smallest margin. Its cost is the one the exact path minimises (:func:`_line_choice`),
+    so the two paths compare directly.
     """
     dt = lp.A.dtype
     z = jnp.zeros
@@ -275,9 +279,9 @@ def _best_branch(results):
     """The lowest-cost SOLVED result over the actuation branches; if any branch is
     unbounded (DUAL_INFEASIBLE), so is the step; else the first branch's status."""
     x, obj, st = results[0]
-    obj = jnp.where(st == LPStatus.SOLVED, obj, jnp.inf)
+    obj = jnp.where((st == LPStatus.SOLVED) & ~jnp.isnan(obj), obj, jnp.inf)
     for x2, obj2, st2 in results[1:]:
-        obj2 = jnp.where(st2 == LPStatus.SOLVED, obj2, jnp.inf)
+        obj2 = jnp.where((st2 == LPStatus.SOLVED) & ~jnp.isnan(obj2), obj2, jnp.inf)
         unb, unb2 = st == LPStatus.DUAL_INFEASIBLE, st2 == LPStatus.DUAL_INFEASIBLE
         take = ((obj2 < obj) & ~unb) | (unb2 & ~unb)
         x = jnp.where(take[..., None], x2, x)
@@ -287,7 +291,8 @@ def _best_branch(results):
 
 
 def _line_choice(objective: str, kind: str, geo, x0, d, g, r):
-    """The planned point t on one branch's line, its cost and its LPStatus.
+    """The planned point t () on one branch's line x0 + t d (10,), its cost () and its
+    LPStatus (); g, r (14,) are the inequality rows along the line (g t ≤ r).
 
     The feasible interval and the sum/max optimum come from :func:`solve_line_lp`;
     "lightest" takes the end with the least finger normal force n·F23 (the least-torque
@@ -484,8 +489,9 @@ def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
 class TorqueSegments(NamedTuple):
     """The torques each step admits, before any transmission constraint.
 
-    Per step the Newton–Euler rows leave a line of solutions, and the friction, sign,
-    torque- and force-limit rows cut it to an interval, so the feasible joint torques
+    Per step the Newton–Euler rows leave a line of solutions, and the friction (with
+    the scene's safety factors), sign, floor, torque- and force-limit rows cut it to an
+    interval, so the feasible joint torques
     form the segment τ(t) = τ0 + t dτ, t ∈ [t_lower, t_upper] (ends may be ±inf).
     Each field has a leading time axis (n,).
     """

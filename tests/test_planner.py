@@ -328,17 +328,33 @@ def test_margin_without_a_binding_limit_is_unbounded_not_solved():
     )
 
 
-def test_line_maximin_matches_highs_and_a_grid():
+def test_line_maximin_matches_highs():
+    """Random rows and intervals, and degenerate ones: flat rows (g = 0), a single
+    point (lo = hi), equal slopes, a nearly flat row; NaN data give NaN."""
     from ihm_jax.opt import solve_line_maximin
 
     rng = np.random.default_rng(0)
     seen_unbounded = 0
+    cases = []
     for _ in range(200):
         k = int(rng.integers(1, 5))
         g, r = rng.normal(size=k), rng.normal(size=k)
         lo, hi = np.sort(rng.normal(size=2) * 3)
         lo = -np.inf if rng.random() < 0.3 else lo
         hi = np.inf if rng.random() < 0.3 else hi
+        if rng.random() < 0.2:
+            g[rng.integers(k)] = 0.0
+        if rng.random() < 0.1:
+            lo = hi = float(rng.normal())
+        cases.append((g, r, lo, hi))
+    cases += [
+        (np.array([1.0, 1.0]), np.array([0.5, 0.2]), -1.0, 2.0),  # parallel rows
+        (np.array([-1.0, -1e-16]), np.array([0.0, 5.0]), 0.0, np.inf),  # nearly flat
+        (np.array([0.0, 0.0]), np.array([1.0, 2.0]), -np.inf, np.inf),  # all flat
+        (np.array([2.0, -3.0]), np.array([1.0, 1.0]), 0.3, 0.3),  # one point
+    ]
+    for g, r, lo, hi in cases:
+        k = g.size
         mm = solve_line_maximin(jnp.asarray(g), jnp.asarray(r), jnp.asarray(lo), jnp.asarray(hi))
         # max z s.t. z + g_i t ≤ r_i, lo ≤ t ≤ hi: variables (t, z), minimise −z.
         from scipy.optimize import linprog
@@ -360,3 +376,7 @@ def test_line_maximin_matches_highs_and_a_grid():
         assert lo - 1e-12 <= t <= hi + 1e-12
         np.testing.assert_allclose(np.min(r - g * t), float(mm.value), atol=1e-10)
     assert seen_unbounded > 5
+    nan = solve_line_maximin(
+        jnp.asarray([1.0, np.nan]), jnp.ones(2), jnp.asarray(0.0), jnp.asarray(1.0)
+    )
+    assert np.isnan(float(nan.value)) and not bool(nan.bounded)

@@ -57,7 +57,8 @@ class Scene:
       c_range: (2,) [c_min, c_max] of the transmission coefficient c = T1/T2 (±inf: none).
       torque_limit: (2,) |T1|, |T2| limits [N m] (inf: none).
       force_limit: () limit on the contact normal force [N] (inf: none).
-      friction_safety: (2,) safety factors s ≥ 1 on the finger and ground friction: the
+      friction_safety: (2,) safety factors s ≥ 1 (checked by the config) on the finger
+        and ground friction: the
         plan's cones use μ/s (the ground's only where its friction is static: rolling,
         tipping; sliding's kinetic friction is a law, not a bound).
       normal_floor: () the least normal force every contact must carry [N] (0: none).
@@ -180,8 +181,8 @@ class StepLP(NamedTuple):
 
     A: Array  # (9, 10)
     b: Array  # (9,)
-    G: Array  # (12, 10)
-    h: Array  # (12,)
+    G: Array  # (14, 10)
+    h: Array  # (14,)
     normal: Array  # (2,) world contact normal used by the finger cone
     R34: Array  # (2, 2) ground contact vectors (see ground_contacts)
     slide_sign: Array  # () s in the kinetic friction law (0 when static)

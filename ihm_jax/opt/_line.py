@@ -108,7 +108,7 @@ def solve_line_lp(
 class LineMaximin(NamedTuple):
     t: Array  # () the maximiser (0 where there is none)
     value: Array  # () min_i (r_i − g_i t) there
-    bounded: Array  # () False when the value grows without bound on the interval
+    bounded: Array  # () False when the value grows without bound (or the data are NaN)
 
 
 def solve_line_maximin(g: Array, r: Array, t_lower: Array, t_upper: Array) -> LineMaximin:
@@ -119,6 +119,9 @@ def solve_line_maximin(g: Array, r: Array, t_lower: Array, t_upper: Array) -> Li
     evaluated, O(k²) flops for k rows, branch-free. It is unbounded when the interval
     is open on a side along which every slack grows (all :math:`g_i < 0` with
     :math:`t_+ = \infty`, or all :math:`g_i > 0` with :math:`t_- = -\infty`).
+
+    Rows with :math:`|g_i| \le 10^{-14} \max_j |g_j|` count as flat. NaN data give a
+    NaN point and value (the planner's line LP flags such data INVALID_INPUT first).
 
     Args:
       g, r: (k,) the slack rows (k ≥ 1, finite).
@@ -138,8 +141,10 @@ def solve_line_maximin(g: Array, r: Array, t_lower: Array, t_upper: Array) -> Li
     cand = jnp.where(jnp.isfinite(cand), cand, fallback)
     vals = jnp.min(r[None, :] - g[None, :] * cand[:, None], axis=1)
     best = jnp.argmax(jnp.where(jnp.isnan(vals), -jnp.inf, vals))
+    bad = jnp.any(jnp.isnan(g)) | jnp.any(jnp.isnan(r)) | jnp.isnan(t_lower) | jnp.isnan(t_upper)
+    nan = jnp.asarray(jnp.nan, dt)
     return LineMaximin(
-        t=jnp.where(unbounded, 0.0, cand[best]),
-        value=jnp.where(unbounded, jnp.inf, vals[best]),
-        bounded=~unbounded,
+        t=jnp.where(bad, nan, jnp.where(unbounded, 0.0, cand[best])),
+        value=jnp.where(bad, nan, jnp.where(unbounded, jnp.inf, vals[best])),
+        bounded=~unbounded & ~bad,
     )

@@ -532,7 +532,7 @@ def _fig_torques(d, kind, path: Path) -> Path:
             [
                 ("T1 (joint 1)", tau[:, 0], dict(color=_C_T1)),
                 ("T2 (joint 2)", tau[:, 1], dict(color=_C_T2)),
-                ("objective |T1| + |T2|", np.abs(tau).sum(1), dict(color="0.5", ls=":", lw=1)),
+                ("|T1| + |T2|", np.abs(tau).sum(1), dict(color="0.5", ls=":", lw=1)),
             ],
         )
     ]

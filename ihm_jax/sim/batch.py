@@ -335,6 +335,18 @@ def make_batch_rollout(
     """
     from ._mjx import load_mjx
 
+    if closed_loop is not None:
+        cl_period, plan_dt = closed_loop[2].period, closed_loop[1].dt
+        h = float(sm.model.opt.timestep)
+        if abs(cl_period - substeps * h) > 1e-9 * cl_period:
+            raise ValueError(
+                f"the control period {cl_period} s must be substeps × timestep ({substeps} × {h} s)"
+            )
+        if abs(cl_period - plan_dt) > 1e-9 * cl_period:
+            raise ValueError(
+                f"the control period {cl_period} s must be the plan's dt {plan_dt} s: the "
+                "batch scores each period's end against the plan's step"
+            )
     mjx = load_mjx()
 
     warp = mx.impl.value == "warp"
@@ -413,17 +425,24 @@ def make_batch_rollout(
         q_ok = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
         return finite & q_ok, jnp.maximum(vmax, jnp.max(jnp.abs(d.qvel)))
 
-    def judge(obs, pose_ref, ok, finite, vmax, lost, failures, dtype) -> BatchResult:
-        """Metrics and verdict of one world from its per-period observations."""
+    def judge(obs, pose_ref, ok, finite, vmax, lost, failures, dtype, total=None) -> BatchResult:
+        """Metrics and verdict of one world from its per-period observations; with
+        ``total`` (its motion's duration) only the rows at plan times up to it are
+        scored, as the C engine's metrics score only the plan's valid times."""
         pose0 = jnp.concatenate([start, jnp.zeros(1, start.dtype)]).astype(dtype)
         poses = jnp.concatenate([pose0[None], obs[0]])
         fn = jnp.concatenate([jnp.full((1,), jnp.inf, dtype), obs[1]])
         slip = jnp.concatenate([jnp.zeros((1,), dtype), obs[2]])
         depth = jnp.max(obs[3])
         m = min(poses.shape[0], pose_ref.shape[0])
-        err = jnp.linalg.norm(poses[:m, :2] - pose_ref[:m, :2], axis=1)
+        valid = jnp.ones(m, bool)
+        if total is not None and closed_loop is not None:
+            period = closed_loop[2].period  # row i is time i·Δ (Δ is the plan's dt)
+            row_t = jnp.arange(m, dtype=dtype) * jnp.asarray(period, dtype)
+            valid = row_t <= total + 1e-9 * period
+        err = jnp.where(valid, jnp.linalg.norm(poses[:m, :2] - pose_ref[:m, :2], axis=1), 0.0)
         final = jnp.linalg.norm(poses[-1, :2] - pose_ref[-1, :2])
-        ang = jnp.abs(poses[:m, 2] - pose_ref[:m, 2])
+        ang = jnp.where(valid, jnp.abs(poses[:m, 2] - pose_ref[:m, 2]), 0.0)
         final_ang = jnp.abs(poses[-1, 2] - pose_ref[-1, 2])
         lost = jnp.mean(fn[1:] < th.lost_force) if lost is None else lost
         disp = jnp.max(jnp.abs(poses[:, :2] - start))
@@ -462,7 +481,7 @@ def make_batch_rollout(
             finger_normal=fn,
             slip=slip,
             max_position_error=mask(max_err),
-            rms_position_error=mask(jnp.sqrt(jnp.mean(err**2))),
+            rms_position_error=mask(jnp.sqrt(jnp.sum(err**2) / jnp.sum(valid))),
             final_position_error=mask(final),
             max_angle_error=mask(max_ang),
             final_angle_error=mask(final_ang),
@@ -518,20 +537,18 @@ def make_batch_rollout(
         )
         period_s = jnp.asarray(cl.period, dtype)
 
-        def world(m, prim, ok, d, cs, done, seen, k):
+        def world(m, prim, ok, d, cs, done, seen, prev, k):
+            """One period of one world; a world past its own periods (or at its goal)
+            stays as it is, as the C loop stops there."""
+            own = jnp.floor((jnp.sum(prim.durations) + cl.settle_time) / cl.period + 1e-9)
+            stopped = done | (k >= own)
             pose = jnp.concatenate([start + d.qpos[2:4], d.qpos[4:5]]).astype(dtype)
+            vel = d.qvel[2:5]
+            if cl.velocity == "mean":  # the pose difference over the last period
+                vel = jnp.where(k > 0, (pose - prev) / period_s, vel)
             t = k * period_s
             tau_k, status, cs, _ = control_step(
-                prim.scene,
-                prim.waypoints,
-                prim.durations,
-                popts,
-                cl,
-                t,
-                pose,
-                d.qvel[2:5],
-                cs,
-                k == 0,
+                prim.scene, prim.waypoints, prim.durations, popts, cl, t, pose, vel, cs, k == 0
             )
             tau_k = jnp.where(ok, tau_k, 0.0)
             u = to_ctrl(tau_k)
@@ -545,24 +562,25 @@ def make_batch_rollout(
                 physics, (d, jnp.zeros((), jnp.int32)), None, length=substeps
             )
             obs = observe(d_next)
-            running = ~done
+            running = ~stopped
             failed = jnp.where(running & (status != StepStatus.OK), substeps, 0)
             lost = jnp.where(running, lost, 0)
             steps = jnp.where(running, substeps, 0)
-            if stop_at_goal:  # a world at its goal stays as it is (the loop stopped)
-                # Data.where: Warp's contact list is the block's, not the world's.
-                d_next = d_next.where(done, d)
-                obs = jax.tree.map(lambda a, b: jnp.where(done, a, b), seen, obs)
+            # Data.where: Warp's contact list is the block's, not the world's.
+            d_next = d_next.where(stopped, d)
+            obs = jax.tree.map(lambda a, b: jnp.where(stopped, a, b), seen, obs)
+            if stop_at_goal:
                 end = jnp.concatenate([start + d_next.qpos[2:4], d_next.qpos[4:5]])
                 over = t + cl.period >= jnp.sum(prim.durations) - 1e-9
-                done = done | (over & at_goal(popts.kind, cl, prim.waypoints[-1], pose, end))
-            return d_next, cs, done, obs, lost, steps, failed
+                reached = over & at_goal(popts.kind, cl, prim.waypoints[-1], pose, end)
+                done = done | (running & reached)
+            return d_next, cs, done, obs, pose, lost, steps, failed
 
         def period(carry, k):
-            d, acc, cs, done, seen, lost, steps, failed = carry
-            d, cs, done, obs, dl, ds, df = jax.vmap(
-                world, in_axes=(m_axes, prim_axis, 0, 0, 0, 0, 0, None)
-            )(mxb, prims, ok, d, cs, done, seen, k)
+            d, acc, cs, done, seen, prev, lost, steps, failed = carry
+            d, cs, done, obs, prev, dl, ds, df = jax.vmap(
+                world, in_axes=(m_axes, prim_axis, 0, 0, 0, 0, 0, 0, None)
+            )(mxb, prims, ok, d, cs, done, seen, prev, k)
             acc = jax.vmap(health)(d, acc)
             if progress is not None:
                 jax.lax.cond(
@@ -570,20 +588,24 @@ def make_batch_rollout(
                     lambda: jax.debug.callback(progress, k + 1, n_periods),
                     lambda: None,
                 )
-            return (d, acc, cs, done, obs, lost + dl, steps + ds, failed + df), obs
+            return (d, acc, cs, done, obs, prev, lost + dl, steps + ds, failed + df), obs
 
         zero_i = jnp.zeros(b, jnp.int32)
         acc0 = (jnp.ones(b, bool), jnp.zeros(b, dtype))
         seen0 = jax.vmap(observe)(d)
-        carry0 = (d, acc0, cs0, jnp.zeros(b, bool), seen0, zero_i, zero_i, zero_i)
-        (_, (finite, vmax), _, _, _, lost, steps, failed), obs = jax.lax.scan(
+        prev0 = seen0[0].astype(dtype)
+        carry0 = (d, acc0, cs0, jnp.zeros(b, bool), seen0, prev0, zero_i, zero_i, zero_i)
+        (_, (finite, vmax), _, _, _, _, lost, steps, failed), obs = jax.lax.scan(
             period, carry0, jnp.arange(n_periods)
         )
         obs = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), obs)  # (B, periods, ...)
         lost_frac = lost / jnp.maximum(steps, 1)
-        return jax.vmap(lambda o, r, k, f, v, lf, fl: judge(o, r, k, f, v, lf, fl, dtype))(
-            obs, pose_ref, ok, finite, vmax, lost_frac, failed
-        )
+        totals = jnp.broadcast_to(jnp.sum(prims.durations, axis=-1), (b,))
+
+        def judged(o, r, k, f, v, lf, fl, tot):
+            return judge(o, r, k, f, v, lf, fl, dtype, total=tot)
+
+        return jax.vmap(judged)(obs, pose_ref, ok, finite, vmax, lost_frac, failed, totals)
 
     def batched(tau, pose_ref, ok, prim_leaves, field_leaves, prim_tree, field_names):
         """One block of worlds (one device's)."""

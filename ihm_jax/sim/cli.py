@@ -77,7 +77,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             sm,
             put_model(sm.model, args.impl),
             sub,
-            Thresholds.execution(opts.kind) if args.closed_loop else Thresholds(),
+            Thresholds.execution(opts.kind),  # as the C engine's verdict, either mode
             closed_loop=loop,
             stop_at_goal=not args.hold,
         )
@@ -181,6 +181,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from .model import SimOptions, build_model
 
     closed = args.closed_loop
+    if closed and args.tolerance is not None:
+        raise ValueError(
+            "--tolerance sets the open loop's final-error limit; the closed loop is judged "
+            "by the execution criterion (docs/validation.md)"
+        )
     if args.n < 1 or (args.chunk is not None and args.chunk < 1):
         raise ValueError(f"--n and --chunk must be ≥ 1, got {args.n} and {args.chunk}")
     if closed and args.impl == "warp" and args.vary_scene:
@@ -234,7 +239,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         extra = dict(prims=prims, model_fields=fields)
         chunk = args.chunk or args.n
     else:
-        thresholds = Thresholds(final_error=args.tolerance)
+        thresholds = Thresholds(final_error=2e-3 if args.tolerance is None else args.tolerance)
         fn = make_batch_rollout(sm, mx, sub, thresholds)
         chunk = args.chunk or 64
     parts = []
@@ -385,7 +390,10 @@ def add_subcommands(sub) -> None:
         help="variants' factors × U(1 − s, 1 + s) (default: 0.3 open loop, 0.2 closed loop)",
     )
     v.add_argument(
-        "--tolerance", type=positive_float, default=2e-3, help="final error tolerance [m]"
+        "--tolerance",
+        type=positive_float,
+        default=None,
+        help="open loop: final error tolerance [m] (default 2e-3)",
     )
     v.add_argument("--timestep", type=float, default=5e-4)
     v.add_argument(

@@ -10,12 +10,14 @@ mechanism LP of that instant (the planner's own exact step,
 2. The commanded acceleration, by ``ClosedLoopOptions.law``:
 
    - ``"track"`` (default): computed-torque tracking of the nominal path. With the
-     plan's SVAJ sample :math:`(s_r, \dot s_r, \ddot s_r)` at the period's middle
-     :math:`t + \Delta/2` (the last waypoint at rest once the motion is over),
+     plan's SVAJ samples (the last waypoint at rest once the motion is over),
 
-     .. math:: a_{cmd} = \ddot s_r + 2\zeta\omega(\dot s_r - \dot s) + \omega^2 (s_r - s) - \hat d,
+     .. math:: a_{cmd} = \ddot s_r(t + \Delta/2) + 2\zeta\omega(\dot s_r(t) - \dot s)
+               + \omega^2 (s_r(t) - s) - \hat d,
 
-     a critically damped second-order error for ζ = 1 (``bandwidth`` ω, ``damping`` ζ).
+     the reference acceleration at the period's middle (the torques are held over the
+     period) and a critically damped second-order error for ζ = 1 (``bandwidth`` ω,
+     ``damping`` ζ).
    - ``"replan"``: the thesis's re-planning. A new quintic SVAJ segment
      (:func:`ihm_jax.trajectory.svaj_coefficients`, non-rest boundary conditions)
      from :math:`(s, \dot s, a_0)` to the segment's goal waypoint at rest over
@@ -211,14 +213,14 @@ def control_step(
     innov = jnp.where(first, 0.0, a_meas - state.a_cmd - state.disturbance)
     dist = state.disturbance + cl.observer_gain * innov
     if cl.law == "track":
-        ref = sample_svaj(
-            svaj_coefficients(waypoints, durations),
-            durations,
-            jnp.clip(t + 0.5 * dt, 0.0, ends[-1]),
-        )
+        # Feed-forward: the reference acceleration at the period's middle (the torques
+        # are held over it); feedback: the errors now.
+        coeffs = svaj_coefficients(waypoints, durations)
+        times = jnp.clip(jnp.stack([t, t + 0.5 * dt]), 0.0, ends[-1])
+        ref = sample_svaj(coeffs, durations, times)
         w = cl.bandwidth
-        a_ref = ref.a + 2.0 * cl.damping * w * (ref.v - v) + w * w * (ref.s - s)
-        goal = ref.s
+        a_ref = ref.a[1] + 2.0 * cl.damping * w * (ref.v[0] - v) + w * w * (ref.s[0] - s)
+        goal = ref.s[0]
     else:
         goal = waypoints[j + 1]
         horizon = jnp.maximum(ends[j] - t, cl.min_horizon)
@@ -249,6 +251,9 @@ def control_step(
     tau, status = solve_step(scene, opts, motion, slide)
     ok = status == StepStatus.OK
     tau = jnp.where(ok, tau, state.tau)
+    # Where the step failed the previous torques are held, and with them the previous
+    # command: the observer must compare the next measurement with that one.
+    a_cmd = jnp.where(ok, a_cmd, state.a_cmd)
     new = ControlState(a_ref=a_ref, a_cmd=a_cmd, v_prev=v, disturbance=dist, tau=tau)
     return tau, status, new, goal
 

@@ -351,7 +351,7 @@ def closed_loop(
             T,
             opts,
             cl,
-            jnp.asarray(d.time),
+            jnp.asarray(k * cl.period),  # the period's start, as MJX counts it
             jnp.asarray(pose),
             jnp.asarray(vel),
             state,

@@ -92,6 +92,8 @@ _STATUS_MEANING = {
     "TOO_LONG": "slower than search.max_duration allows at that speed",
     "COLLISION": "a finger link passes through the object or below the support plane",
     "SOLVER_FAILED": "the solver did not converge",
+    "UNBOUNDED": "the objective has no finite optimum (margin with no limit that binds)",
+    "INVALID_INPUT": "NaN or inf in the step's data",
     "SUPPORT_UNREACHABLE": "a support contact leaves its finger's workspace",
     "SUPPORT_INFEASIBLE": "the support fingers cannot balance the object's wrench",
     "SUPPORT_SOLVER_FAILED": "the support SOCP did not converge",
