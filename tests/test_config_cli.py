@@ -180,3 +180,24 @@ def test_field_units_follow_the_config_paths():
     assert field_unit("primitive.waypoints[1]", "sliding") == "m"
     assert field_unit("primitive.waypoints[1]", "tipping") == "rad"
     assert field_unit("contact.mu_finger", "sliding") == ""
+
+
+def test_robust_section_and_the_margin_objective_are_checked(tmp_path, capsys):
+    data = _cfg("rolling")
+    data["robust"] = {"friction_safety": [1.5, 1.2], "normal_floor": 0.2}
+    cfg = parse_config(data)
+    assert cfg.robust.friction_safety == (1.5, 1.2)
+    data["solver"] = {"objective": "margin"}  # no torque or force limit
+    with pytest.raises(ConfigError, match=r"margin.*limits\.torque_limit"):
+        parse_config(data)
+    data["limits"] = {"torque_limit": [0.3, 0.3]}
+    assert parse_config(data).options().objective == "margin"
+    sliding = _cfg()
+    sliding["robust"] = {"friction_safety": [1.0, 1.3]}
+    with pytest.raises(ConfigError, match="kinetic"):
+        parse_config(sliding)
+    # The CLI's --objective margin meets the same check before any work.
+    out = tmp_path / "out"
+    assert main(["plan", "--preset", "rolling", "--objective", "margin", "--out", str(out)]) == 2
+    assert "limits.torque_limit" in capsys.readouterr().err
+    assert not out.exists()

@@ -116,6 +116,9 @@ def _bad(text: str, tmp: Path, match: str):
         ('"object.inertia" = { values = [1e-5] }', r"leaves it at its default"),
         ('"contact.mu_finger" = { values = [-0.5] }', r"contact\.mu_finger = -0\.5"),
         ('"primitive.durations[0]" = { log_uniform = [0.0, 1.0] }', r"log_uniform"),
+        ('"robust.friction_safety[0]" = { uniform = [0.5, 2.0] }', r"greater than or equal to 1"),
+        ('"robust.friction_safety[1]" = { values = [1.5] }', r"sliding's ground friction"),
+        ('"robust.normal_floor" = { values = [-0.1] }', r"robust\.normal_floor = -0\.1"),
     ],
 )
 def test_bad_fields_are_named(tmp_path, vary, match):
@@ -227,6 +230,21 @@ def test_overrides_match_the_config_path(spec):
     assert float(want.scene.inertia) == pytest.approx(
         values["object.mass"] * (0.05**2 + 0.03**2) / 12, rel=1e-14
     )
+
+
+def test_robust_fields_reach_the_plan():
+    """The [robust] fields are continuous fields: an override sets the scene's safety
+    factors and floor, and the plan keeps the floor."""
+    cfg = preset_config("rolling")
+    assert {"robust.friction_safety[0]", "robust.normal_floor"} <= set(cfg.numeric_fields())
+    prim = cfg.primitive_arrays({"robust.friction_safety[1]": 1.4, "robust.normal_floor": 0.3})
+    np.testing.assert_array_equal(prim.scene.friction_safety, [1.0, 1.4])
+    p = plan(prim, cfg.options())
+    assert (np.asarray(p.status) == StepStatus.OK).all()
+    assert float(np.min(np.asarray(p.F23)[:, 1])) >= 0.3 - 1e-9
+    mu_g = float(prim.scene.mu_ground)
+    N = np.asarray(p.F34)[:, 1]
+    assert np.all(np.asarray(p.ground_margin) >= (1 - 1 / 1.4) * mu_g * N - 1e-9)
 
 
 def test_moving_the_start_moves_the_path(tmp_path):
