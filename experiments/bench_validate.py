@@ -48,6 +48,43 @@ import time
 from pathlib import Path
 
 
+def _c_worker_setup():
+    """A C-loop worker process: JAX (the loop's planner) on the CPU, float64."""
+    import os
+
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def _c_run(job):
+    """Variant ``b`` of the closed-loop benchmark in the C engine, reference settings:
+    (verdict, physics steps, seconds)."""
+    import jax
+    import numpy as np
+
+    from ihm_jax.planner import plan
+    from ihm_jax.presets import preset
+    from ihm_jax.sim.batch import Thresholds, verdict_of_metrics
+    from ihm_jax.sim.control import ClosedLoopOptions
+    from ihm_jax.sim.model import SimOptions, build_model
+    from ihm_jax.sim.rollout import closed_loop, tracking_metrics
+    from ihm_jax.variants import randomize
+
+    kind, k, b, cone, ground_contact = job
+    t0 = time.perf_counter()
+    prim, opts = preset(kind)
+    pb = jax.tree.map(lambda x: np.asarray(x)[b], randomize(prim, k, seed=0, spread=0.2))
+    pl = plan(pb, opts)
+    smb = build_model(
+        pb.scene, opts.kind, opts.elbow, SimOptions(cone=cone, ground_contact=ground_contact)
+    )
+    r = closed_loop(smb, pb, opts, ClosedLoopOptions(period=opts.dt), pl)
+    v = verdict_of_metrics(tracking_metrics(r, pl, smb), Thresholds.execution(kind))
+    return int(v), int(r.t.size - 1), time.perf_counter() - t0
+
+
 def main(argv=None) -> int:
     from ihm_jax._argtypes import add_impl_option
 
@@ -93,6 +130,12 @@ def main(argv=None) -> int:
         dest="warmup",
         action="store_false",
         help="closed loop: time the first run of the compiled program (no second run)",
+    )
+    ap.add_argument(
+        "--c-workers",
+        type=int,
+        default=1,
+        help="closed loop: processes for the C subset (its rate is one core's either way)",
     )
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
@@ -204,6 +247,8 @@ def main(argv=None) -> int:
         "c_plans_looped": k,
         "c_seconds_subset": round(t_c, 3),
         "c_physics_steps_per_s": c_rate,
+        "c_workers": a.c_workers,
+        "c_wall_seconds": round(t_c, 3),
         "c_seconds_extrapolated_to_n": round(t_c * a.n / k, 3),
         "ratio_mjx_over_c": mjx_rate / c_rate,
         "agreement_max_position_diff_m": float(diffs[:, :2].max()),
@@ -249,7 +294,7 @@ def _closed_loop(a) -> int:
     import numpy as np
 
     from ihm_jax.io import write_json
-    from ihm_jax.planner import plan, plan_batch
+    from ihm_jax.planner import plan_batch
     from ihm_jax.presets import preset
     from ihm_jax.sim._mjx import put_model
     from ihm_jax.sim.batch import (
@@ -259,11 +304,9 @@ def _closed_loop(a) -> int:
         plan_inputs,
         variant_models,
         verdict_counts,
-        verdict_of_metrics,
     )
     from ihm_jax.sim.control import ClosedLoopOptions, loop_periods
     from ihm_jax.sim.model import SimOptions, build_model
-    from ihm_jax.sim.rollout import closed_loop, tracking_metrics
     from ihm_jax.variants import randomize
 
     prim, opts = preset(a.kind)
@@ -274,7 +317,6 @@ def _closed_loop(a) -> int:
         cone=a.cone,
         ground_contact=a.ground_contact,
     )
-    ref = SimOptions(cone=a.cone, ground_contact=a.ground_contact)
     sm = build_model(prim.scene, opts.kind, opts.elbow, fast)
     k = min(a.distinct, a.n)
     t0 = time.perf_counter()
@@ -319,20 +361,26 @@ def _closed_loop(a) -> int:
     # C engine: the same loop on each variant's own model, reference settings.
     c = min(a.c_subset, k)
     t0 = time.perf_counter()
-    c_verdicts, steps = [], 0
-    for b in range(c):
-        pb = jax.tree.map(lambda x, b=b: np.asarray(x)[b], prims)
-        pl = plan(pb, opts)
-        smb = build_model(pb.scene, opts.kind, opts.elbow, ref)
-        r = closed_loop(smb, pb, opts, cl, pl)
-        steps += r.t.size - 1
-        c_verdicts.append(verdict_of_metrics(tracking_metrics(r, pl, smb), th))
+    jobs = [(a.kind, k, b, a.cone, a.ground_contact) for b in range(c)]
+    if a.c_workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(
+            a.c_workers, mp.get_context("spawn"), initializer=_c_worker_setup
+        ) as ex:
+            c_runs = list(ex.map(_c_run, jobs))
+    else:
+        c_runs = [_c_run(j) for j in jobs]
     t_c = time.perf_counter() - t0
+    c_verdicts = [Verdict(v) for v, _, _ in c_runs]
+    steps = sum(s for _, s, _ in c_runs)
+    c_core_seconds = sum(t for _, _, t in c_runs)
     mjx_v = [Verdict(int(v)) for v in res.verdict[:c]]
     same = sum(x == y for x, y in zip(mjx_v, c_verdicts))
     c_ok = sum(v == Verdict.VALIDATED for v in c_verdicts)
     mjx_rate = phys / t_mjx
-    c_rate = steps / t_c
+    c_rate = steps / c_core_seconds  # one core's rate, whatever the workers
     counts = verdict_counts(res.verdict)
     summary = {
         "device": str(jax.devices()[0].device_kind),
@@ -367,6 +415,8 @@ def _closed_loop(a) -> int:
         "mjx_validated_fraction_on_subset": sum(v == Verdict.VALIDATED for v in mjx_v) / max(c, 1),
         "verdicts_equal_on_subset": same,
         "c_physics_steps_per_s": c_rate,
+        "c_workers": a.c_workers,
+        "c_wall_seconds": round(t_c, 3),
         "ratio_mjx_over_c": mjx_rate / c_rate,
     }
     rows = [

@@ -32,6 +32,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from ihm_jax.sim.control import ClosedLoopOptions as ClosedLoopDefaults
+
 KEYS = (
     "max_position_error_m",
     "final_position_error_m",
@@ -64,7 +66,11 @@ def _options(a, kind):
         ground_contact=a.ground_contact,
     )
     cl = dict(
-        law=a.law, bandwidth=a.bandwidth, observer_gain=a.observer_gain, min_horizon=a.min_horizon
+        law=a.law,
+        bandwidth=a.bandwidth,
+        observer_gain=a.observer_gain,
+        min_horizon=a.min_horizon,
+        friction_safety=tuple(a.loop_safety),
     )
     safety = list(a.friction_safety)
     if kind == "sliding":
@@ -122,6 +128,13 @@ def main(argv=None) -> int:
     ap.add_argument("--normal-floor", type=float, default=0.0)
     ap.add_argument("--torque-limit", type=float, nargs=2, default=None)
     ap.add_argument("--law", default="track", choices=("track", "replan"))
+    ap.add_argument(
+        "--loop-safety",
+        type=float,
+        nargs=2,
+        default=list(ClosedLoopDefaults.friction_safety),
+        help="the loop's own friction safety factors (finger, ground)",
+    )
     ap.add_argument("--bandwidth", type=float, default=20.0)
     ap.add_argument("--observer-gain", type=float, default=0.3)
     ap.add_argument("--min-horizon", type=float, default=0.15)

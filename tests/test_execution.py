@@ -206,3 +206,46 @@ def test_closed_loop_keeps_the_transmission_range(kind, c_range):
     assert np.all(np.abs(T2) > 1e-3)  # c is defined at every applied step
     c = T1 / T2
     assert c.min() >= c_range[0] - 1e-6 and c.max() <= c_range[1] + 1e-6, (c.min(), c.max())
+
+
+@pytest.mark.parametrize("kind", ["rolling", "tipping"])
+def test_loop_friction_safety_plans_the_safer_step_or_falls_back(kind):
+    """ClosedLoopOptions.friction_safety: the period's torques are the step planned with
+    cones μ/(s_scene s_loop) where that step is OK, else the primitive's own step."""
+    from ihm_jax.sim.control import control_step, initial_control_state
+
+    prim, opts = preset(kind)
+    p = plan(prim, opts)
+    k = int(0.4 * p.t.shape[0])
+    t = jnp.asarray(p.t[k])
+    pose, vel = jnp.asarray(p.object_pose[k]), jnp.zeros(3)
+    state = initial_control_state()
+
+    def step(scene, safety):
+        cl = ClosedLoopOptions(period=opts.dt, friction_safety=safety)
+        tau, status, _, _ = control_step(scene, prim.waypoints, prim.durations, opts, cl, t,
+                                         pose, vel, state, jnp.asarray(True))  # fmt: skip
+        return np.asarray(tau), int(status)
+
+    plain, st_plain = step(prim.scene, (1.0, 1.0))
+    assert st_plain == StepStatus.OK
+    # Feasible margin: the same torques as planning the scene with the product of factors.
+    scaled = dataclasses.replace(prim.scene, friction_safety=prim.scene.friction_safety * 1.2)
+    want, st_want = step(scaled, (1.0, 1.0))
+    got, st_got = step(prim.scene, (1.2, 1.2))
+    assert st_want == st_got == StepStatus.OK
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert not np.allclose(got, plain, rtol=1e-6)  # the margin changed the step
+    # Infeasible margin (cones almost closed): the primitive's own step, still OK.
+    _, st_tight = step(dataclasses.replace(prim.scene, friction_safety=prim.scene.friction_safety * 1e3), (1.0, 1.0))  # fmt: skip
+    assert st_tight != StepStatus.OK
+    got, st_got = step(prim.scene, (1e3, 1e3))
+    assert st_got == StepStatus.OK
+    np.testing.assert_allclose(got, plain, rtol=1e-12, atol=1e-12)
+
+
+def test_loop_friction_safety_is_checked():
+    with pytest.raises(ValueError, match="friction_safety"):
+        ClosedLoopOptions(period=0.01, friction_safety=(0.9, 1.0))
+    with pytest.raises(ValueError, match="friction_safety"):
+        ClosedLoopOptions(period=0.01, friction_safety=(1.2,))

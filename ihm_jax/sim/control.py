@@ -88,6 +88,12 @@ class ClosedLoopOptions:
         the period's start) or "mean" (the pose difference over the last period).
       midpoint: evaluate the step's dynamics at the period's mean rate ṡ + a Δ/2
         (True) or at the measured rate (False).
+      friction_safety: (finger, ground) factors ≥ 1 on top of the primitive's own: each
+        period's step is planned with cones μ/(s_scene s_loop) where that step is
+        feasible, else with the primitive's cones (a margin from the edges where one
+        exists, never a failure for want of it). Default 1.3 each: at (1, 1) 3 of 48
+        random tipping variants (seed 12) lose the contact or diverge near the top,
+        where the finger force is small (docs/validation.md).
       rest_velocity, rest_acceleration: optional dead band of the sliding direction
         [m/s], [m/s²] (0, 0: off, the planner's own rule): below both the object is
         taken at rest (no kinetic friction planned); below the first only, it moves
@@ -107,6 +113,7 @@ class ClosedLoopOptions:
     midpoint: bool = True
     rest_velocity: float = 0.0
     rest_acceleration: float = 0.0
+    friction_safety: tuple[float, float] = (1.3, 1.3)
 
     def __post_init__(self):
         if self.law not in LAWS:
@@ -122,6 +129,11 @@ class ClosedLoopOptions:
         if self.velocity not in ("instant", "mean"):
             raise ValueError(
                 f"ClosedLoopOptions.velocity must be 'instant' or 'mean', got {self.velocity!r}"
+            )
+        fs = self.friction_safety
+        if not (len(fs) == 2 and all(isinstance(x, (int, float)) and x >= 1 for x in fs)):
+            raise ValueError(
+                f"ClosedLoopOptions.friction_safety must be two factors ≥ 1, got {fs!r}"
             )
         if not (0 <= self.observer_gain <= 1):
             raise ValueError(
@@ -249,6 +261,15 @@ def control_step(
             jnp.where(jnp.abs(motion.acc[0]) >= cl.rest_acceleration, jnp.sign(motion.acc[0]), 0.0),
         )
     tau, status = solve_step(scene, opts, motion, slide)
+    if cl.friction_safety != (1.0, 1.0):
+        # The step with the loop's extra margin from the cones' edges where it is
+        # feasible, else the primitive's own.
+        extra = jnp.asarray(cl.friction_safety, scene.friction_safety.dtype)
+        safer = dataclasses.replace(scene, friction_safety=scene.friction_safety * extra)
+        tau_s, status_s = solve_step(safer, opts, motion, slide)
+        use = status_s == StepStatus.OK
+        tau = jnp.where(use, tau_s, tau)
+        status = jnp.where(use, status_s, status)
     ok = status == StepStatus.OK
     tau = jnp.where(ok, tau, state.tau)
     # Where the step failed the previous torques are held, and with them the previous
