@@ -67,7 +67,7 @@ from jax import Array, lax
 from .. import _devices
 from . import _ipm, _linalg, _lp_line
 from ._status import RUNNING, LPStatus
-from ._validate import iteration_cap, prepare
+from ._validate import check_options, iteration_cap, prepare
 
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
 CPU_CHUNK = 128  # LPs per vmapped chunk on CPU (docs/benchmarks.md: 1.0–1.3× at 10⁴ LPs)
@@ -1090,6 +1090,11 @@ def solve_lp(
     Returns:
       :class:`LPSolution`.
     """
+    check_options(
+        {"tol_feas": tol_feas, "tol_gap": tol_gap, "tol_infeas": tol_infeas},
+        refine=refine,
+        ruiz_iters=ruiz_iters,
+    )
     arrays, axes, batch_shape = _prepare(c, A_eq, b_eq, G, h, lb, ub)
     if validate:
         from ._validate import validate_lp

@@ -64,7 +64,14 @@ from jax import Array, lax
 from .. import _devices
 from . import _ipm, _linalg
 from ._status import RUNNING, SOCPStatus
-from ._validate import LPInputError, concrete, first_bad, iteration_cap, prepare
+from ._validate import (
+    LPInputError,
+    check_options,
+    concrete,
+    first_bad,
+    iteration_cap,
+    prepare,
+)
 
 CPU_CHUNK = 64  # SOCPs per vmapped chunk on CPU (docs/benchmarks.md: 2× at 10⁴ SOCPs)
 
@@ -891,9 +898,15 @@ def validate_socp(*, c, A_eq=None, b_eq=None, G=None, h=None, l=None, q=()) -> N
 
 def _cone_sizes(l, q, m: int) -> _Cone:
     try:
-        q = tuple(int(d) for d in q)
+        q = tuple(q)
     except TypeError as e:
         raise SOCPInputError(f"q must be a sequence of cone sizes, got {q!r}") from e
+    integer = lambda d: isinstance(d, int | np.integer) and not isinstance(d, bool)  # noqa: E731
+    if not all(integer(d) for d in q):
+        raise SOCPInputError(f"q: cone sizes must be integers, got {q!r}")
+    if l is not None and not integer(l):
+        raise SOCPInputError(f"l must be an integer, got {l!r}")
+    q = tuple(int(d) for d in q)
     bad = [d for d in q if d < 1]
     if bad:
         raise SOCPInputError(f"q: every second-order cone size must be ≥ 1, got {bad[0]}")
@@ -1007,6 +1020,11 @@ def solve_socp(
     Returns:
       :class:`SOCPSolution`.
     """
+    check_options(
+        {"tol_feas": tol_feas, "tol_gap": tol_gap, "tol_infeas": tol_infeas},
+        refine=refine,
+        ruiz_iters=ruiz_iters,
+    )
     arrays, axes, batch_shape = _prepare(c, A_eq, b_eq, G, h)
     cone = _cone_sizes(l, q, arrays[3].shape[-2])
     if validate:

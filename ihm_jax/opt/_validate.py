@@ -37,6 +37,32 @@ def iteration_cap(max_iter) -> np.int32:
     return np.int32(max_iter)
 
 
+def whole_number(name: str, v, low: int = 0) -> int:
+    """``v`` as an int ≥ ``low``; a float, a bool or anything else raises, naming ``name``."""
+    if isinstance(v, bool) or not isinstance(v, int | np.integer):
+        raise ValueError(f"{name} must be an integer, got {v!r}")
+    if v < low:
+        raise ValueError(f"{name} must be ≥ {low}, got {v}")
+    return int(v)
+
+
+def check_options(tols: dict, *, refine, ruiz_iters, step_fraction=None) -> None:
+    """Raise ``ValueError`` naming the first bad solver option: a tolerance that is not
+    None or a finite number > 0, an iteration count that is not an integer ≥ 0, or a
+    step fraction outside (0, 1)."""
+    for name, v in tols.items():
+        if v is None:
+            continue
+        if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+            raise ValueError(f"{name} must be a number > 0 or None, got {v!r}")
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be a finite number > 0 or None, got {v!r}")
+    whole_number("refine", refine)
+    whole_number("ruiz_iters", ruiz_iters)
+    if step_fraction is not None and not (0 < step_fraction < 1):
+        raise ValueError(f"step_fraction must lie in (0, 1), got {step_fraction!r}")
+
+
 def first_bad(
     name: str, v: np.ndarray, bad: np.ndarray, error: type[ValueError] = LPInputError, why=""
 ) -> None:
@@ -82,10 +108,10 @@ def prepare(c, A_eq, b_eq, G, h, *, rows: str, bounds=None):
     c, A_eq, b_eq, G, h = given[:5]
     if np.ndim(c) < 1:
         raise ValueError(f"c must have shape (..., n), got {np.shape(c)}")
-    dt = jnp.result_type(*(a for a in given if a is not None), jnp.float32)
-    if not jnp.issubdtype(dt, jnp.floating):
-        dt = jnp.float32
+    dt = solve_dtype(given)
     n = np.shape(c)[-1]
+    if n == 0:
+        raise ValueError(f"c has no variables (shape {np.shape(c)}): n must be ≥ 1")
     if (A_eq is None) != (b_eq is None):
         raise ValueError("A_eq and b_eq must be given together")
     if (G is None) != (h is None):
@@ -105,6 +131,19 @@ def prepare(c, A_eq, b_eq, G, h, *, rows: str, bounds=None):
         named["ub"] = np.full((n,), np.inf, dt) if ub is None else ub
         expect |= {"lb": (n,), "ub": (n,)}
     return batch_arrays(named, expect, dt, rows)
+
+
+def solve_dtype(arrays) -> np.dtype:
+    """The floating dtype a solve runs in: the promoted type of the floating arrays
+    (at least float32); integer and boolean arrays take any floating one's type, and
+    all-integer data JAX's default float (float64 with ``jax_enable_x64``)."""
+    floats = [a.dtype for a in arrays if a is not None and jnp.issubdtype(a.dtype, jnp.inexact)]
+    if not floats:
+        return jnp.dtype(jnp.zeros(()).dtype)
+    dt = jnp.result_type(*floats, jnp.float32)
+    if not jnp.issubdtype(dt, jnp.floating):
+        raise ValueError(f"complex data are not supported (dtype {dt})")
+    return dt
 
 
 def batch_arrays(named: dict, expect: dict[str, tuple[int, ...]], dt, rows: str):

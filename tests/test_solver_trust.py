@@ -1,0 +1,72 @@
+"""Solver trust: bad inputs and options are refused at the boundary, naming the
+argument, before any work (``solve_lp``, ``solve_socp``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ihm_jax.opt import LPStatus, solve_lp, solve_socp
+from ihm_jax.opt._socp import SOCPInputError
+
+
+def test_integer_data_are_solved_in_the_default_float():
+    """All-integer data with x64 on: float64, not float32 (7, not 7.0000143)."""
+    c = np.array([1, 1])
+    G = np.array([[-1, 0], [0, -1]])
+    h = np.array([-7, -3])
+    sol = solve_lp(c, G=G, h=h)
+    assert sol.x.dtype == np.float64
+    assert int(sol.status) == LPStatus.SOLVED
+    np.testing.assert_allclose(np.asarray(sol.x), [7.0, 3.0], rtol=1e-8)
+    # Integers beside a float32 array keep float32 (the float's precision decides).
+    sol32 = solve_lp(c.astype(np.float32), G=G, h=h)
+    assert sol32.x.dtype == np.float32
+    soc = solve_socp(np.array([0, 0, 1]), G=-np.eye(3, dtype=int)[[2, 0, 1]],
+                     h=np.array([0, 3, 4]), q=(3,))  # fmt: skip
+    assert soc.x.dtype == np.float64
+
+
+@pytest.mark.parametrize("solve", ["lp", "socp"])
+@pytest.mark.parametrize(
+    "option, value",
+    [
+        ("tol_feas", -1.0),
+        ("tol_gap", 0.0),
+        ("tol_infeas", float("nan")),
+        ("tol_feas", float("inf")),
+        ("tol_gap", "1e-9"),
+        ("refine", -1),
+        ("refine", 1.5),
+        ("ruiz_iters", True),
+    ],
+)
+def test_bad_options_raise_naming_the_option(solve, option, value):
+    c, G, h = np.array([1.0, 1.0]), -np.eye(2), np.zeros(2)
+    with pytest.raises(ValueError, match=option):
+        if solve == "lp":
+            solve_lp(c, G=G, h=h, **{option: value})
+        else:
+            solve_socp(c, G=G, h=h, **{option: value})
+
+
+def test_a_feasible_lp_at_a_tiny_tolerance_is_not_called_infeasible():
+    """A valid tolerance never turns a feasible LP infeasible (tol_feas = -1 did)."""
+    sol = solve_lp(np.array([1.0]), G=np.array([[-1.0]]), h=np.array([-2.0]), tol_feas=1e-14)
+    assert int(sol.status) in (LPStatus.SOLVED, LPStatus.NUMERICAL_ERROR, LPStatus.MAX_ITERATIONS)
+
+
+@pytest.mark.parametrize("q, l", [((2.5,), None), ((3.0,), None), ((True, 2), None), ((3,), 0.5)])
+def test_non_integer_cone_sizes_raise(q, l):
+    G, h = -np.eye(3), np.zeros(3)
+    with pytest.raises(SOCPInputError, match="q" if l is None else "l"):
+        solve_socp(np.ones(3), G=G, h=h, q=q, l=l)
+
+
+@pytest.mark.parametrize("solve", ["lp", "socp"])
+def test_no_variables_raises_naming_c(solve):
+    with pytest.raises(ValueError, match=r"c has no variables.*n must be ≥ 1"):
+        if solve == "lp":
+            solve_lp(np.zeros(0), G=np.zeros((1, 0)), h=np.ones(1))
+        else:
+            solve_socp(np.zeros(0), G=np.zeros((1, 0)), h=np.ones(1))
