@@ -70,3 +70,26 @@ def test_no_variables_raises_naming_c(solve):
             solve_lp(np.zeros(0), G=np.zeros((1, 0)), h=np.ones(1))
         else:
             solve_socp(np.zeros(0), G=np.zeros((1, 0)), h=np.ones(1))
+
+
+@pytest.mark.parametrize("scale", [1e4, 1e6, 1e8])
+def test_large_costs_are_not_stopped_as_diverged(scale):
+    """Feasible LPs and SOCPs with costs × 10⁴…10⁸ are SOLVED, at the optimum × scale
+    (the first iterations' measures used to be compared with the starting point's and
+    called divergence: NUMERICAL_ERROR after 1–2 iterations)."""
+    from ihm_jax.opt.problems import random_feasible_lp, random_grasp_socp
+
+    lp = random_feasible_lp(256, n=8, p=3, m=10, seed=0)
+    s = solve_lp(lp.c * scale, lp.A_eq, lp.b_eq, lp.G, lp.h, lp.lb, lp.ub)
+    st = np.asarray(s.status)
+    assert (st == LPStatus.SOLVED).all(), np.unique(st, return_counts=True)
+    want = scale * np.asarray(lp.objective)
+    np.testing.assert_allclose(np.asarray(s.objective), want, rtol=1e-7)
+    g = random_grasp_socp(64, seed=0)
+    base = solve_socp(g.c, g.A_eq, g.b_eq, g.G, g.h, q=g.q)
+    big = solve_socp(g.c * scale, g.A_eq, g.b_eq, g.G, g.h, q=g.q)
+    ok = np.asarray(base.status) == LPStatus.SOLVED
+    assert ok.mean() > 0.9
+    assert (np.asarray(big.status)[ok] == LPStatus.SOLVED).all()
+    np.testing.assert_allclose(np.asarray(big.objective)[ok],
+                               scale * np.asarray(base.objective)[ok], rtol=1e-7)  # fmt: skip

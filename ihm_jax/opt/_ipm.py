@@ -249,8 +249,14 @@ def _merits(metrics: Callable, t, st):
 
 
 def start(metrics: Callable, st0, t):
-    """Loop state of :func:`advance`: (state, best state, its merits)."""
-    return (st0, st0, *_merits(metrics, t, st0))
+    """Loop state of :func:`advance`: (state, best state, its optimality, best progress).
+
+    The starting point is kept as the fallback iterate, but its progress is not a
+    reference for divergence: it is no step's result, and on a badly scaled problem
+    the first step's measures can exceed it many times on the way to the optimum
+    (costs × 10⁴ were stopped as diverged after one iteration)."""
+    optimality, _ = _merits(metrics, t, st0)
+    return (st0, st0, optimality, jnp.full_like(optimality, jnp.inf))
 
 
 def running(carry) -> Array:
@@ -308,7 +314,13 @@ def advance(
         new, stalled = step(st)
         status = classify(metrics(new), new)
         opt_new, prog_new = merits(new)
-        diverged = (status == RUNNING) & (stalled | (prog_new > 1e3 * best_prog))
+        # Growth is divergence only once an iterate was within the 10× band (the
+        # precision floor): before that the measures of a badly scaled problem can
+        # swing by orders of magnitude on the way (costs × 10⁸ were stopped as
+        # diverged at the second iteration); an iterate that truly blows up ends
+        # non-finite (NUMERICAL_ERROR) or at the cap (MAX_ITERATIONS).
+        blew_up = (prog_new > 1e3 * best_prog) & (best_opt <= 10.0)
+        diverged = (status == RUNNING) & (stalled | blew_up)
         fallback = jnp.where(best_opt <= 10.0, solved, numerical_error)
         improved = opt_new < best_opt
         best = jax.tree.map(lambda a, b: jnp.where(improved, a, b), new, best)
