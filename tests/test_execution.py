@@ -237,7 +237,8 @@ def test_loop_friction_safety_plans_the_safer_step_or_falls_back(kind):
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     assert not np.allclose(got, plain, rtol=1e-6)  # the margin changed the step
     # Infeasible margin (cones almost closed): the primitive's own step, still OK.
-    _, st_tight = step(dataclasses.replace(prim.scene, friction_safety=prim.scene.friction_safety * 1e3), (1.0, 1.0))  # fmt: skip
+    closed = dataclasses.replace(prim.scene, friction_safety=prim.scene.friction_safety * 1e3)
+    _, st_tight = step(closed, (1.0, 1.0))
     assert st_tight != StepStatus.OK
     got, st_got = step(prim.scene, (1e3, 1e3))
     assert st_got == StepStatus.OK
