@@ -48,6 +48,19 @@ import time
 from pathlib import Path
 
 
+def _mjx_options(a):
+    """The MJX run's SimOptions from the command line (solver and contact settings)."""
+    from ihm_jax.sim.model import SimOptions
+
+    return SimOptions(
+        iterations=a.iterations,
+        ls_iterations=a.ls_iterations,
+        tolerance=a.tolerance,
+        cone=a.cone,
+        ground_contact=a.ground_contact,
+    )
+
+
 def _c_worker_setup():
     """A C-loop worker process: JAX (the loop's planner) on the CPU, float64."""
     import os
@@ -168,13 +181,7 @@ def main(argv=None) -> int:
     from ihm_jax.variants import randomize
 
     prim, opts = preset("sliding")
-    sopts = SimOptions(
-        iterations=a.iterations,
-        ls_iterations=a.ls_iterations,
-        tolerance=a.tolerance,
-        cone=a.cone,
-        ground_contact=a.ground_contact,
-    )
+    sopts = _mjx_options(a)
     sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
     # C reference: the same model (same cone), the reference solver settings.
     sm_ref = build_model(
@@ -306,17 +313,11 @@ def _closed_loop(a) -> int:
         verdict_counts,
     )
     from ihm_jax.sim.control import ClosedLoopOptions, loop_periods
-    from ihm_jax.sim.model import SimOptions, build_model
+    from ihm_jax.sim.model import build_model
     from ihm_jax.variants import randomize
 
     prim, opts = preset(a.kind)
-    fast = SimOptions(
-        iterations=a.iterations,
-        ls_iterations=a.ls_iterations,
-        tolerance=a.tolerance,
-        cone=a.cone,
-        ground_contact=a.ground_contact,
-    )
+    fast = _mjx_options(a)
     sm = build_model(prim.scene, opts.kind, opts.elbow, fast)
     k = min(a.distinct, a.n)
     t0 = time.perf_counter()
