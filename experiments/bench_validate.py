@@ -200,10 +200,11 @@ def main(argv=None) -> int:
         jax.config.update("jax_enable_x64", False)
     mx = put_model(sm.model, a.impl)
     fn = make_batch_rollout(sm, mx, sub)
-    args, shards = fn.place((tau.astype(dtype), pose.astype(dtype), ok))
+    arrays, tree, names = fn.inputs(tau.astype(dtype), pose.astype(dtype), ok)
+    args, shards = fn.place(arrays)
     t0 = time.perf_counter()
     with jax.default_matmul_precision(None if a.matmul_precision == "default" else "highest"):
-        fn = fn.jitted.lower(args, shards).compile()  # ahead of time: the compile alone
+        fn = fn.jitted.lower(args, shards, tree, names).compile()  # the compile alone
     t_compile = time.perf_counter() - t0
     jax.block_until_ready(fn(args))  # warm-up
     t0 = time.perf_counter()
