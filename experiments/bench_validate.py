@@ -255,8 +255,6 @@ def main(argv=None) -> int:
         "c_plans_looped": k,
         "c_seconds_subset": round(t_c, 3),
         "c_physics_steps_per_s": c_rate,
-        "c_workers": a.c_workers,
-        "c_wall_seconds": round(t_c, 3),
         "c_seconds_extrapolated_to_n": round(t_c * a.n / k, 3),
         "ratio_mjx_over_c": mjx_rate / c_rate,
         "agreement_max_position_diff_m": float(diffs[:, :2].max()),

@@ -69,6 +69,7 @@ from ._validate import (
     check_options,
     concrete,
     first_bad,
+    is_integer,
     iteration_cap,
     prepare,
 )
@@ -901,10 +902,9 @@ def _cone_sizes(l, q, m: int) -> _Cone:
         q = tuple(q)
     except TypeError as e:
         raise SOCPInputError(f"q must be a sequence of cone sizes, got {q!r}") from e
-    integer = lambda d: isinstance(d, int | np.integer) and not isinstance(d, bool)  # noqa: E731
-    if not all(integer(d) for d in q):
+    if not all(is_integer(d) for d in q):
         raise SOCPInputError(f"q: cone sizes must be integers, got {q!r}")
-    if l is not None and not integer(l):
+    if l is not None and not is_integer(l):
         raise SOCPInputError(f"l must be an integer, got {l!r}")
     q = tuple(int(d) for d in q)
     bad = [d for d in q if d < 1]

@@ -37,19 +37,23 @@ def iteration_cap(max_iter) -> np.int32:
     return np.int32(max_iter)
 
 
+def is_integer(v) -> bool:
+    """``v`` is a Python or NumPy integer (not a bool, not a float of integral value)."""
+    return isinstance(v, int | np.integer) and not isinstance(v, bool)
+
+
 def whole_number(name: str, v, low: int = 0) -> int:
     """``v`` as an int ≥ ``low``; a float, a bool or anything else raises, naming ``name``."""
-    if isinstance(v, bool) or not isinstance(v, int | np.integer):
+    if not is_integer(v):
         raise ValueError(f"{name} must be an integer, got {v!r}")
     if v < low:
         raise ValueError(f"{name} must be ≥ {low}, got {v}")
     return int(v)
 
 
-def check_options(tols: dict, *, refine, ruiz_iters, step_fraction=None) -> None:
+def check_options(tols: dict, *, refine, ruiz_iters) -> None:
     """Raise ``ValueError`` naming the first bad solver option: a tolerance that is not
-    None or a finite number > 0, an iteration count that is not an integer ≥ 0, or a
-    step fraction outside (0, 1)."""
+    None or a finite number > 0, or an iteration count that is not an integer ≥ 0."""
     for name, v in tols.items():
         if v is None:
             continue
@@ -59,8 +63,6 @@ def check_options(tols: dict, *, refine, ruiz_iters, step_fraction=None) -> None
             raise ValueError(f"{name} must be a finite number > 0 or None, got {v!r}")
     whole_number("refine", refine)
     whole_number("ruiz_iters", ruiz_iters)
-    if step_fraction is not None and not (0 < step_fraction < 1):
-        raise ValueError(f"step_fraction must lie in (0, 1), got {step_fraction!r}")
 
 
 def first_bad(
