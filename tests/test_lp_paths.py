@@ -117,7 +117,9 @@ def test_the_ipm_runs_on_what_the_line_path_leaves_gathered():
     grad = jax.grad(total, argnums=(0, 1), has_aux=True)
     c, h = jnp.asarray(data["c"]), jnp.asarray(data["h"])
     (gc, gh), sol = grad(c, h, -1)
-    np.testing.assert_allclose(np.asarray(gc)[ok], np.asarray(sol.x)[ok], atol=1e-7)
+    # (An IPM's x is within 3e-7 of the vertex at its tolerances, whose objective is
+    # 1e-9 from HiGHS's; the implicit gradient is the vertex's.)
+    np.testing.assert_allclose(np.asarray(gc)[ok], np.asarray(sol.x)[ok], atol=1e-6)
     # (The IPM's z is exact to its tolerance: 1e-6 apart from the implicit gradient.)
     np.testing.assert_allclose(np.asarray(gh)[ok], -np.asarray(sol.z)[ok], atol=1e-5)
     # Data shared by the batch (LP 0's, which only the IPM solves) sum their gradients.

@@ -228,6 +228,13 @@ def _advance_chunk(advance: Callable, cap, problem_carry):
     return jax.vmap(advance, in_axes=(0, 0, None))(*problem_carry, cap)
 
 
+def relative_gap(pobj: Array, dobj: Array, cost_scale: Array) -> Array:
+    """|pobj − dobj| / (‖c‖∞ + |pobj| + |dobj|): the duality gap of the problem with its
+    cost at unit scale, relative to 1 + its objectives, so that it reads the same for c
+    and for 10⁻⁸·c (‖c‖∞ is the objective's change for a unit move of x)."""
+    return jnp.abs(pobj - dobj) / (cost_scale + jnp.abs(pobj) + jnp.abs(dobj))
+
+
 def certificate_distance(t, aty_max, byhz, axs_max, ctx) -> Array:
     """How far the better infeasibility certificate is from holding (≤ 1: it holds).
 
@@ -279,6 +286,7 @@ def advance(
     t,
     solved: int,
     numerical_error: int,
+    restart: Callable | None = None,
 ):
     """Run ``step`` from ``carry`` (:func:`start`) until ``classify`` leaves RUNNING or
     ``iteration ≥ cap``; ``carry`` can be advanced again with a higher cap.
@@ -293,11 +301,15 @@ def advance(
       cap: iteration limit (int or traced).
       t: tolerances with ``feas`` and ``gap``.
       solved, numerical_error: the solver's status codes for the fallback.
+      restart: optional (state, status) → (state, status, restarted): a status that
+        opens another problem (the LP's phase 1) returns its start, RUNNING; the
+        fallback's record starts afresh there.
 
     At the precision floor (float32 especially) the iterates can stall or blow up
     after reaching the best they can do: the loop stops and falls back to the most
     nearly optimal iterate seen, SOLVED only within the 10× band the solvers' final
-    re-check on the original data also allows. Growth of the optimality residuals
+    re-check on the original data also allows; a failed end returns the last sound
+    iterate (NUMERICAL_ERROR). Growth of the optimality residuals
     alone is not divergence: on the way to an infeasibility certificate τ → 0 and
     they grow; progress counts the certificates too.
     """
@@ -328,6 +340,16 @@ def advance(
         best_prog = jnp.minimum(best_prog, prog_new)
         new = jax.tree.map(lambda a, b: jnp.where(diverged, a, b), best, new)
         status = jnp.where(diverged, fallback, status)
+        # A failed end (non-finite or diverged, and not near an optimum) keeps the last
+        # sound iterate: the solver's end can still read a certificate off it.
+        failed = status == numerical_error
+        new = jax.tree.map(lambda a, b: jnp.where(failed, a, b), st, new)
+        if restart is not None:
+            new, status, fresh = restart(new, status)
+            opt_fresh, _ = merits(new)
+            best = jax.tree.map(lambda a, b: jnp.where(fresh, a, b), new, best)
+            best_opt = jnp.where(fresh, opt_fresh, best_opt)
+            best_prog = jnp.where(fresh, jnp.inf, best_prog)
         return (
             new._replace(status=status.astype(jnp.int32), iteration=st.iteration + 1),
             best,

@@ -140,10 +140,12 @@ class LPSolution(NamedTuple):
 
     For PRIMAL_INFEASIBLE, ``x = 0`` and (y, z, z_lower, z_upper) is a Farkas
     certificate scaled so that ``b_eqᵀy + hᵀz − lᵀz_lower + uᵀz_upper = −1``;
-    ``objective = +inf``. For DUAL_INFEASIBLE, ``x`` is a recession direction with
-    ``cᵀx = −1``, the duals are 0 and ``objective = −inf``. For MAX_ITERATIONS and
-    NUMERICAL_ERROR the last iterate is returned. For INVALID_INPUT everything is 0 and
-    ``objective = nan``.
+    ``objective = +inf`` (also for an LP that is dual infeasible too). For
+    DUAL_INFEASIBLE (the LP is feasible and unbounded below), ``x`` is a recession
+    direction with ``cᵀx = −1``, the duals are 0 and ``objective = −inf``. For
+    MAX_ITERATIONS and NUMERICAL_ERROR the last sound iterate is returned. What each
+    status guarantees, and in which scales it is measured: docs/solvers.md. For
+    INVALID_INPUT everything is 0 and ``objective = nan``.
     """
 
     x: Array
@@ -191,6 +193,14 @@ class IPMState(NamedTuple):
     kappa: Array
     iteration: Array
     status: Array
+    phase: Array  # () 0: the LP; 1: its feasibility problem (c = 0), after a ray was found
+    ray: Array  # (n,) the recession ray found in phase 0 (zeros before)
+    ray_s: Array  # (M,) its slacks −Ĝ ray
+
+
+def _cost(P: _Problem, st: IPMState) -> _Problem:
+    """``P`` with the cost of ``st``'s phase: c, or 0 on the feasibility problem."""
+    return P._replace(c=jnp.where(st.phase == 1, jnp.zeros_like(P.c), P.c))
 
 
 # ----------------------------------------------------------------------------
@@ -369,29 +379,75 @@ def _unscale_primal_rows(P: _Problem, r: Array) -> Array:
     return jnp.concatenate([rg / P.dG, rl * P.E, ru * P.E]) * P.row_on
 
 
-def _metrics(P: _Problem, st: IPMState, t: _Tols, norms: tuple) -> _Metrics:
+class _Scales(NamedTuple):
+    """The problem's own scales, in which every stopping measure is taken.
+
+    The measures are those of the problem with every constraint row and the cost
+    scaled to unit ∞-norm: residuals of row i are divided by its norm, the dual
+    residual and objectives by ‖c‖∞. So a status means the same whatever the units of
+    the rows and of the cost (a row or c × 10⁻⁸ is the same problem); an all-zero row
+    or cost keeps the scale 1.
+    """
+
+    rA: Array  # (p,) ‖A_i‖∞
+    rhat: Array  # (M,) ‖Ĝ_i‖∞: G's rows, then 1 for the bound rows
+    cn: Array  # () ‖c‖∞
+    bn: Array  # () ‖(b_i/‖A_i‖, h_i/‖G_i‖, l, u)‖∞ over the rows present
+
+
+def _scales(orig) -> _Scales:
+    """:class:`_Scales` of the masked original data (``_orig_from_data``)."""
+    oc, oA, ob, oG, oh, olb, oub, g_on, _has_lb, _has_ub = orig
+    n, dt = oc.shape[0], oc.dtype
+
+    def norm_or_one(v):
+        return jnp.where(v > 0, v, 1.0)
+
+    rA = norm_or_one(jnp.max(jnp.abs(oA), axis=1) if n else jnp.zeros(oA.shape[0], dt))
+    rG = norm_or_one(jnp.max(jnp.abs(oG), axis=1) if n else jnp.zeros(oG.shape[0], dt))
+    rhat = jnp.concatenate([rG, jnp.ones(2 * n, dt)])
+    cn = norm_or_one(jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, dt)]))))
+    rhs = jnp.concatenate([ob / rA, oh * g_on / rG, olb, oub, jnp.zeros(1, dt)])
+    return _Scales(rA, rhat, cn, jnp.max(jnp.abs(rhs)))
+
+
+def _metrics(P: _Problem, st: IPMState, t: _Tols, sc: _Scales) -> _Metrics:
+    r"""Stopping measures of an iterate, on the original data in its own scales
+    (:class:`_Scales`): relative primal and dual residuals and gap,
+
+    .. math::
+
+        \frac{\max_i |r_{p,i}|/\|a_i\|_\infty}{1 + \|\tilde b\|_\infty},\quad
+        \frac{\|r_d\|_\infty}{2\|c\|_\infty},\quad
+        \frac{|c^\top x - d|}{\|c\|_\infty + |c^\top x| + |d|},
+
+    and the infeasibility certificates measured the same way (of the phase's problem:
+    with c = 0 in phase 1, :func:`_restart`).
+    """
+    P = _cost(P, st)
     x, y, z, s, tau, _kappa = st.x, st.y, st.z, st.s, st.tau, st.kappa
-    bnorm, cnorm = norms
     tau_safe = jnp.maximum(tau, t.tiny)
     hz = P.h * P.row_on  # masked rows carry no data
+    zero = jnp.zeros(1, x.dtype)
+    p = P.A.shape[0]
     # Optimality, at (x, y, z, s) / τ.
-    rp_eq = (P.A @ x - P.b * tau) / P.dA / tau_safe if P.A.shape[0] else jnp.zeros(0, x.dtype)
-    rp_in = _unscale_primal_rows(P, _g_apply(P, x) + s - P.h * tau) / tau_safe
+    rp_eq = (P.A @ x - P.b * tau) / P.dA / sc.rA / tau_safe if p else jnp.zeros(0, x.dtype)
+    rp_in = _unscale_primal_rows(P, _g_apply(P, x) + s - P.h * tau) / sc.rhat / tau_safe
     rd = (P.c * tau + P.A.T @ y + _g_apply_t(P, z)) / P.E / P.cs / tau_safe
-    pres = jnp.max(jnp.abs(jnp.concatenate([rp_eq, rp_in, jnp.zeros(1, x.dtype)]))) / (1 + bnorm)
-    dres = jnp.max(jnp.abs(jnp.concatenate([rd, jnp.zeros(1, x.dtype)]))) / (1 + cnorm)
+    pres = jnp.max(jnp.abs(jnp.concatenate([rp_eq, rp_in, zero]))) / (1 + sc.bn)
+    dres = jnp.max(jnp.abs(jnp.concatenate([rd, zero]))) / (2 * sc.cn)
     pobj = (P.c @ x) / P.cs / tau_safe
     dobj = -(P.b @ y + hz @ z) / P.cs / tau_safe
-    gap = jnp.abs(pobj - dobj) / (1 + jnp.abs(pobj) + jnp.abs(dobj))
+    gap = _ipm.relative_gap(pobj, dobj, sc.cn)
     # Infeasibility certificates, on the unnormalised iterate.
     byhz = P.b @ y + hz @ z
     aty = (P.A.T @ y + _g_apply_t(P, z * P.row_on)) / P.E
-    aty_max = jnp.max(jnp.abs(jnp.concatenate([aty, jnp.zeros(1, x.dtype)])))
+    aty_max = jnp.max(jnp.abs(jnp.concatenate([aty, zero])))
     pinf = (byhz < 0) & (aty_max <= -t.infeas * byhz)
-    ctx = P.c @ x / P.cs
-    ax = P.A @ x / P.dA if P.A.shape[0] else jnp.zeros(0, x.dtype)
-    gxs = _unscale_primal_rows(P, _g_apply(P, x) + s)
-    axs_max = jnp.max(jnp.abs(jnp.concatenate([ax, gxs, jnp.zeros(1, x.dtype)])))
+    ctx = P.c @ x / P.cs / sc.cn
+    ax = P.A @ x / P.dA / sc.rA if p else jnp.zeros(0, x.dtype)
+    gxs = _unscale_primal_rows(P, _g_apply(P, x) + s) / sc.rhat
+    axs_max = jnp.max(jnp.abs(jnp.concatenate([ax, gxs, zero])))
     dinf = (ctx < 0) & (axs_max <= -t.infeas * ctx)
 
     cert = _ipm.certificate_distance(t, aty_max, byhz, axs_max, ctx)
@@ -448,12 +504,43 @@ def _initial_point(P: _Problem, kind: str, t: _Tols, refine: int) -> IPMState:
         kappa=jnp.ones((), dt),
         iteration=jnp.zeros((), jnp.int32),
         status=jnp.array(RUNNING, jnp.int32),
+        phase=jnp.zeros((), jnp.int32),
+        ray=jnp.zeros(n, dt),
+        ray_s=jnp.zeros(M, dt),
     )
+
+
+def _restart(st0: IPMState):
+    """The switch to phase 1 (:class:`IPMState`): an LP whose cost descends along a
+    recession ray is unbounded only if it is feasible, so the ray is kept and the IPM
+    restarts on the feasibility problem (c = 0) from ``st0``'s primal point with
+    y = 0, z = 1 (the initial point of that problem: its primal part does not depend on
+    c). Its SOLVED is then the LP's DUAL_INFEASIBLE; its PRIMAL_INFEASIBLE stands (the
+    LP is both primal and dual infeasible, and the Farkas certificate is the answer)."""
+
+    def restart(st: IPMState, status: Array) -> tuple[IPMState, Array, Array]:
+        go = (status == LPStatus.DUAL_INFEASIBLE) & (st.phase == 0)
+        fresh = st0._replace(
+            y=jnp.zeros_like(st0.y),
+            z=jnp.ones_like(st0.z),
+            tau=jnp.ones_like(st0.tau),
+            kappa=jnp.ones_like(st0.kappa),
+            iteration=st.iteration,
+            status=jnp.array(RUNNING, jnp.int32),
+            phase=jnp.ones((), jnp.int32),
+            ray=st.x,
+            ray_s=st.s,
+        )
+        new = jax.tree.map(lambda a, b: jnp.where(go, a, b), fresh, st)
+        return new, jnp.where(go, RUNNING, status).astype(jnp.int32), go
+
+    return restart
 
 
 def _ipm_step(
     P: _Problem, st: IPMState, kind: str, t: _Tols, opts: LPOptions
 ) -> tuple[IPMState, Array]:
+    P = _cost(P, st)
     x, y, z, s, tau, kappa = st.x, st.y, st.z, st.s, st.tau, st.kappa
     M = s.shape[0]
     mu = (s @ z + tau * kappa) / (M + 1)
@@ -504,6 +591,9 @@ def _ipm_step(
         kappa=jnp.maximum(kappa + alpha * dkappa, t.tiny),
         iteration=st.iteration + 1,
         status=st.status,
+        phase=st.phase,
+        ray=st.ray,
+        ray_s=st.ray_s,
     )
     stalled = ~(alpha > 1e-10)
     return new, stalled
@@ -535,7 +625,9 @@ def _canonicalise(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None, skip=
     Gs = G * dG[:, None] * E[None, :]
     cE = c * E
     cmax = jnp.max(jnp.abs(cE)) if n else jnp.zeros((), dt)
-    cs = 1.0 / jnp.clip(cmax, 1e-6, 1e6)
+    # The cost at unit scale, whatever its units (a zero cost keeps 1).
+    cs = 1.0 / jnp.clip(cmax, opts.resolved(dt).tiny ** 0.5, opts.resolved(dt).tiny ** -0.5)
+    cs = jnp.where(cmax > 0, cs, 1.0)
     ml = has_lb.astype(dt)
     mu = has_ub.astype(dt)
     hs = jnp.concatenate(
@@ -585,10 +677,7 @@ def _begin(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None, skip=None):
     # to trace under linearisation (jax 0.10): the range test then always runs.
     axis, discard = (batch_axis, False) if skip is None else (None, skip)
     P, valid, orig, consistent, b_perp = _canonicalise(c, A, b, G, h, lb, ub, opts, axis, discard)
-    oc, _oA, ob, _oG, oh, olb, oub, g_on, _has_lb, _has_ub = orig
-    bnorm = jnp.max(jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, jnp.zeros(1, c.dtype)])))
-    cnorm = jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, c.dtype)])))
-    norms = (bnorm, cnorm)
+    norms = _scales(orig)
 
     st0 = _initial_point(P, kind, t, opts.refine)
     # Inconsistent redundant equalities: b ∉ range(A). The residual direction is an exact
@@ -599,6 +688,8 @@ def _begin(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None, skip=None):
         [LPStatus.INVALID_INPUT, LPStatus.PRIMAL_INFEASIBLE],
         _classify(_metrics(P, st0, t, norms), st0, t),
     ).astype(jnp.int32)
+    restart = _restart(st0)
+    st0, status0, _ = restart(st0, status0)
     st0 = st0._replace(
         y=jnp.where(valid & ~consistent, y_cert, st0.y),
         z=jnp.where(valid & ~consistent, 0.0, st0.z),
@@ -607,7 +698,7 @@ def _begin(c, A, b, G, h, lb, ub, opts: LPOptions, batch_axis=None, skip=None):
     carry = _ipm.start(lambda st: _metrics(P, st, t, norms), st0, t)
     if skip is not None:
         carry = _ipm.only_running(carry, ~skip)
-    return (P, norms), carry, orig
+    return (P, norms, restart), carry, orig
 
 
 def _advance(problem, carry, cap, opts: LPOptions, batch_axis: str | None = None):
@@ -618,7 +709,7 @@ def _advance(problem, carry, cap, opts: LPOptions, batch_axis: str | None = None
     masked one, each whatever else is in its chunk (:func:`_ipm.by_kind`; a chunk of
     one kind runs one loop). Both paths solve the same systems.
     """
-    P, norms = problem
+    P, norms, restart = problem
     t = opts.resolved(P.c.dtype)
     kind = _kkt_kind(opts)
 
@@ -632,6 +723,7 @@ def _advance(problem, carry, cap, opts: LPOptions, batch_axis: str | None = None
             t,
             LPStatus.SOLVED,
             LPStatus.NUMERICAL_ERROR,
+            restart,
         )
 
     if kind != "nullspace" or P.c.dtype != jnp.float64:
@@ -692,15 +784,83 @@ def _line_result(orig, valid: Array, t: _Tols) -> tuple[_Raw, Array]:
     return raw, decided
 
 
+def _polished(
+    P: _Problem, st: IPMState, status: Array, t: _Tols, sc: _Scales
+) -> tuple[IPMState, Array]:
+    r"""Certificates read off an iterate the IPM could not finish (NUMERICAL_ERROR or
+    MAX_ITERATIONS, ``status``): the state with the certificate in place, and its status.
+
+    Near an infeasibility certificate the KKT systems grow ill-conditioned (τ → 0) and
+    a step can stall one digit short of the test. A certificate is checkable whatever
+    produced it, so the iterate's is made exact where it can be:
+
+    * Farkas: the duals on their support S (z_i ≥ 10⁻⁶ max z) are projected onto the
+      null space of :math:`M = [A^\top\; \hat G_S^\top]`,
+      :math:`v \leftarrow v - M^\top (M M^\top + \delta I)^{-1} M v` (two passes),
+      which keeps bᵀy + ĥᵀz near its value and makes Aᵀy + Ĝᵀz vanish;
+    * ray: x is projected onto null(A) (the QR basis), with s = max(−Ĝx, 0).
+
+    Each is kept only if it passes the same test as an iterate's certificate
+    (:func:`_metrics`, z ≥ 0 on the rows present); else the state and status are
+    unchanged.
+    """
+    n = P.c.shape[0]
+    dt = P.c.dtype
+    zr = st.z * P.row_on
+    on = (zr >= 1e-6 * jnp.max(jnp.concatenate([zr, jnp.zeros(1, dt)]))) & (P.row_on > 0)
+    S = on.astype(dt)
+    H = P.A.T @ P.A + _g_normal(P, S) + t.static_reg * jnp.eye(n, dtype=dt)
+    L = _linalg.chol_factor(H, t.static_reg)
+    y, z = st.y, zr * S
+    for _ in range(2):
+        w = _linalg.chol_solve(L, P.A.T @ y + _g_apply_t(P, z))
+        y, z = y - P.A @ w, (z - _g_apply(P, w)) * S
+    zero = jnp.zeros(1, dt)
+    byhz = P.b @ y + (P.h * P.row_on) @ z
+    aty = (P.A.T @ y + _g_apply_t(P, z)) / P.E
+    farkas = (
+        (byhz < 0)
+        & jnp.all(z >= 0)
+        & (jnp.max(jnp.abs(jnp.concatenate([aty, zero]))) <= -t.infeas * byhz)
+    )
+    x = P.Q @ (P.null * (P.Q.T @ st.x)) if P.A.shape[0] else st.x
+    gx = _g_apply(P, x) * P.row_on
+    s = jnp.maximum(-gx, 0.0)
+    ctx = P.c @ x / P.cs / sc.cn
+    ax = P.A @ x / P.dA / sc.rA if P.A.shape[0] else jnp.zeros(0, dt)
+    gxs = _unscale_primal_rows(P, gx + s) / sc.rhat
+    ray = (ctx < 0) & (jnp.max(jnp.abs(jnp.concatenate([ax, gxs, zero]))) <= -t.infeas * ctx)
+    ray = ray & ~farkas & (st.phase == 0)
+    cert = farkas | ray
+    out = st._replace(
+        y=jnp.where(farkas, y, st.y),
+        z=jnp.where(farkas, z, jnp.where(ray, jnp.ones_like(st.z), st.z)),
+        x=jnp.where(ray, x, st.x),
+        s=jnp.where(ray, s, st.s),
+    )
+    status = jnp.select(
+        [farkas, ray], [LPStatus.PRIMAL_INFEASIBLE, LPStatus.DUAL_INFEASIBLE], status
+    )
+    return jax.tree.map(lambda a, b: jnp.where(cert, a, b), out, st), status.astype(jnp.int32)
+
+
 def _end(problem, carry, orig, opts: LPOptions) -> tuple[_Raw, tuple]:
     """The raw result in original units (or the normalised certificate), and ``orig``."""
-    P, _norms = problem
+    P, sc, _restart_fn = problem
     st = carry[0]
     n, p = P.c.shape[0], P.A.shape[0]
     c = P.c
     t = opts.resolved(c.dtype)
     oc, _oA, ob, _oG, oh, olb, oub, g_on, _has_lb, _has_ub = orig
     status = jnp.where(st.status == RUNNING, LPStatus.MAX_ITERATIONS, st.status).astype(jnp.int32)
+    unfinished = (status == LPStatus.MAX_ITERATIONS) | (status == LPStatus.NUMERICAL_ERROR)
+    st_c, status_c = _polished(P, st, status, t, sc)
+    st = jax.tree.map(lambda a, b: jnp.where(unfinished, a, b), st_c, st)
+    status = jnp.where(unfinished, status_c, status)
+    # Phase 1 (_restart) found the LP feasible: it is unbounded along the kept ray.
+    unbounded = (st.phase == 1) & (status == LPStatus.SOLVED)
+    status = jnp.where(unbounded, LPStatus.DUAL_INFEASIBLE, status).astype(jnp.int32)
+    st = st._replace(x=jnp.where(unbounded, st.ray, st.x), s=jnp.where(unbounded, st.ray_s, st.s))
 
     # Back to original units.
     tau = jnp.maximum(st.tau, t.tiny)
@@ -760,23 +920,22 @@ def _recheck(raw: _Raw, orig, t: _Tols):
     x, y, zh = raw.x, raw.y, raw.zhat
     z, zl, zu = zh[:m], zh[m : m + n], zh[m + n :]
     zero = jnp.zeros(1, x.dtype)
-    bnorm = jnp.max(jnp.abs(jnp.concatenate([ob, oh * g_on, olb, oub, zero])))
-    cnorm = jnp.max(jnp.abs(jnp.concatenate([oc, zero])))
+    sc = _scales(orig)
     viol = jnp.concatenate(
         [
-            jnp.abs(oA @ x - ob),
-            jnp.maximum(oG @ x - oh, 0.0) * g_on,
+            jnp.abs(oA @ x - ob) / sc.rA,
+            jnp.maximum(oG @ x - oh, 0.0) * g_on / sc.rhat[:m],
             jnp.maximum(olb - x, 0.0) * has_lb,
             jnp.maximum(x - oub, 0.0) * has_ub,
             zero,
         ]
     )
-    pres = jnp.max(viol) / (1 + bnorm)
+    pres = jnp.max(viol) / (1 + sc.bn)
     rd = oc + oA.T @ y + oG.T @ z - zl + zu
-    dres = jnp.max(jnp.abs(jnp.concatenate([rd, zero]))) / (1 + cnorm)
+    dres = jnp.max(jnp.abs(jnp.concatenate([rd, zero]))) / (2 * sc.cn)
     pobj = oc @ x
     dobj = -(ob @ y) - (oh * g_on) @ z + olb @ zl - oub @ zu
-    gap = jnp.abs(pobj - dobj) / (1 + jnp.abs(pobj) + jnp.abs(dobj))
+    gap = _ipm.relative_gap(pobj, dobj, sc.cn)
     return pres, dres, gap, pobj
 
 

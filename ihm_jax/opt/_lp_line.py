@@ -128,7 +128,7 @@ def line_candidate(orig, valid: Array, feas: float, rank_tol: float, tiny: float
 
     d = c @ u
     cnorm = jnp.max(jnp.abs(jnp.concatenate([c, jnp.zeros(1, dt)])))
-    flat_cost = jnp.abs(d) <= 0.1 * feas * (1.0 + cnorm)
+    flat_cost = jnp.abs(d) <= 0.1 * feas * cnorm  # relative to the cost's own scale
     end = jnp.where(d < 0, t_hi, t_lo)  # the end the cost descends to
     bounded = jnp.isfinite(end)
     t = jnp.where(

@@ -480,27 +480,59 @@ class _Metrics(NamedTuple):
     cert: Array  # how far the better certificate is from holding (≤ 1: holds)
 
 
-def _metrics(P: _Problem, st: IPMState, t: _Tols, norms: tuple) -> _Metrics:
+class _Scales(NamedTuple):
+    """The problem's own scales, in which every stopping measure is taken (as the LP
+    solver's ``_Scales``): each equality row, each linear row of G and each SOC block
+    of G (one number per block, so the cone is kept) and the cost at unit ∞-norm."""
+
+    rA: Array  # (p,) ‖A_i‖∞
+    rG: Array  # (m,) ‖G_i‖∞ on linear rows, the block's largest on SOC rows
+    cn: Array  # () ‖c‖∞
+    bn: Array  # () ‖(b_i/rA_i, h_i/rG_i)‖∞
+
+
+def _scales(K: _Cone, orig) -> _Scales:
+    """:class:`_Scales` of the original data (an all-zero row or cost keeps 1)."""
+    oc, oA, ob, oG, oh = orig
+    n, dt = oc.shape[0], oc.dtype
+
+    def norm_or_one(v):
+        return jnp.where(v > 0, v, 1.0)
+
+    rA = norm_or_one(jnp.max(jnp.abs(oA), axis=1) if n else jnp.zeros(oA.shape[0], dt))
+    rows = jnp.max(jnp.abs(oG), axis=1) if n else jnp.zeros(oG.shape[0], dt)
+    lin, socs = _split(K, rows)
+    blocks = [jnp.max(b, axis=1) for b in socs]
+    rG = norm_or_one(
+        _join(lin, [jnp.broadcast_to(m[:, None], b.shape) for m, b in zip(blocks, socs)])
+    )
+    cn = norm_or_one(jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, dt)]))))
+    bn = jnp.max(jnp.abs(jnp.concatenate([ob / rA, oh / rG, jnp.zeros(1, dt)])))
+    return _Scales(rA, rG, cn, bn)
+
+
+def _metrics(P: _Problem, st: IPMState, t: _Tols, sc: _Scales) -> _Metrics:
+    """Stopping measures of an iterate in the problem's own scales (:class:`_Scales`;
+    the same measures as the LP solver's ``_metrics``)."""
     x, y, z, s, tau = st.x, st.y, st.z, st.s, st.tau
-    bnorm, cnorm = norms
     zero = jnp.zeros(1, x.dtype)
     tau_safe = jnp.maximum(tau, t.tiny)
-    rp_eq = (P.A @ x - P.b * tau) / P.dA
-    rp_in = (P.G @ x + s - P.h * tau) / P.dG
+    rp_eq = (P.A @ x - P.b * tau) / P.dA / sc.rA
+    rp_in = (P.G @ x + s - P.h * tau) / P.dG / sc.rG
     rd = (P.c * tau + P.A.T @ y + P.G.T @ z) / P.E / P.cs
-    pres = jnp.max(jnp.abs(jnp.concatenate([rp_eq, rp_in, zero]))) / (1 + bnorm) / tau_safe
-    dres = jnp.max(jnp.abs(jnp.concatenate([rd, zero]))) / (1 + cnorm) / tau_safe
+    pres = jnp.max(jnp.abs(jnp.concatenate([rp_eq, rp_in, zero]))) / (1 + sc.bn) / tau_safe
+    dres = jnp.max(jnp.abs(jnp.concatenate([rd, zero]))) / (2 * sc.cn) / tau_safe
     pobj = (P.c @ x) / P.cs / tau_safe
     dobj = -(P.b @ y + P.h @ z) / P.cs / tau_safe
-    gap = jnp.abs(pobj - dobj) / (1 + jnp.abs(pobj) + jnp.abs(dobj))
-    # Certificates on the unnormalised iterate, in original units (scale-free).
+    gap = _ipm.relative_gap(pobj, dobj, sc.cn)
+    # Certificates on the unnormalised iterate, in the problem's own scales.
     byhz = P.b @ y + P.h @ z
     aty = (P.A.T @ y + P.G.T @ z) / P.E
     aty_max = jnp.max(jnp.abs(jnp.concatenate([aty, zero])))
     pinf = (byhz < 0) & (aty_max <= -t.infeas * byhz)
-    ctx = P.c @ x / P.cs
-    ax = P.A @ x / P.dA
-    gxs = (P.G @ x + s) / P.dG
+    ctx = P.c @ x / P.cs / sc.cn
+    ax = P.A @ x / P.dA / sc.rA
+    gxs = (P.G @ x + s) / P.dG / sc.rG
     axs_max = jnp.max(jnp.abs(jnp.concatenate([ax, gxs, zero])))
     dinf = (ctx < 0) & (axs_max <= -t.infeas * ctx)
     cert = _ipm.certificate_distance(t, aty_max, byhz, axs_max, ctx)
@@ -661,7 +693,8 @@ def _canonicalise(K: _Cone, c, A, b, G, h, opts: SOCPOptions):
     Gs = G * dG[:, None] * E[None, :]
     cE = c * E
     cmax = jnp.max(jnp.abs(cE)) if n else jnp.zeros((), dt)
-    cs = 1.0 / jnp.clip(cmax, 1e-6, 1e6)
+    # The cost at unit scale, whatever its units (a zero cost keeps 1).
+    cs = jnp.where(cmax > 0, 1.0 / jnp.clip(cmax, t.tiny**0.5, t.tiny**-0.5), 1.0)
     bs = dA * b
     eb = _linalg.equality_basis(As, bs, t.rank_tol, t.tiny, t.feas)
     Q, Rr, Ry, null, consistent, b_perp, _full_rank = eb
@@ -674,11 +707,7 @@ def _begin(K: _Cone, c, A, b, G, h, opts: SOCPOptions):
     dt = c.dtype
     t = opts.resolved(dt)
     P, valid, orig, consistent, b_perp = _canonicalise(K, c, A, b, G, h, opts)
-    oc, _oA, ob, _oG, oh = orig
-    zero = jnp.zeros(1, dt)
-    bnorm = jnp.max(jnp.abs(jnp.concatenate([ob, oh, zero])))
-    cnorm = jnp.max(jnp.abs(jnp.concatenate([oc, zero])))
-    norms = (bnorm, cnorm)
+    norms = _scales(K, orig)
 
     st0 = _initial_point(K, P, t, opts.refine)
     y_cert = -b_perp / jnp.maximum(b_perp @ b_perp, t.tiny)
@@ -765,28 +794,31 @@ def _recheck(K: _Cone, raw: _Raw, orig, t: _Tols):
     oc, oA, ob, oG, oh = orig
     x, y, z = raw.x, raw.y, raw.z
     zero = jnp.zeros(1, x.dtype)
-    bnorm = jnp.max(jnp.abs(jnp.concatenate([ob, oh, zero])))
-    cnorm = jnp.max(jnp.abs(jnp.concatenate([oc, zero])))
+    sc = _scales(K, orig)
+
+    def cone_viol(u):  # u: a slack or a dual in the blocks' own scales
+        return _cone_violation(K, u, t.tiny)
+
     s = oh - oG @ x
-    viol = jnp.concatenate([jnp.abs(oA @ x - ob), zero])
-    pres = jnp.maximum(jnp.max(viol), _cone_violation(K, s, t.tiny)) / (1 + bnorm)
+    viol = jnp.concatenate([jnp.abs(oA @ x - ob) / sc.rA, zero])
+    pres = jnp.maximum(jnp.max(viol), cone_viol(s / sc.rG)) / (1 + sc.bn)
     rd = oc + oA.T @ y + oG.T @ z
-    dres = jnp.maximum(
-        jnp.max(jnp.abs(jnp.concatenate([rd, zero]))), _cone_violation(K, z, t.tiny)
-    ) / (1 + cnorm)
+    dres = jnp.maximum(jnp.max(jnp.abs(jnp.concatenate([rd, zero]))), cone_viol(z * sc.rG)) / (
+        2 * sc.cn
+    )
     pobj = oc @ x
     dobj = -(ob @ y) - oh @ z
-    gap = jnp.abs(pobj - dobj) / (1 + jnp.abs(pobj) + jnp.abs(dobj))
-    # Certificates (normalised to bᵀy + hᵀz = −1 and cᵀx = −1 by _solve_one).
+    gap = _ipm.relative_gap(pobj, dobj, sc.cn)
+    # Certificates (normalised to bᵀy + hᵀz = −1 and cᵀx = −1 by _solve_one), with the
+    # rows and the cost at unit scale.
+    yr, zr, xr = y * sc.rA, z * sc.rG, x * sc.cn
     aty = jnp.max(jnp.abs(jnp.concatenate([oA.T @ y + oG.T @ z, zero])))
-    zsz = jnp.max(jnp.abs(jnp.concatenate([y, z, zero])))
-    pinf_ok = (aty <= 10 * t.infeas * (1 + zsz)) & (
-        _cone_violation(K, z, t.tiny) <= 10 * t.infeas * (1 + zsz)
-    )
-    xs = jnp.max(jnp.abs(jnp.concatenate([x, zero])))
-    ax = jnp.max(jnp.abs(jnp.concatenate([oA @ x, zero])))
+    zsz = jnp.max(jnp.abs(jnp.concatenate([yr, zr, zero])))
+    pinf_ok = (aty <= 10 * t.infeas * (1 + zsz)) & (cone_viol(zr) <= 10 * t.infeas * (1 + zsz))
+    xs = jnp.max(jnp.abs(jnp.concatenate([xr, zero])))
+    ax = jnp.max(jnp.abs(jnp.concatenate([oA @ xr / sc.rA, zero])))
     dinf_ok = (ax <= 10 * t.infeas * (1 + xs)) & (
-        _cone_violation(K, -(oG @ x), t.tiny) <= 10 * t.infeas * (1 + xs)
+        cone_viol(-(oG @ xr) / sc.rG) <= 10 * t.infeas * (1 + xs)
     )
     return pres, dres, gap, pobj, pinf_ok, dinf_ok
 

@@ -25,8 +25,14 @@ class LPStatus(enum.IntEnum):
 
 _MESSAGES = {
     LPStatus.SOLVED: "optimal to the requested tolerances (re-checked on the original data)",
-    LPStatus.PRIMAL_INFEASIBLE: "primal infeasible: a Farkas certificate (y, z) was found",
-    LPStatus.DUAL_INFEASIBLE: "dual infeasible (unbounded below): a recession direction was found",
+    LPStatus.PRIMAL_INFEASIBLE: (
+        "primal infeasible: a Farkas certificate (y, z) was found (also when the dual is "
+        "infeasible too)"
+    ),
+    LPStatus.DUAL_INFEASIBLE: (
+        "dual infeasible: a recession ray was found (LP: and a feasible point, so it is "
+        "unbounded below; docs/solvers.md)"
+    ),
     LPStatus.MAX_ITERATIONS: "iteration limit reached before convergence",
     LPStatus.NUMERICAL_ERROR: (
         "numerical trouble (stalled step, non-finite iterate, or a failed re-check)"
