@@ -831,7 +831,6 @@ def _polished(
     gxs = _unscale_primal_rows(P, gx + s) / sc.rhat
     ray = (ctx < 0) & (jnp.max(jnp.abs(jnp.concatenate([ax, gxs, zero]))) <= -t.infeas * ctx)
     ray = ray & ~farkas & (st.phase == 0)
-    cert = farkas | ray
     out = st._replace(
         y=jnp.where(farkas, y, st.y),
         z=jnp.where(farkas, z, jnp.where(ray, jnp.ones_like(st.z), st.z)),
@@ -841,7 +840,7 @@ def _polished(
     status = jnp.select(
         [farkas, ray], [LPStatus.PRIMAL_INFEASIBLE, LPStatus.DUAL_INFEASIBLE], status
     )
-    return jax.tree.map(lambda a, b: jnp.where(cert, a, b), out, st), status.astype(jnp.int32)
+    return out, status.astype(jnp.int32)
 
 
 def _end(problem, carry, orig, opts: LPOptions) -> tuple[_Raw, tuple]:
