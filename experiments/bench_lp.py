@@ -15,7 +15,8 @@ first ``--subset`` LPs of each batch. Peers that are missing or fail get a row s
 
 Each JAX row runs in a child process (``--isolate``): with jaxlib 0.10 on a small CPU host,
 batched LAPACK calls (getrf, gesdd, trsm) can deadlock XLA's thread pool, so an idle child
-is killed, rerun, and finally run pinned to one CPU; the row says so.
+is killed, rerun, and finally run pinned to one CPU; the row says so. ihm_jax's CPU
+programs call no LAPACK (``kkt="lu"`` included); the peers that factorise with it do.
 
     python -m experiments.bench_lp --batch 1000 10000 [--out results/bench_lp]
     python -m experiments.bench_lp --quick

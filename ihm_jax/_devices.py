@@ -15,12 +15,16 @@ caller committed to a device, the call stays on one device, so it composes as be
 
 from __future__ import annotations
 
+import collections
 import functools
+import inspect
+import itertools
 import os
 import re
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -48,28 +52,143 @@ def _options_known() -> bool:
     return True
 
 
+# Compiled programs the tuned entry points keep alive, least recently used first:
+# (instance serial, call signature) → the jax.jit wrapper that holds that program.
+# Each solver program holds some 2,000–2,900 memory maps of its code on XLA:CPU, and
+# Linux stops a process at vm.max_map_count (65,530 by default): XLA's compiler then
+# aborts. So the count is bounded, and on Linux the process's maps too.
+_PROGRAMS: collections.OrderedDict[tuple, Any] = collections.OrderedDict()
+_SERIAL = itertools.count()
+MAX_PROGRAMS = 12  # default bound (ihm_jax.set_max_programs; IHM_JAX_MAX_PROGRAMS)
+MAP_BUDGET = 0.5  # evict while the process holds more than this share of max_map_count
+_limits: dict[str, int | None] = {"programs": None}
+
+
+def set_max_programs(n: int | None = None) -> int:
+    """Keep at most ``n`` compiled programs of ihm-jax's batched entry points alive
+    (``solve_lp``, ``solve_socp``, ``plan_batch``, the hand and sweep planners), dropping
+    the least recently used first (None: ``IHM_JAX_MAX_PROGRAMS``, else
+    :data:`MAX_PROGRAMS`). A dropped program is compiled again (or loaded from the
+    compile cache) when its shape comes back. On Linux programs are also dropped while
+    the process holds more than half of ``vm.max_map_count`` memory maps, whatever
+    ``n``. Programs a caller's own ``jit`` compiles around these functions are the
+    caller's. Returns the bound in effect."""
+    if n is None:
+        env = os.environ.get("IHM_JAX_MAX_PROGRAMS", "")
+        n = int(env) if env.strip().isdigit() else MAX_PROGRAMS
+    if not _is_count(n):
+        raise ValueError(f"n must be an integer ≥ 1, got {n!r}")
+    _limits["programs"] = n
+    _evict(keep=0)
+    return n
+
+
+def live_programs() -> int:
+    """The number of compiled programs ihm-jax's batched entry points hold now."""
+    return sum(w._cache_size() for w in _PROGRAMS.values())
+
+
+def _max_map_count() -> int | None:
+    try:
+        with open("/proc/sys/vm/max_map_count") as f:
+            return int(f.read())
+    except (OSError, ValueError):
+        return None
+
+
+_MAX_MAPS = _max_map_count()
+
+
+def memory_maps() -> int | None:
+    """This process's memory maps (Linux), else None."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return f.read().count(b"\n")
+    except OSError:
+        return None
+
+
+def _over_budget() -> bool:
+    if _MAX_MAPS is None:
+        return False
+    maps = memory_maps()
+    return maps is not None and maps > MAP_BUDGET * _MAX_MAPS
+
+
+def _evict(keep: int = 1) -> None:
+    """Drop least recently used programs past the bound (keeping the ``keep`` newest)."""
+    limit = _limits["programs"] or set_max_programs()
+    while len(_PROGRAMS) > keep and (len(_PROGRAMS) > limit or _over_budget()):
+        _, wrapper = _PROGRAMS.popitem(last=False)
+        wrapper.clear_cache()  # frees the executable and its code's memory maps
+
+
+def _leaf_signature(x) -> tuple:
+    """What of one argument leaf selects a compiled program (as jax.jit's own key)."""
+    if isinstance(x, jax.Array):
+        return (x.shape, x.dtype, x.weak_type, x.sharding)
+    if isinstance(x, np.ndarray | np.generic):
+        return (x.shape, x.dtype)
+    return (type(x),)
+
+
 class TunedJit:
     """``jax.jit(fun, **jit_kwargs)`` whose own programs compile with
-    :data:`CPU_COMPILER_OPTIONS` where XLA knows them. Called inside a caller's
-    transformation, it is part of the caller's program and takes the caller's options."""
+    :data:`CPU_COMPILER_OPTIONS` where XLA knows them, and count against the process's
+    bound on live programs (:func:`set_max_programs`): each call signature (argument
+    shapes, dtypes and shardings, static arguments) has its own ``jax.jit`` wrapper,
+    dropped least recently used first. Called inside a caller's transformation, it is
+    part of the caller's program and takes the caller's options."""
 
     def __init__(self, fun: Callable, **jit_kwargs):
+        self.fun = fun
+        self.jit_kwargs = jit_kwargs
         self.tuned = jax.jit(fun, compiler_options=CPU_COMPILER_OPTIONS, **jit_kwargs)
         self.plain = jax.jit(fun, **jit_kwargs)
+        self._serial = next(_SERIAL)
+        self._signature = inspect.signature(fun)
+        self._static = frozenset(jit_kwargs.get("static_argnames", ()))
         functools.update_wrapper(self, fun)
 
     def _jitted(self, args=(), kwargs=None):
         nested = _tracing(jax.tree.leaves((args, kwargs)))  # JAX refuses options there
         return self.plain if nested or not _options_known() else self.tuned
 
+    def _key(self, args, kwargs) -> tuple:
+        bound = self._signature.bind(*args, **kwargs).arguments
+        static = tuple((k, v) for k, v in bound.items() if k in self._static)
+        leaves, treedef = jax.tree.flatten([v for k, v in bound.items() if k not in self._static])
+        return (
+            self._serial,
+            jax.config.read("jax_enable_x64"),
+            static,
+            treedef,
+            tuple(_leaf_signature(x) for x in leaves),
+        )
+
     def __call__(self, *args, **kwargs):
-        return self._jitted(args, kwargs)(*args, **kwargs)
+        if _tracing(jax.tree.leaves((args, kwargs))):
+            return self.plain(*args, **kwargs)
+        key = self._key(args, kwargs)
+        wrapper = _PROGRAMS.pop(key, None)
+        fresh = wrapper is None
+        if wrapper is None:
+            options = {"compiler_options": CPU_COMPILER_OPTIONS} if _options_known() else {}
+            # A function object of its own: evicting this wrapper drops only its traces.
+            own = functools.wraps(self.fun)(lambda *a, **k: self.fun(*a, **k))
+            wrapper = jax.jit(own, **options, **self.jit_kwargs)  # type: ignore[call-overload]
+        _PROGRAMS[key] = wrapper  # most recently used last
+        out = wrapper(*args, **kwargs)
+        if fresh:
+            _evict()
+        return out
 
     def lower(self, *args, **kwargs):
         return self._jitted(args, kwargs).lower(*args, **kwargs)
 
     def _cache_size(self) -> int:
-        return self._jitted()._cache_size()
+        """Compiled programs this function holds now (all its call signatures)."""
+        return sum(w._cache_size() for k, w in _PROGRAMS.items() if k[0] == self._serial)
 
 
 def tuned_jit(**jit_kwargs) -> Callable[[Callable], TunedJit]:

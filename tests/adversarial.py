@@ -227,6 +227,22 @@ def socp_pool(per_kind: int, seed: int) -> tuple[dict, tuple[int, ...], np.ndarr
     return pool, q, np.array(names)
 
 
+def socp_both_infeasible(k: int, seed: int) -> tuple[dict, tuple[int, ...]]:
+    """Grasp SOCPs infeasible by ``kind`` (pull, tangential, frictionless in turn) with
+    one more variable in no constraint and cost −1: primal and dual infeasible (the
+    ray e_last descends, and no point is feasible). One batch, one cone layout."""
+    parts = []
+    for j, kind in enumerate(("pull", "tangential", "frictionless")):
+        g = random_grasp_socp(k, seed=seed + 11 * j, kind=kind)
+        d = {key: np.array(getattr(g, key), float) for key in KEYS[:5]}
+        d["c"] = np.concatenate([d["c"], -np.ones((k, 1))], axis=1)
+        d["A_eq"] = np.concatenate([d["A_eq"], np.zeros((*d["A_eq"].shape[:2], 1))], axis=2)
+        d["G"] = np.concatenate([d["G"], np.zeros((*d["G"].shape[:2], 1))], axis=2)
+        parts.append(d)
+        q = g.q
+    return {key: np.concatenate([p[key] for p in parts]) for key in KEYS[:5]}, q
+
+
 def socp_scaled(pool: dict, q: tuple[int, ...], cost: float = 1.0, rows: float = 1.0) -> dict:
     """``pool`` with c × ``cost`` and every equality row and every cone block of G (one
     factor per block, which keeps the cone) × ``rows``."""

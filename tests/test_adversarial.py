@@ -11,10 +11,15 @@ and the same status whatever the batch around an element.
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import textwrap
+
 import numpy as np
 import pytest
 
 from ihm_jax.opt import LPStatus, solve_lp, solve_socp
+from ihm_jax.opt.problems import random_feasible_lp, random_grasp_socp
 
 from .adversarial import (
     DUAL_INFEASIBLE,
@@ -23,11 +28,13 @@ from .adversarial import (
     SOLVED,
     lp_pool,
     scaled,
+    socp_both_infeasible,
     socp_pool,
     socp_scaled,
 )
 from .lp_reference import highs
 from .socp_reference import clarabel_socp
+from .test_devices import _env
 
 TRUTH = {
     "feasible": SOLVED,
@@ -69,7 +76,8 @@ def false_claims(sol, truth, f_ref, c):
     cert = (st == LPStatus.PRIMAL_INFEASIBLE) | (st == LPStatus.DUAL_INFEASIBLE)
     wrong_cert = cert & (st != truth)
     bad = truth != LPStatus.SOLVED
-    return int(false_solved.sum()), int(wrong_cert.sum()), float((st == truth)[bad].mean())
+    certified = float((st == truth)[bad].mean()) if bad.any() else 1.0
+    return int(false_solved.sum()), int(wrong_cert.sum()), certified
 
 
 def test_lp_families_statuses_mean_what_they_say(lp):
@@ -179,6 +187,47 @@ def test_lp_float32_claims(lp):
     assert (st[names == "feasible"] == LPStatus.SOLVED).mean() >= 0.9
 
 
+@pytest.mark.parametrize(
+    "n, p, m", [(2, 1, 2), (4, 0, 6), (6, 5, 6), (10, 9, 10), (12, 4, 16), (16, 8, 24)]
+)
+def test_lp_planted_optima_at_many_shapes(n, p, m):
+    """Planted optima (degenerate vertices among them) at shapes from 2 to 16 variables,
+    with and without equalities, on the line path (n − p = 1) and the IPM: all SOLVED at
+    HiGHS's objective, alone as in the batch."""
+    kw = {
+        k: np.asarray(v, float) for k, v in random_feasible_lp(24, n, p, m, seed=n).kwargs().items()
+    }
+    sol = solve_lp(**kw)
+    ref = np.array([highs(*(kw[k][i] for k in KEYS)) for i in range(24)])
+    assert (ref[:, 0] == 0).all()
+    truth = np.full(24, LPStatus.SOLVED)
+    assert false_claims(sol, truth, ref[:, 1], kw["c"])[:2] == (0, 0)
+    assert (np.asarray(sol.status) == LPStatus.SOLVED).all()
+    one = solve_lp(**{k: v[5] for k, v in kw.items()})
+    assert int(one.status) == LPStatus.SOLVED
+    assert abs(float(one.objective) - ref[5, 1]) <= OBJ_TOL * (
+        np.abs(kw["c"][5]).max() + abs(ref[5, 1])
+    )
+
+
+@pytest.mark.parametrize("slots", [1, 2, 6])
+def test_socp_grasps_at_many_shapes(slots):
+    """Grasp SOCPs with 1, 2 and 6 contact slots, feasible and infeasible by pull: the
+    statuses Clarabel gives, SOLVED at its objective, the infeasible ones certified."""
+    parts = [random_grasp_socp(12, slots, seed=slots + j, kind=kind) for j, kind in
+             enumerate(("feasible", "pull"))]  # fmt: skip
+    d = {k: np.concatenate([np.asarray(getattr(g, k), float) for g in parts]) for k in KEYS[:5]}
+    q = parts[0].q
+    sol = solve_socp(**d, q=q)
+    ref = [clarabel_socp(*(d[k][i] for k in KEYS[:5]), 0, q) for i in range(24)]
+    truth = np.array([CODE[SOLVED]] * 12 + [CODE[PRIMAL_INFEASIBLE]] * 12)
+    assert [r[0] for r in ref] == ["Solved"] * 12 + ["PrimalInfeasible"] * 12
+    f_ref = np.array([r[1] if r[0] == "Solved" else np.nan for r in ref])
+    fs, wc, certified = false_claims(sol, truth, f_ref, d["c"])
+    assert (fs, wc, certified) == (0, 0, 1.0)
+    assert (np.asarray(sol.status)[:12] == LPStatus.SOLVED).all()
+
+
 @pytest.fixture(scope="module")
 def socp():
     pool, q, names = socp_pool(12, seed=3)
@@ -215,3 +264,107 @@ def test_socp_statuses_do_not_depend_on_the_batch(socp):
     np.testing.assert_array_equal(np.asarray(solve_socp(**rev, q=q, chunk=7).status)[::-1], base)
     for i in range(0, len(names), 6):
         assert int(solve_socp(**{k: v[i] for k, v in pool.items()}, q=q).status) == base[i]
+
+
+def test_socp_both_infeasible_is_primal_infeasible_with_a_farkas_certificate():
+    """An SOCP both primal and dual infeasible (an infeasible grasp and a free variable
+    with cost −1 in no constraint) is PRIMAL_INFEASIBLE, never "unbounded below", and its
+    certificate checks on the data: Aᵀy + Gᵀz = 0, z in the cone, bᵀy + hᵀz = −1. Before
+    the SOCP's phase 1, 3 of these 24 were DUAL_INFEASIBLE."""
+    d, q = socp_both_infeasible(8, seed=5)
+    sol = solve_socp(**d, q=q)
+    assert (np.asarray(sol.status) == LPStatus.PRIMAL_INFEASIBLE).all()
+    y, z = np.asarray(sol.y), np.asarray(sol.z)
+    l = d["G"].shape[1] - sum(q)
+    for i in range(len(y)):
+        size = 1 + np.abs(y[i]).max() + np.abs(z[i]).max()
+        res = d["A_eq"][i].T @ y[i] + d["G"][i].T @ z[i]
+        assert np.abs(res).max() <= 1e-6 * size
+        assert abs(d["b_eq"][i] @ y[i] + d["h"][i] @ z[i] + 1.0) <= 1e-9
+        assert (z[i, :l] >= -1e-9 * size).all()
+        k = l
+        for qi in q:
+            zb = z[i, k : k + qi]
+            assert zb[0] >= np.linalg.norm(zb[1:]) - 1e-9 * size
+            k += qi
+
+
+DEVICES = textwrap.dedent(
+    """
+    import jax
+    from ihm_jax import use_cpu_cores
+    assert use_cpu_cores(2) == 2
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    from ihm_jax.opt import solve_lp, solve_socp
+    from tests.adversarial import lp_pool, socp_pool
+
+    pool, _ = lp_pool(24, seed=0)
+    one, two = solve_lp(**pool, devices=1), solve_lp(**pool, chunk=32)
+    assert len(two.x.sharding.device_set) == 2
+    np.testing.assert_array_equal(np.asarray(one.status), np.asarray(two.status))
+    pool, q, _ = socp_pool(12, seed=3)
+    one, two = solve_socp(**pool, q=q, devices=1), solve_socp(**pool, q=q, chunk=16)
+    assert len(two.x.sharding.device_set) == 2
+    np.testing.assert_array_equal(np.asarray(one.status), np.asarray(two.status))
+    print("OK")
+    """
+)
+
+
+def test_statuses_do_not_depend_on_the_device_count():
+    """The LP and SOCP pools spread over two CPU devices (a fresh process) give the
+    statuses they give on one."""
+    r = subprocess.run(
+        [sys.executable, "-c", DEVICES],
+        env=_env(r"--xla_force_host_platform_device_count=\S*"),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert r.returncode == 0 and r.stdout.strip().endswith("OK"), r.stderr[-3000:]
+
+
+MATES = textwrap.dedent(
+    """
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    from ihm_jax.opt import solve_socp
+    from tests.adversarial import socp_pool
+
+    big, q, _ = socp_pool(66, seed=3)  # 330: several chunks, slow ones among them
+    idx = np.array([0, 1, 17, 33, 50])
+    keep = np.setdiff1d(np.arange(len(big["c"])), idx)
+    for chunk in (37, -1):
+        base = solve_socp(**big, q=q, chunk=chunk)
+        for poison in ("nan", "tiny"):
+            d = {k: v.copy() for k, v in big.items()}
+            if poison == "nan":
+                d["h"][idx, 0] = np.nan
+            else:
+                d["G"][idx] *= 1e-12
+            sol = solve_socp(**d, q=q, chunk=chunk)
+            for f in ("x", "objective", "status", "iterations"):
+                a, b = (np.asarray(getattr(s, f))[keep] for s in (base, sol))
+                bad = ~((a == b) | (np.isnan(a) & np.isnan(b)))
+                assert not bad.any(), (chunk, poison, f, int(bad.sum()))
+    print("OK")
+    """
+)
+
+
+def test_socp_batch_mates_leave_an_element_bit_for_bit():
+    """Poisoning five SOCPs of a batch (NaN data: decided at once; rows × 10⁻¹²: slow)
+    leaves every other element's x, objective, status and iterations bit for bit,
+    though the phases move the still-running elements to other lanes (issue 37, point
+    6). In a fresh process with XLA's default optimisation: the suite's level 0 does not
+    vectorise, so it cannot show lane effects."""
+    r = subprocess.run(
+        [sys.executable, "-c", MATES],
+        env=_env(r"--xla_backend_optimization_level=\S*|--xla_cpu_use_fusion_emitters=\S*"),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert r.returncode == 0 and r.stdout.strip().endswith("OK"), r.stderr[-3000:]

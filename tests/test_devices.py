@@ -392,3 +392,69 @@ def test_tuned_programs_fall_back_where_xla_lacks_the_option(monkeypatch):
         monkeypatch.undo()
         _devices._options_known.cache_clear()
     assert _devices._options_known()
+
+
+@pytest.fixture
+def program_bound():
+    """Restores the default bound on live programs after a test that sets its own."""
+    yield _devices.set_max_programs
+    _devices.set_max_programs()
+
+
+def test_live_programs_stay_bounded_least_recently_used_first(program_bound):
+    """Issue 37, point 7: 200 distinct programs of one tuned function leave at most the
+    bound alive, and their memory maps do not grow with the count; the program used
+    last is kept, the least recently used one dropped and compiled again on demand."""
+    traces = []
+
+    def body(x):
+        traces.append(x.shape)
+        return jnp.sort(x * 2.0, axis=-1).cumsum(axis=0)
+
+    f = _devices.TunedJit(body)
+    per = None
+    if _devices.memory_maps() is not None:  # Linux: one such program's maps, unbounded
+        program_bound(1000)
+        m0 = _devices.memory_maps()
+        for k in range(10):
+            f(np.ones((2, k + 1)))
+        per = (_devices.memory_maps() - m0) / 10
+        assert per >= 3, per
+    program_bound(3)
+    maps = []
+    for k in range(200):
+        np.testing.assert_array_equal(f(np.ones((1, k + 1))), np.full((1, k + 1), 2.0))
+        assert f._cache_size() <= 3 and _devices.live_programs() <= 3
+        maps.append(_devices.memory_maps())
+    assert len(traces) == 210
+    if per is not None:  # the maps of the 197 dropped programs were freed
+        assert max(maps[20:]) - maps[20] < 10 * per, (maps[20], max(maps[20:]), per)
+    f(np.ones((1, 198)))  # in the cache: not traced again, and now the newest
+    assert len(traces) == 210
+    f(np.ones((1, 7)))  # dropped long ago: traced and compiled again, dropping 199's
+    f(np.ones((1, 198)))
+    assert len(traces) == 211
+    f(np.ones((1, 199)))
+    assert len(traces) == 212
+
+
+def test_solver_programs_count_against_the_bound(program_bound):
+    """With a bound of one, a second LP shape drops the first shape's program: the
+    process's live solver programs stay at one and its memory maps at about one
+    program's worth."""
+    program_bound(1)
+    maps = [_devices.memory_maps()]
+    for n in (4, 5, 6):
+        kw = random_feasible_lp(3, n, n - 1, 3, seed=n).kwargs()
+        assert (np.asarray(solve_lp(**kw).status) == 0).all()
+        assert _devices.live_programs() == 1
+        maps.append(_devices.memory_maps())
+    if maps[0] is not None:
+        one = maps[1] - maps[0]
+        assert one > 100 and max(maps[2:]) - maps[1] < 0.5 * one, maps
+
+
+def test_bad_program_bounds_are_refused(program_bound):
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="integer ≥ 1"):
+            program_bound(bad)

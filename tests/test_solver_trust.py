@@ -3,6 +3,7 @@ argument, before any work (``solve_lp``, ``solve_socp``)."""
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 import pytest
 
@@ -93,3 +94,45 @@ def test_large_costs_are_not_stopped_as_diverged(scale):
     assert (np.asarray(big.status)[ok] == LPStatus.SOLVED).all()
     np.testing.assert_allclose(np.asarray(big.objective)[ok],
                                scale * np.asarray(base.objective)[ok], rtol=1e-7)  # fmt: skip
+
+
+def _lp_data(B=4, n=5, p=2, m=6, seed=0):
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(B, p, n))
+    x0 = rng.uniform(0.1, 1.0, size=(B, n))
+    G = rng.normal(size=(B, m, n))
+    return {
+        "c": rng.normal(size=(B, n)),
+        "A_eq": A,
+        "b_eq": np.einsum("bpn,bn->bp", A, x0),
+        "G": G,
+        "h": np.einsum("bmn,bn->bm", G, x0) + 1.0,
+    }
+
+
+@pytest.mark.parametrize("kkt", ["auto", "lu"])
+def test_no_lp_program_calls_lapack(kkt):
+    """jaxlib's batched LAPACK kernels can deadlock XLA:CPU's thread pool on a
+    multi-core host, so no solver program (forward or gradient, on either KKT path) may
+    contain a LAPACK call: a solve can then not hang."""
+    d = _lp_data()
+
+    def f(c, G, h):
+        return solve_lp(c, d["A_eq"], d["b_eq"], G, h, kkt=kkt).objective.sum()
+
+    for fn in (f, jax.grad(f, argnums=(0, 1, 2))):
+        text = jax.jit(fn).lower(d["c"], d["G"], d["h"]).as_text().lower()
+        assert "lapack" not in text and "getrf" not in text
+
+
+def test_no_socp_program_calls_lapack():
+    from ihm_jax.opt.problems import random_grasp_socp
+
+    g = random_grasp_socp(4, seed=0, kind="feasible")
+
+    def f(c, h):
+        return solve_socp(c, g.A_eq, g.b_eq, g.G, h, q=g.q).objective.sum()
+
+    for fn in (f, jax.grad(f, argnums=(0, 1))):
+        text = jax.jit(fn).lower(np.asarray(g.c), np.asarray(g.h)).as_text().lower()
+        assert "lapack" not in text and "getrf" not in text

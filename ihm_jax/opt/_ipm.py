@@ -176,6 +176,20 @@ class Stages(NamedTuple):
     end: Callable
 
 
+# A phased batch (map_phased) moves its still-running elements to other lanes of the
+# vmap. XLA:CPU runs the lanes of a full SIMD vector with the same instructions but the
+# remainder of a width that is not a whole number of vectors with others (measured: a
+# 37-wide chunk changed an SOCP's x by 9e-9 when the NaN elements before it moved it
+# by 5 lanes). Chunks of whole 16-lane groups (AVX-512 float32, the widest) keep an
+# element's result independent of the lane it lands in.
+LANES = 16
+
+
+def whole_lanes(chunk: int | None) -> int | None:
+    """``chunk`` rounded up to a multiple of :data:`LANES` (None stays None)."""
+    return None if chunk is None else -(-chunk // LANES) * LANES
+
+
 def map_phased(stages: Stages, arrays, axes, chunk: int, caps):
     r"""``vmap`` of the whole solve over a batch, in ``chunk``-element chunks, in phases.
 
@@ -186,7 +200,8 @@ def map_phased(stages: Stages, arrays, axes, chunk: int, caps):
     Chunks whose elements are all decided stop at once, so the late phases cost
     about the slow elements only. Every element takes exactly the
     iterations it would alone (the same steps, in another lane): results match
-    :func:`map_chunks` of the whole solve.
+    :func:`map_chunks` of the whole solve, bit for bit when ``chunk`` is a whole number
+    of :data:`LANES` (:func:`whole_lanes`).
 
     Args:
       stages: the cut solve.

@@ -4,9 +4,12 @@ Everything here works on one instance (a static-size matrix) and is meant to be
 batched with ``jax.vmap``. The Cholesky factorisation is unrolled over the static size
 with whole-column (rank-1) updates and static slices: under ``vmap`` every operation is
 element-wise over the batch, XLA fuses the loop, and nothing calls LAPACK per matrix.
-The LU pair wraps ``jax.scipy.linalg`` (LAPACK getrf on CPU, cuSOLVER/cuBLAS batched on
-GPU) for the general, pivoted path. Which is faster where is measured in
-``docs/benchmarks.md``.
+The LU pair (partial pivoting, for the general path) is written in JAX on the CPU, a
+``fori_loop`` of rank-1 updates (the row exchange one of them), so no CPU solver
+program calls LAPACK: jaxlib's batched LAPACK kernels can deadlock on a multi-core
+CPU. On a GPU it is ``jax.lax.linalg.lu`` (cuSOLVER/cuBLAS batched), which compiles
+in seconds where large unrolled programs did not. Which is faster where is measured
+in ``docs/benchmarks.md``.
 """
 
 from __future__ import annotations
@@ -15,8 +18,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
-from jax import Array
+from jax import Array, lax
 
 from . import _ipm
 
@@ -72,12 +74,70 @@ def solve_upper(U: Array, b: Array) -> Array:
 
 
 def lu_factor(K: Array) -> tuple[Array, Array]:
-    """LU with partial pivoting (LAPACK getrf / cuSOLVER)."""
-    return jsl.lu_factor(K)
+    """LU with partial pivoting of an (N, N) matrix, ``K[perm] = L U``: in JAX on the
+    CPU (:func:`pivoted_lu`), ``jax.lax.linalg.lu`` elsewhere."""
+    return lax.platform_dependent(K, cpu=pivoted_lu, default=_library_lu)
+
+
+def _library_lu(K: Array) -> tuple[Array, Array]:
+    lu, _, perm = lax.linalg.lu(K)
+    return lu, perm.astype(jnp.int32)
+
+
+def pivoted_lu(K: Array) -> tuple[Array, Array]:
+    """LU with partial pivoting of an (N, N) matrix, ``K[perm] = L U``, no LAPACK.
+
+    Step k takes the largest remaining entry of column k as pivot and exchanges rows k
+    and π by the rank-1 update ``M + (e_k − e_π)(M_π − M_k)ᵀ`` (zero when π = k), so
+    under ``vmap`` every operation is element-wise over the batch. The steps are one
+    ``fori_loop``: unrolled, the IPM's ``kkt="lu"`` program compiled in 45 s instead of
+    25 s on one core and ran no faster (docs/benchmarks.md). A zero pivot (an exactly
+    singular K) is left in U; the solve then gives non-finite entries, which callers
+    test.
+
+    Returns:
+      lu: (N, N) with U on and above the diagonal and L's multipliers (unit diagonal
+        implied) below it.
+      perm: (N,) int32 row order: ``K[perm] = L U``.
+    """
+    n = K.shape[-1]
+    idx = jnp.arange(n)
+
+    def step(k, state):
+        M, perm = state
+        col = jnp.where(idx >= k, jnp.abs(M[:, k]), -1.0)
+        e = (idx == jnp.argmax(col)).astype(M.dtype)
+        ek = (idx == k).astype(M.dtype)
+        M = M + jnp.outer(ek - e, e @ M - M[k])
+        perm = perm + (ek - e) * (e @ perm - perm[k])
+        piv = M[k, k]
+        mult = jnp.where(idx > k, M[:, k] / jnp.where(piv == 0, 1.0, piv), 0.0)
+        M = M - jnp.outer(mult, jnp.where(idx > k, M[k], 0.0))
+        M = jnp.where((idx == k)[None, :] & (idx > k)[:, None], mult[:, None], M)
+        return M, perm
+
+    M, perm = lax.fori_loop(0, n, step, (K, idx.astype(K.dtype)))
+    return M, perm.astype(jnp.int32)
 
 
 def lu_solve(fac: tuple[Array, Array], b: Array) -> Array:
-    return jsl.lu_solve(fac, b)
+    """Solve ``K x = b`` for b of shape (N,) from :func:`lu_factor`'s ``(lu, perm)``,
+    by two substitutions in ``fori_loop``."""
+    lu, perm = fac
+    n = lu.shape[-1]
+    unit_lower, upper = jnp.tril(lu, -1) + jnp.eye(n, dtype=lu.dtype), jnp.triu(lu)
+    idx = jnp.arange(n)
+
+    def down(i, y):  # L y = b[perm], column by column
+        yi = y[i] / unit_lower[i, i]
+        return jnp.where(idx > i, y - unit_lower[:, i] * yi, y).at[i].set(yi)
+
+    def up(j, x):  # U x = y, from the last column
+        i = n - 1 - j
+        xi = x[i] / upper[i, i]
+        return jnp.where(idx < i, x - upper[:, i] * xi, x).at[i].set(xi)
+
+    return lax.fori_loop(0, n, up, lax.fori_loop(0, n, down, b[perm]))
 
 
 def pivoted_qr(M: Array, rank_tol: float, tiny: float):

@@ -86,7 +86,8 @@ class LPOptions:
       kkt: ``"nullspace"`` (unrolled: the equalities eliminated by one QR, a Cholesky
         per iteration of the null-space block, in float64 batches of size
         n − min(n, p) for an LP whose equality rows have full rank; no LAPACK),
-        ``"lu"`` (LAPACK/cuSOLVER LU of the quasi-definite system) or ``"auto"``:
+        ``"lu"`` (pivoted LU of the quasi-definite system: in JAX on the CPU, no LAPACK;
+        cuSOLVER on a GPU) or ``"auto"``:
         nullspace on the CPU, lu elsewhere (on an H100 the unrolled program had not
         compiled after 228 s, lu compiles in 6 s;
         docs/benchmarks.md).
@@ -1012,7 +1013,7 @@ def _solve_diff_bwd(opts, batch_axis, res, g):
     )
     gz = jnp.where(on, g.zhat, 0.0)
     rhs = -jnp.concatenate([g.x, g.y, gz])
-    lam = jnp.linalg.solve(JT, rhs)
+    lam = _linalg.lu_solve(_linalg.lu_factor(JT), rhs)
     l1, l2, l3 = lam[:n], lam[n : n + p], lam[n + p :]
     ok = raw.status == LPStatus.SOLVED
     mask = lambda a: jnp.where(ok & jnp.all(jnp.isfinite(lam)), a, jnp.zeros_like(a))  # noqa: E731

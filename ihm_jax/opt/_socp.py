@@ -138,9 +138,11 @@ class SOCPSolution(NamedTuple):
     ``sᵀz = 0`` (so ``∂objective/∂b_eq = −y`` and ``∂objective/∂h = −z``).
 
     For PRIMAL_INFEASIBLE, ``x = s = 0`` and (y, z) is a Farkas certificate scaled so that
-    ``b_eqᵀy + hᵀz = −1`` (``A_eqᵀy + Gᵀz ≈ 0``, ``z ∈ K``); ``objective = +inf``. For
-    DUAL_INFEASIBLE, ``x`` is a recession direction with ``cᵀx = −1`` (``A_eq x ≈ 0``,
-    ``−G x ∈ K``), the duals are 0 and ``objective = −inf``. For MAX_ITERATIONS and
+    ``b_eqᵀy + hᵀz = −1`` (``A_eqᵀy + Gᵀz ≈ 0``, ``z ∈ K``); ``objective = +inf``. It is
+    also the answer for an SOCP both primal and dual infeasible. DUAL_INFEASIBLE means
+    feasible and unbounded below: ``x`` is a recession direction with ``cᵀx = −1``
+    (``A_eq x ≈ 0``, ``−G x ∈ K``), a feasible point was found by a second phase on
+    c = 0, the duals are 0 and ``objective = −inf``. For MAX_ITERATIONS and
     NUMERICAL_ERROR the last iterate is returned. For INVALID_INPUT everything is 0 and
     ``objective = nan``.
     """
@@ -379,6 +381,38 @@ class IPMState(NamedTuple):
     kappa: Array
     iteration: Array
     status: Array
+    phase: Array  # () 0: the SOCP; 1: its feasibility problem (c = 0), after a ray
+    ray: Array  # (n,) the recession ray found in phase 0 (zeros before)
+    ray_s: Array  # (m,) its slacks −G ray
+
+
+def _cost(P: _Problem, st: IPMState) -> _Problem:
+    """``P`` with the cost of ``st``'s phase: c, or 0 on the feasibility problem."""
+    return P._replace(c=jnp.where(st.phase == 1, jnp.zeros_like(P.c), P.c))
+
+
+def _restart(K: _Cone, st0: IPMState):
+    """The switch to phase 1, as the LP solver's: an SOCP whose cost descends along a
+    recession ray is unbounded only if it is feasible, so the ray is kept and the IPM
+    restarts on the feasibility problem (c = 0) from ``st0`` with y = 0, z = e. Its
+    SOLVED is the SOCP's DUAL_INFEASIBLE; its PRIMAL_INFEASIBLE stands (primal and dual
+    infeasible: the Farkas certificate is the answer)."""
+
+    def restart(st: IPMState, status: Array) -> tuple[IPMState, Array, Array]:
+        go = (status == SOCPStatus.DUAL_INFEASIBLE) & (st.phase == 0)
+        fresh = st0._replace(
+            y=jnp.zeros_like(st0.y),
+            z=_identity(K, st0.z.dtype),
+            iteration=st.iteration,
+            status=jnp.array(RUNNING, jnp.int32),
+            phase=jnp.ones((), jnp.int32),
+            ray=st.x,
+            ray_s=st.s,
+        )
+        new = jax.tree.map(lambda a, b: jnp.where(go, a, b), fresh, st)
+        return new, jnp.where(go, RUNNING, status).astype(jnp.int32), go
+
+    return restart
 
 
 def _ruiz(K: _Cone, A: Array, G: Array, iters: int):
@@ -513,7 +547,8 @@ def _scales(K: _Cone, orig) -> _Scales:
 
 def _metrics(P: _Problem, st: IPMState, t: _Tols, sc: _Scales) -> _Metrics:
     """Stopping measures of an iterate in the problem's own scales (:class:`_Scales`;
-    the same measures as the LP solver's ``_metrics``)."""
+    the same measures as the LP solver's ``_metrics``), of its phase's problem."""
+    P = _cost(P, st)
     x, y, z, s, tau = st.x, st.y, st.z, st.s, st.tau
     zero = jnp.zeros(1, x.dtype)
     tau_safe = jnp.maximum(tau, t.tiny)
@@ -586,10 +621,14 @@ def _initial_point(K: _Cone, P: _Problem, t: _Tols, refine: int) -> IPMState:
         kappa=jnp.ones((), dt),
         iteration=jnp.zeros((), jnp.int32),
         status=jnp.array(RUNNING, jnp.int32),
+        phase=jnp.zeros((), jnp.int32),
+        ray=jnp.zeros(n, dt),
+        ray_s=jnp.zeros(m, dt),
     )
 
 
 def _ipm_step(K: _Cone, P: _Problem, st: IPMState, t: _Tols, opts: SOCPOptions):
+    P = _cost(P, st)
     x, y, z, s, tau, kappa = st.x, st.y, st.z, st.s, st.tau, st.kappa
     dt = x.dtype
     mu = (s @ z + tau * kappa) / (K.degree + 1)
@@ -642,7 +681,7 @@ def _ipm_step(K: _Cone, P: _Problem, st: IPMState, t: _Tols, opts: SOCPOptions):
     dx, dy, dz, ds, dtau, dkappa = direction(1.0 - sigma, d_s, rtk, u1)
     alpha = jnp.minimum(1.0, opts.step_fraction * step_length(dz, ds, dtau, dkappa))
 
-    new = IPMState(
+    new = st._replace(
         x=x + alpha * dx,
         y=y + alpha * dy,
         z=_push_interior(K, z + alpha * dz, t),
@@ -650,7 +689,6 @@ def _ipm_step(K: _Cone, P: _Problem, st: IPMState, t: _Tols, opts: SOCPOptions):
         tau=jnp.maximum(tau + alpha * dtau, t.tiny),
         kappa=jnp.maximum(kappa + alpha * dkappa, t.tiny),
         iteration=st.iteration + 1,
-        status=st.status,
     )
     return new, ~(alpha > 1e-10)
 
@@ -723,12 +761,13 @@ def _begin(K: _Cone, c, A, b, G, h, opts: SOCPOptions):
         z=jnp.where(cert, t.tiny * _identity(K, dt), st0.z),
         status=status0,
     )
-    return (P, norms), _ipm.start(lambda st: _metrics(P, st, t, norms), st0, t), orig
+    carry = _ipm.start(lambda st: _metrics(P, st, t, norms), st0, t)
+    return (P, norms, st0), carry, orig
 
 
 def _advance(K: _Cone, problem, carry, cap, opts: SOCPOptions):
     """IPM steps from ``carry`` until the SOCP is decided or ``iteration ≥ cap``."""
-    P, norms = problem
+    P, norms, st0 = problem
     t = opts.resolved(P.c.dtype)
     return _ipm.advance(
         lambda st: _ipm_step(K, P, st, t, opts),
@@ -739,6 +778,7 @@ def _advance(K: _Cone, problem, carry, cap, opts: SOCPOptions):
         t,
         SOCPStatus.SOLVED,
         SOCPStatus.NUMERICAL_ERROR,
+        restart=_restart(K, st0),
     )
 
 
@@ -751,14 +791,17 @@ def _solve_one(K: _Cone, c, A, b, G, h, max_iter, opts: SOCPOptions) -> tuple[_R
 def _end(problem, carry, orig, opts: SOCPOptions) -> tuple[_Raw, tuple]:
     """The raw result in original units (or the normalised certificate), and what the
     VJP needs: ``(orig, P, final state)``."""
-    P, _norms = problem
+    P, _norms, _st0 = problem
     st = carry[0]
     n, p, m = P.c.shape[0], P.A.shape[0], P.G.shape[0]
     dt = P.c.dtype
     t = opts.resolved(dt)
     oc, _oA, ob, _oG, oh = orig
     status = jnp.where(st.status == RUNNING, SOCPStatus.MAX_ITERATIONS, st.status)
-    status = status.astype(jnp.int32)
+    # Phase 1 (_restart) found the SOCP feasible: it is unbounded along the kept ray.
+    unbounded = (st.phase == 1) & (status == SOCPStatus.SOLVED)
+    status = jnp.where(unbounded, SOCPStatus.DUAL_INFEASIBLE, status).astype(jnp.int32)
+    st = st._replace(x=jnp.where(unbounded, st.ray, st.x), s=jnp.where(unbounded, st.ray_s, st.s))
 
     # Back to original units.
     tau = jnp.maximum(st.tau, t.tiny)
@@ -1034,9 +1077,9 @@ def solve_socp(
         reaching it gives MAX_ITERATIONS.
       tol_feas, tol_gap, tol_infeas, refine, ruiz_iters: see :class:`SOCPOptions`.
       chunk: SOCPs per vmapped chunk of a ``lax.map`` (results agree to the
-        solver's tolerance for any chunk);
-        None: one vmap over the batch; -1 (default): ``CPU_CHUNK`` on CPU, one vmap on
-        GPU.
+        solver's tolerance for any chunk), rounded up to a multiple of
+        ``_ipm.LANES``; None: one vmap over the batch; -1 (default): ``CPU_CHUNK`` on
+        CPU, one vmap on GPU.
       devices: spread the batch over at most this many local devices, as in
         :func:`~ihm_jax.opt.solve_lp`.
       validate: if True and the data are concrete (not traced), raise
@@ -1069,7 +1112,7 @@ def solve_socp(
         refine=refine,
         ruiz_iters=ruiz_iters,
     )
-    chunk = _devices.resolve_chunk(chunk, CPU_CHUNK)
+    chunk = _ipm.whole_lanes(_devices.resolve_chunk(chunk, CPU_CHUNK))
     sol = _devices.spread(
         lambda a, shards: _solve_batched(a, cap, cone, opts, tuple(axes), chunk, shards),
         arrays,
