@@ -94,6 +94,12 @@ def main(argv=None) -> None:
     log(f"{len(rows)} programs compiled; peak {peak} maps (limit {limit}); {args.out}")
 
 
+def _budget_share() -> float:
+    from ihm_jax import _devices
+
+    return _devices.MAP_BUDGET
+
+
 def _plot(rows, limit, path: Path) -> None:
     import matplotlib
 
@@ -105,9 +111,12 @@ def _plot(rows, limit, path: Path) -> None:
     ax.plot(k, [r["memory_maps"] for r in rows], marker="o", ms=3, label="process memory maps")
     if limit:
         ax.axhline(limit, color="C3", ls="--", label="vm.max_map_count")
+        budget = _budget_share() * limit
+        ax.axhline(budget, color="C2", ls=":", label="eviction threshold")
     ax.set_xlabel("distinct solver programs compiled")
     ax.set_ylabel("memory maps")
-    ax.legend(loc="center right")
+    ax.set_ylim(0, 1.1 * (limit or ax.get_ylim()[1]))
+    ax.legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -243,6 +243,26 @@ def socp_both_infeasible(k: int, seed: int) -> tuple[dict, tuple[int, ...]]:
     return {key: np.concatenate([p[key] for p in parts]) for key in KEYS[:5]}, q
 
 
+def socp_dependent(k: int, seed: int) -> tuple[dict, tuple[int, ...], np.ndarray]:
+    """Grasp SOCPs, feasible then infeasible by pull, with their equality rows 0 and 1
+    repeated (row 0 exactly, row 1 × 10³) and, for a quarter of the feasible ones, c = 0
+    (every feasible point optimal): rank-deficient, degenerate problems whose statuses
+    and optima are those of the originals. Returns the data, the cone sizes and the
+    originals' construction names."""
+    parts, names = [], []
+    for j, kind in enumerate(("feasible", "pull")):
+        g = random_grasp_socp(k, seed=seed + 13 * j, kind=kind)
+        d = {key: np.array(getattr(g, key), float) for key in KEYS[:5]}
+        d["A_eq"] = np.concatenate([d["A_eq"], d["A_eq"][:, :1], 1e3 * d["A_eq"][:, 1:2]], axis=1)
+        d["b_eq"] = np.concatenate([d["b_eq"], d["b_eq"][:, :1], 1e3 * d["b_eq"][:, 1:2]], axis=1)
+        if kind == "feasible":
+            d["c"][: k // 4] = 0.0
+        parts.append(d)
+        names += [kind] * k
+        q = g.q
+    return {key: np.concatenate([p[key] for p in parts]) for key in KEYS[:5]}, q, np.array(names)
+
+
 def socp_scaled(pool: dict, q: tuple[int, ...], cost: float = 1.0, rows: float = 1.0) -> dict:
     """``pool`` with c × ``cost`` and every equality row and every cone block of G (one
     factor per block, which keeps the cone) × ``rows``."""

@@ -29,6 +29,7 @@ from .adversarial import (
     lp_pool,
     scaled,
     socp_both_infeasible,
+    socp_dependent,
     socp_pool,
     socp_scaled,
 )
@@ -264,6 +265,25 @@ def test_socp_statuses_do_not_depend_on_the_batch(socp):
     np.testing.assert_array_equal(np.asarray(solve_socp(**rev, q=q, chunk=7).status)[::-1], base)
     for i in range(0, len(names), 6):
         assert int(solve_socp(**{k: v[i] for k, v in pool.items()}, q=q).status) == base[i]
+
+
+def test_socp_dependent_rows_and_degenerate_costs():
+    """Grasp SOCPs with repeated (and ×10³-scaled) equality rows, a quarter with c = 0:
+    the feasible ones SOLVED at Clarabel's objective on the same data, the infeasible
+    ones certified, alone as in the batch."""
+    d, q, names = socp_dependent(12, seed=7)
+    sol = solve_socp(**d, q=q)
+    ref = [clarabel_socp(*(d[k][i] for k in KEYS[:5]), 0, q) for i in range(len(names))]
+    truth = np.array([CODE[TRUTH[f]] for f in names])
+    assert [r[0] for r in ref] == [
+        "Solved" if f == "feasible" else "PrimalInfeasible" for f in names
+    ]
+    f_ref = np.array([r[1] if r[0] == "Solved" else np.nan for r in ref])
+    assert false_claims(sol, truth, f_ref, d["c"]) == (0, 0, 1.0)
+    st = np.asarray(sol.status)
+    assert (st[names == "feasible"] == LPStatus.SOLVED).all()
+    for i in (0, 5, 20):
+        assert int(solve_socp(**{k: v[i] for k, v in d.items()}, q=q).status) == st[i]
 
 
 def test_socp_both_infeasible_is_primal_infeasible_with_a_farkas_certificate():

@@ -317,8 +317,8 @@ def advance(
       t: tolerances with ``feas`` and ``gap``.
       solved, numerical_error: the solver's status codes for the fallback.
       restart: optional (state, status) → (state, status, restarted): a status that
-        opens another problem (the LP's phase 1) returns its start, RUNNING; the
-        fallback's record starts afresh there.
+        opens another problem (phase 1) returns its start, RUNNING; the fallback's
+        record starts afresh there.
 
     At the precision floor (float32 especially) the iterates can stall or blow up
     after reaching the best they can do: the loop stops and falls back to the most
@@ -341,12 +341,13 @@ def advance(
         new, stalled = step(st)
         status = classify(metrics(new), new)
         opt_new, prog_new = merits(new)
-        # Growth is divergence only once an iterate was within the 10× band (the
-        # precision floor): before that the measures of a badly scaled problem can
-        # swing by orders of magnitude on the way (costs × 10⁸ were stopped as
-        # diverged at the second iteration); an iterate that truly blows up ends
-        # non-finite (NUMERICAL_ERROR) or at the cap (MAX_ITERATIONS).
-        blew_up = (prog_new > 1e3 * best_prog) & (best_opt <= 10.0)
+        # Growth is divergence only once an iterate was within 10³ of the tolerances:
+        # before that the measures of a badly scaled problem can swing by orders of
+        # magnitude on the way (costs × 10⁸ were stopped as diverged at the second
+        # iteration). Past it, a dual that blows up near the optimum (2 of 10⁵ grasp
+        # SOCPs, 15× the gap tolerance at best) ends NUMERICAL_ERROR at once instead of
+        # iterating to the cap, which on a GPU, one vmap, every lane waits for.
+        blew_up = (prog_new > 1e3 * best_prog) & (best_opt <= 1e3)
         diverged = (status == RUNNING) & (stalled | blew_up)
         fallback = jnp.where(best_opt <= 10.0, solved, numerical_error)
         improved = opt_new < best_opt
@@ -360,10 +361,11 @@ def advance(
         failed = status == numerical_error
         new = jax.tree.map(lambda a, b: jnp.where(failed, a, b), st, new)
         if restart is not None:
+            # A restart's start is no fallback (not measured: that would be a second
+            # evaluation of the measures in every iteration of every lane).
             new, status, fresh = restart(new, status)
-            opt_fresh, _ = merits(new)
             best = jax.tree.map(lambda a, b: jnp.where(fresh, a, b), new, best)
-            best_opt = jnp.where(fresh, opt_fresh, best_opt)
+            best_opt = jnp.where(fresh, jnp.inf, best_opt)
             best_prog = jnp.where(fresh, jnp.inf, best_prog)
         return (
             new._replace(status=status.astype(jnp.int32), iteration=st.iteration + 1),

@@ -121,9 +121,21 @@ def pivoted_lu(K: Array) -> tuple[Array, Array]:
 
 
 def lu_solve(fac: tuple[Array, Array], b: Array) -> Array:
-    """Solve ``K x = b`` for b of shape (N,) from :func:`lu_factor`'s ``(lu, perm)``,
-    by two substitutions in ``fori_loop``."""
+    """Solve ``K x = b`` for b of shape (N,) from :func:`lu_factor`'s ``(lu, perm)``: two
+    substitutions in ``fori_loop`` on the CPU, ``lax.linalg.triangular_solve`` (cuBLAS)
+    elsewhere, where a loop of N dependent steps is N kernel launches."""
     lu, perm = fac
+    return lax.platform_dependent(lu, perm, b, cpu=_looped_lu_solve, default=_library_lu_solve)
+
+
+def _library_lu_solve(lu: Array, perm: Array, b: Array) -> Array:
+    y = lax.linalg.triangular_solve(
+        lu, b[perm][:, None], left_side=True, lower=True, unit_diagonal=True
+    )
+    return lax.linalg.triangular_solve(lu, y, left_side=True, lower=False)[:, 0]
+
+
+def _looped_lu_solve(lu: Array, perm: Array, b: Array) -> Array:
     n = lu.shape[-1]
     unit_lower, upper = jnp.tril(lu, -1) + jnp.eye(n, dtype=lu.dtype), jnp.triu(lu)
     idx = jnp.arange(n)

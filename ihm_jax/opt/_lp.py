@@ -811,10 +811,12 @@ def _polished(
     on = (zr >= 1e-6 * jnp.max(jnp.concatenate([zr, jnp.zeros(1, dt)]))) & (P.row_on > 0)
     S = on.astype(dt)
     H = P.A.T @ P.A + _g_normal(P, S) + t.static_reg * jnp.eye(n, dtype=dt)
-    L = _linalg.chol_factor(H, t.static_reg)
+    # Pivoted LU (SPD H): a fori_loop on the CPU, cuSOLVER on a GPU, where an unrolled
+    # Cholesky made the whole solver's compile 5× longer.
+    fac = _linalg.lu_factor(H)
     y, z = st.y, zr * S
     for _ in range(2):
-        w = _linalg.chol_solve(L, P.A.T @ y + _g_apply_t(P, z))
+        w = _linalg.lu_solve(fac, P.A.T @ y + _g_apply_t(P, z))
         y, z = y - P.A @ w, (z - _g_apply(P, w)) * S
     zero = jnp.zeros(1, dt)
     byhz = P.b @ y + (P.h * P.row_on) @ z
