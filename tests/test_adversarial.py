@@ -11,8 +11,6 @@ and the same status whatever the batch around an element.
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
@@ -33,9 +31,9 @@ from .adversarial import (
     socp_pool,
     socp_scaled,
 )
+from .fresh import DEVICE_COUNT, SUITE_COMPILE, run_ok
 from .lp_reference import highs
 from .socp_reference import clarabel_socp
-from .test_devices import _env
 
 TRUTH = {
     "feasible": SOLVED,
@@ -229,6 +227,28 @@ def test_socp_grasps_at_many_shapes(slots):
     assert (np.asarray(sol.status)[:12] == LPStatus.SOLVED).all()
 
 
+@pytest.mark.parametrize(
+    "cost, rows, mixed", [(1e-8, 1, 0), (1e8, 1, 0), (1, 1e-8, 0), (1, 1e8, 1)]
+)
+def test_float32_claims_hold_at_every_scale(lp, cost, rows, mixed):
+    """float32 at cost and row scales 10⁻⁸…10⁸ (uniform, or row by row): fewer problems
+    are decided, but no infeasible or unbounded LP or SOCP is SOLVED and no certificate
+    is wrong."""
+    pool, _, truth, _ = lp
+    d = scaled(pool, cost=cost, rows=rows, seed=1 if mixed else None)
+    st = np.asarray(solve_lp(**{k: v.astype(np.float32) for k, v in d.items()}).status)
+    cert = (st == LPStatus.PRIMAL_INFEASIBLE) | (st == LPStatus.DUAL_INFEASIBLE)
+    assert not ((st == LPStatus.SOLVED) & (truth != LPStatus.SOLVED)).any()
+    assert not (cert & (st != truth)).any()
+    sp, q, sn = socp_pool(12, seed=3)
+    s_truth = np.array([CODE[TRUTH[f]] for f in sn])
+    ds = socp_scaled(sp, q, cost=cost, rows=1e8 if mixed else rows)
+    st = np.asarray(solve_socp(**{k: v.astype(np.float32) for k, v in ds.items()}, q=q).status)
+    cert = (st == LPStatus.PRIMAL_INFEASIBLE) | (st == LPStatus.DUAL_INFEASIBLE)
+    assert not ((st == LPStatus.SOLVED) & (s_truth != LPStatus.SOLVED)).any()
+    assert not (cert & (st != s_truth)).any()
+
+
 @pytest.fixture(scope="module")
 def socp():
     pool, q, names = socp_pool(12, seed=3)
@@ -335,14 +355,7 @@ DEVICES = textwrap.dedent(
 def test_statuses_do_not_depend_on_the_device_count():
     """The LP and SOCP pools spread over two CPU devices (a fresh process) give the
     statuses they give on one."""
-    r = subprocess.run(
-        [sys.executable, "-c", DEVICES],
-        env=_env(r"--xla_force_host_platform_device_count=\S*"),
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert r.returncode == 0 and r.stdout.strip().endswith("OK"), r.stderr[-3000:]
+    run_ok(DEVICES, DEVICE_COUNT)
 
 
 MATES = textwrap.dedent(
@@ -380,11 +393,4 @@ def test_socp_batch_mates_leave_an_element_bit_for_bit():
     though the phases move the still-running elements to other lanes (issue 37, point
     6). In a fresh process with XLA's default optimisation: the suite's level 0 does not
     vectorise, so it cannot show lane effects."""
-    r = subprocess.run(
-        [sys.executable, "-c", MATES],
-        env=_env(r"--xla_backend_optimization_level=\S*|--xla_cpu_use_fusion_emitters=\S*"),
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert r.returncode == 0 and r.stdout.strip().endswith("OK"), r.stderr[-3000:]
+    run_ok(MATES, SUITE_COMPILE)

@@ -5,13 +5,10 @@ interpreter with two (``use_cpu_cores(2)``) and compare every spread result with
 same call kept on one device.
 """
 
-import os
-import re
 import subprocess
 import sys
 import textwrap
 import warnings
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +19,7 @@ from ihm_jax import _devices, split_batch, use_cpu_cores
 from ihm_jax.opt import solve_lp
 from ihm_jax.opt.problems import random_feasible_lp
 
-ROOT = Path(__file__).resolve().parents[1]
+from .fresh import DEVICE_COUNT, SUITE_COMPILE, env, run_ok
 
 
 def test_one_device_never_spreads():
@@ -234,23 +231,7 @@ SPREAD = textwrap.dedent(
 
 
 def test_two_cpu_devices_agree_with_one():
-    r = subprocess.run(
-        [sys.executable, "-c", SPREAD],
-        env=_env(r"--xla_force_host_platform_device_count=\S*"),
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert r.returncode == 0 and r.stdout.strip().endswith("OK"), r.stderr[-3000:]
-
-
-def _env(drop: str) -> dict:
-    """This process's environment for a fresh interpreter, with the XLA flags matching
-    ``drop`` removed."""
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = re.sub(drop, "", env.get("XLA_FLAGS", "")).strip()
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    return env
+    run_ok(SPREAD, DEVICE_COUNT)
 
 
 DEFAULT_LEVEL = textwrap.dedent(
@@ -276,7 +257,7 @@ def test_tests_compile_level_gives_the_default_levels_results(tmp_path):
     np.savez(data, **kw)
     r = subprocess.run(
         [sys.executable, "-c", DEFAULT_LEVEL, str(data), str(out)],
-        env=_env(r"--xla_backend_optimization_level=\S*|--xla_cpu_use_fusion_emitters=\S*"),
+        env=env(SUITE_COMPILE),
         capture_output=True,
         text=True,
         timeout=600,
@@ -329,13 +310,13 @@ CACHED = textwrap.dedent(
 def test_compile_cache_is_written_and_loads_the_same_program(tmp_path):
     """Two processes with one cache folder: the first writes the program, the second
     gives the same bits (loaded where the host accepts the stored program)."""
-    env = _env("")
-    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    fresh_env = env("")
+    fresh_env.pop("JAX_COMPILATION_CACHE_DIR", None)
     folder = tmp_path / "xla"
     runs = [
         subprocess.run(
             [sys.executable, "-c", CACHED, str(folder)],
-            env=env,
+            env=fresh_env,
             capture_output=True,
             text=True,
             timeout=300,

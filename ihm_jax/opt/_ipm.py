@@ -281,6 +281,30 @@ def start(metrics: Callable, st0, t):
     return (st0, st0, optimality, jnp.full_like(optimality, jnp.inf))
 
 
+def phase_one(start, ray_status: int) -> Callable:
+    """The :func:`advance` restart hook of a second phase. A problem whose cost descends
+    along a recession ray is unbounded only if it is feasible, so when a phase-0
+    iterate is classified ``ray_status`` its ray (x, s) is kept and the loop restarts
+    from ``start`` (the feasibility problem's initial point, c = 0) in phase 1. There,
+    SOLVED means unbounded along the kept ray, and PRIMAL_INFEASIBLE stands (primal and
+    dual infeasible: the Farkas certificate is the answer). States carry ``phase``,
+    ``ray`` and ``ray_s``."""
+
+    def restart(st, status: Array):
+        go = (status == ray_status) & (st.phase == 0)
+        fresh = start._replace(
+            iteration=st.iteration,
+            status=jnp.array(RUNNING, jnp.int32),
+            phase=jnp.ones((), jnp.int32),
+            ray=st.x,
+            ray_s=st.s,
+        )
+        new = jax.tree.map(lambda a, b: jnp.where(go, a, b), fresh, st)
+        return new, jnp.where(go, RUNNING, status).astype(jnp.int32), go
+
+    return restart
+
+
 def running(carry) -> Array:
     return carry[0].status == RUNNING
 

@@ -512,30 +512,16 @@ def _initial_point(P: _Problem, kind: str, t: _Tols, refine: int) -> IPMState:
 
 
 def _restart(st0: IPMState):
-    """The switch to phase 1 (:class:`IPMState`): an LP whose cost descends along a
-    recession ray is unbounded only if it is feasible, so the ray is kept and the IPM
-    restarts on the feasibility problem (c = 0) from ``st0``'s primal point with
-    y = 0, z = 1 (the initial point of that problem: its primal part does not depend on
-    c). Its SOLVED is then the LP's DUAL_INFEASIBLE; its PRIMAL_INFEASIBLE stands (the
-    LP is both primal and dual infeasible, and the Farkas certificate is the answer)."""
-
-    def restart(st: IPMState, status: Array) -> tuple[IPMState, Array, Array]:
-        go = (status == LPStatus.DUAL_INFEASIBLE) & (st.phase == 0)
-        fresh = st0._replace(
-            y=jnp.zeros_like(st0.y),
-            z=jnp.ones_like(st0.z),
-            tau=jnp.ones_like(st0.tau),
-            kappa=jnp.ones_like(st0.kappa),
-            iteration=st.iteration,
-            status=jnp.array(RUNNING, jnp.int32),
-            phase=jnp.ones((), jnp.int32),
-            ray=st.x,
-            ray_s=st.s,
-        )
-        new = jax.tree.map(lambda a, b: jnp.where(go, a, b), fresh, st)
-        return new, jnp.where(go, RUNNING, status).astype(jnp.int32), go
-
-    return restart
+    """Phase 1 (:func:`_ipm.phase_one`) from ``st0``'s primal point with y = 0, z = 1,
+    τ = κ = 1: the initial point of the feasibility problem (its primal part does not
+    depend on c)."""
+    start = st0._replace(
+        y=jnp.zeros_like(st0.y),
+        z=jnp.ones_like(st0.z),
+        tau=jnp.ones_like(st0.tau),
+        kappa=jnp.ones_like(st0.kappa),
+    )
+    return _ipm.phase_one(start, LPStatus.DUAL_INFEASIBLE)
 
 
 def _ipm_step(

@@ -392,27 +392,10 @@ def _cost(P: _Problem, st: IPMState) -> _Problem:
 
 
 def _restart(K: _Cone, st0: IPMState):
-    """The switch to phase 1, as the LP solver's: an SOCP whose cost descends along a
-    recession ray is unbounded only if it is feasible, so the ray is kept and the IPM
-    restarts on the feasibility problem (c = 0) from ``st0`` with y = 0, z = e. Its
-    SOLVED is the SOCP's DUAL_INFEASIBLE; its PRIMAL_INFEASIBLE stands (primal and dual
-    infeasible: the Farkas certificate is the answer)."""
-
-    def restart(st: IPMState, status: Array) -> tuple[IPMState, Array, Array]:
-        go = (status == SOCPStatus.DUAL_INFEASIBLE) & (st.phase == 0)
-        fresh = st0._replace(
-            y=jnp.zeros_like(st0.y),
-            z=_identity(K, st0.z.dtype),
-            iteration=st.iteration,
-            status=jnp.array(RUNNING, jnp.int32),
-            phase=jnp.ones((), jnp.int32),
-            ray=st.x,
-            ray_s=st.s,
-        )
-        new = jax.tree.map(lambda a, b: jnp.where(go, a, b), fresh, st)
-        return new, jnp.where(go, RUNNING, status).astype(jnp.int32), go
-
-    return restart
+    """Phase 1 (:func:`_ipm.phase_one`, as the LP solver's) from ``st0``'s primal point
+    with y = 0, z = e: the initial point of the feasibility problem."""
+    start = st0._replace(y=jnp.zeros_like(st0.y), z=_identity(K, st0.z.dtype))
+    return _ipm.phase_one(start, SOCPStatus.DUAL_INFEASIBLE)
 
 
 def _ruiz(K: _Cone, A: Array, G: Array, iters: int):
