@@ -53,6 +53,8 @@ CODE = {
     DUAL_INFEASIBLE: LPStatus.DUAL_INFEASIBLE,
 }
 OBJ_TOL = 1e-6  # |objective − reference| / (‖c‖∞ + |reference|)
+# (cost, rows, row by row): the extreme scales every family is also solved at
+SCALES = ((1e-8, 1, 0), (1e8, 1, 0), (1, 1e-8, 0), (1, 1e8, 0), (1, 1e8, 1))
 
 
 @pytest.fixture(scope="module")
@@ -207,6 +209,9 @@ def test_lp_planted_optima_at_many_shapes(n, p, m):
     assert abs(float(one.objective) - ref[5, 1]) <= OBJ_TOL * (
         np.abs(kw["c"][5]).max() + abs(ref[5, 1])
     )
+    for cost, rows, mixed in SCALES:  # the same program: no false claim at any scale
+        d = scaled(kw, cost=cost, rows=rows, seed=1 if mixed else None)
+        assert false_claims(solve_lp(**d), truth, ref[:, 1] * cost, d["c"])[:2] == (0, 0)
 
 
 @pytest.mark.parametrize("slots", [1, 2, 6])
@@ -304,6 +309,9 @@ def test_socp_dependent_rows_and_degenerate_costs():
     assert (st[names == "feasible"] == LPStatus.SOLVED).all()
     for i in (0, 5, 20):
         assert int(solve_socp(**{k: v[i] for k, v in d.items()}, q=q).status) == st[i]
+    for cost, rows, _ in SCALES[:4]:  # cost, and every row and cone block
+        ds = socp_scaled(d, q, cost=cost, rows=rows)
+        assert false_claims(solve_socp(**ds, q=q), truth, f_ref * cost, ds["c"])[:2] == (0, 0)
 
 
 def test_socp_both_infeasible_is_primal_infeasible_with_a_farkas_certificate():
@@ -314,6 +322,9 @@ def test_socp_both_infeasible_is_primal_infeasible_with_a_farkas_certificate():
     d, q = socp_both_infeasible(8, seed=5)
     sol = solve_socp(**d, q=q)
     assert (np.asarray(sol.status) == LPStatus.PRIMAL_INFEASIBLE).all()
+    for cost, rows, _ in SCALES[:4]:  # never SOLVED nor "unbounded" at any scale
+        st = np.asarray(solve_socp(**socp_scaled(d, q, cost=cost, rows=rows), q=q).status)
+        assert not np.isin(st, (LPStatus.SOLVED, LPStatus.DUAL_INFEASIBLE)).any(), (cost, rows)
     y, z = np.asarray(sol.y), np.asarray(sol.z)
     l = d["G"].shape[1] - sum(q)
     for i in range(len(y)):
