@@ -74,8 +74,10 @@ def set_max_programs(n: int | None = None) -> int:
     ``n``. Programs a caller's own ``jit`` compiles around these functions are the
     caller's. Returns the bound in effect."""
     if n is None:
-        env = os.environ.get("IHM_JAX_MAX_PROGRAMS", "")
-        n = int(env) if env.strip().isdigit() else MAX_PROGRAMS
+        env = os.environ.get("IHM_JAX_MAX_PROGRAMS", "").strip()
+        if env and not (env.isdigit() and int(env) >= 1):
+            raise ValueError(f"IHM_JAX_MAX_PROGRAMS must be an integer ≥ 1, got {env!r}")
+        n = int(env) if env else MAX_PROGRAMS
     if not _is_count(n):
         raise ValueError(f"n must be an integer ≥ 1, got {n!r}")
     _limits["programs"] = n
@@ -147,7 +149,8 @@ class TunedJit:
         self.plain = jax.jit(fun, **jit_kwargs)
         self._serial = next(_SERIAL)
         self._signature = inspect.signature(fun)
-        self._static = frozenset(jit_kwargs.get("static_argnames", ()))
+        names = jit_kwargs.get("static_argnames", ())
+        self._static = frozenset((names,) if isinstance(names, str) else names)
         functools.update_wrapper(self, fun)
 
     def _jitted(self, args=(), kwargs=None):

@@ -435,7 +435,14 @@ def test_solver_programs_count_against_the_bound(program_bound):
         assert one > 100 and max(maps[2:]) - maps[1] < 0.5 * one, maps
 
 
-def test_bad_program_bounds_are_refused(program_bound):
+def test_bad_program_bounds_are_refused(program_bound, monkeypatch):
     for bad in (0, -1, 2.5, True):
-        with pytest.raises(ValueError, match="integer ≥ 1"):
+        with pytest.raises(ValueError, match="n must be an integer ≥ 1"):
             program_bound(bad)
+    for bad in ("0", "many", "-3"):
+        monkeypatch.setenv("IHM_JAX_MAX_PROGRAMS", bad)
+        with pytest.raises(ValueError, match="IHM_JAX_MAX_PROGRAMS must be an integer ≥ 1"):
+            program_bound()
+    monkeypatch.setenv("IHM_JAX_MAX_PROGRAMS", "5")
+    assert program_bound() == 5
+    monkeypatch.delenv("IHM_JAX_MAX_PROGRAMS")

@@ -243,6 +243,11 @@ def _advance_chunk(advance: Callable, cap, problem_carry):
     return jax.vmap(advance, in_axes=(0, 0, None))(*problem_carry, cap)
 
 
+def norm_or_one(v: Array) -> Array:
+    """A norm, or 1 where it is 0 (an empty row or a zero cost has no scale to undo)."""
+    return jnp.where(v > 0, v, 1.0)
+
+
 def relative_gap(pobj: Array, dobj: Array, cost_scale: Array) -> Array:
     """|pobj − dobj| / (‖c‖∞ + |pobj| + |dobj|): the duality gap of the problem with its
     cost at unit scale, relative to 1 + its objectives, so that it reads the same for c

@@ -401,13 +401,10 @@ def _scales(orig) -> _Scales:
     oc, oA, ob, oG, oh, olb, oub, g_on, _has_lb, _has_ub = orig
     n, dt = oc.shape[0], oc.dtype
 
-    def norm_or_one(v):
-        return jnp.where(v > 0, v, 1.0)
-
-    rA = norm_or_one(jnp.max(jnp.abs(oA), axis=1) if n else jnp.zeros(oA.shape[0], dt))
-    rG = norm_or_one(jnp.max(jnp.abs(oG), axis=1) if n else jnp.zeros(oG.shape[0], dt))
+    rA = _ipm.norm_or_one(jnp.max(jnp.abs(oA), axis=1) if n else jnp.zeros(oA.shape[0], dt))
+    rG = _ipm.norm_or_one(jnp.max(jnp.abs(oG), axis=1) if n else jnp.zeros(oG.shape[0], dt))
     rhat = jnp.concatenate([rG, jnp.ones(2 * n, dt)])
-    cn = norm_or_one(jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, dt)]))))
+    cn = _ipm.norm_or_one(jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, dt)]))))
     rhs = jnp.concatenate([ob / rA, oh * g_on / rG, olb, oub, jnp.zeros(1, dt)])
     return _Scales(rA, rhat, cn, jnp.max(jnp.abs(rhs)))
 

@@ -513,17 +513,14 @@ def _scales(K: _Cone, orig) -> _Scales:
     oc, oA, ob, oG, oh = orig
     n, dt = oc.shape[0], oc.dtype
 
-    def norm_or_one(v):
-        return jnp.where(v > 0, v, 1.0)
-
-    rA = norm_or_one(jnp.max(jnp.abs(oA), axis=1) if n else jnp.zeros(oA.shape[0], dt))
+    rA = _ipm.norm_or_one(jnp.max(jnp.abs(oA), axis=1) if n else jnp.zeros(oA.shape[0], dt))
     rows = jnp.max(jnp.abs(oG), axis=1) if n else jnp.zeros(oG.shape[0], dt)
     lin, socs = _split(K, rows)
     blocks = [jnp.max(b, axis=1) for b in socs]
-    rG = norm_or_one(
+    rG = _ipm.norm_or_one(
         _join(lin, [jnp.broadcast_to(m[:, None], b.shape) for m, b in zip(blocks, socs)])
     )
-    cn = norm_or_one(jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, dt)]))))
+    cn = _ipm.norm_or_one(jnp.max(jnp.abs(jnp.concatenate([oc, jnp.zeros(1, dt)]))))
     bn = jnp.max(jnp.abs(jnp.concatenate([ob / rA, oh / rG, jnp.zeros(1, dt)])))
     return _Scales(rA, rG, cn, bn)
 
