@@ -176,6 +176,7 @@ def main(argv=None) -> int:
         plan_inputs,
         verdict_counts,
     )
+    from ihm_jax.sim.control import physics_substeps
     from ihm_jax.sim.model import SimOptions, build_model
     from ihm_jax.sim.rollout import open_loop
     from ihm_jax.variants import randomize
@@ -187,7 +188,7 @@ def main(argv=None) -> int:
     sm_ref = build_model(
         prim.scene, opts.kind, opts.elbow, SimOptions(cone=a.cone, ground_contact=a.ground_contact)
     )
-    sub = round(opts.dt / sopts.timestep)
+    sub = physics_substeps(opts.dt, sopts.timestep)
     t0 = time.perf_counter()
     p = plan_batch(
         randomize(prim, a.n, seed=0, spread=0.3, vary_scene=False, keep_total_duration=True), opts
@@ -311,7 +312,7 @@ def _closed_loop(a) -> int:
         variant_models,
         verdict_counts,
     )
-    from ihm_jax.sim.control import ClosedLoopOptions, loop_periods
+    from ihm_jax.sim.control import ClosedLoopOptions, loop_periods, physics_substeps
     from ihm_jax.sim.model import build_model
     from ihm_jax.variants import randomize
 
@@ -333,7 +334,7 @@ def _closed_loop(a) -> int:
     world_fields = {f: tile(v) for f, v in fields.items()}
     cl = ClosedLoopOptions(period=opts.dt)
     n_periods = loop_periods(prims.durations, cl)
-    sub = round(opts.dt / fast.timestep)
+    sub = physics_substeps(opts.dt, fast.timestep)
     dtype = np.float64 if a.float64 else np.float32
     if not a.float64:
         jax.config.update("jax_enable_x64", False)

@@ -51,15 +51,18 @@ from jax import Array
 from jax.typing import ArrayLike
 
 __all__ = [
+    "GRID_EPS",
     "SVAJ",
     "SVAJSample",
     "TimeGrid",
     "boundary_matrix",
     "grid_size",
+    "padded_steps",
     "sample_svaj",
     "svaj_coefficients",
     "time_grid",
     "validate_svaj",
+    "whole_steps",
 ]
 
 _ORDERS = (5, 7)
@@ -221,15 +224,46 @@ def sample_svaj(coeffs: ArrayLike, durations: ArrayLike, t: ArrayLike) -> SVAJSa
     )
 
 
-def grid_size(total_duration: float, dt: float) -> int:
-    """Number of grid points ``k dt`` with ``0 ≤ k dt ≤ total_duration`` (Python level)."""
-    total = float(total_duration)
+GRID_EPS = 1e-9
+"""Slack of the grid rule: a duration within 1e-9 steps of a whole number of steps is
+that whole number (0.7 / 0.01 = 69.999… is 70 steps)."""
+
+
+def whole_steps(total_duration: ArrayLike, dt: float) -> np.ndarray:
+    r"""The grid rule: the number of whole steps of ``dt`` in ``total_duration``,
+    :math:`\lfloor T/dt + 10^{-9} \rfloor`, in float64 (NumPy level, any shape).
+
+    Every consumer counts steps with it: the planner's grid (:func:`grid_size`), the
+    padded batch grids (:func:`padded_steps`), and the closed loop's control periods
+    (:func:`ihm_jax.sim.control.loop_counts`), so the C engine and MJX run the same
+    counts for the same configuration whatever the simulation's precision.
+
+    Returns:
+      int64 array of ``total_duration``'s shape (``int(...)`` of a scalar).
+    """
+    total = np.asarray(total_duration, dtype=np.float64)
     step = float(dt)
     if not (math.isfinite(step) and step > 0):
         raise ValueError(f"dt must be finite and > 0, got {dt!r}")
-    if not (math.isfinite(total) and total >= 0):
+    if not np.all(np.isfinite(total) & (total >= 0)):
         raise ValueError(f"total_duration must be finite and ≥ 0, got {total_duration!r}")
-    return math.floor(total / step + 1e-9) + 1
+    return np.floor(total / step + GRID_EPS).astype(np.int64)
+
+
+def grid_size(total_duration: float, dt: float) -> int:
+    """Number of grid points ``k dt`` with ``0 ≤ k dt ≤ total_duration`` (Python level):
+    :func:`whole_steps` + 1."""
+    return int(whole_steps(float(total_duration), dt)) + 1
+
+
+def padded_steps(max_total: float, dt: float, pad: int = 0, multiple: int = 1) -> int:
+    """Static grid length for a batch whose longest motion lasts ``max_total``:
+    :func:`grid_size` plus ``pad`` steps, rounded up to a multiple of ``multiple`` (so
+    that nearby batches share one compiled shape)."""
+    if pad < 0 or multiple < 1:
+        raise ValueError(f"pad must be ≥ 0 and multiple ≥ 1, got {pad!r}, {multiple!r}")
+    n = grid_size(max_total, dt) + int(pad)
+    return -(-n // int(multiple)) * int(multiple)
 
 
 def time_grid(total_duration: ArrayLike, dt: ArrayLike, n_steps: int | None = None) -> TimeGrid:
@@ -261,7 +295,7 @@ def time_grid(total_duration: ArrayLike, dt: ArrayLike, n_steps: int | None = No
         raise ValueError(f"n_steps must be ≥ 1, got {n_steps}")
     total = _as_float(total_duration)
     raw = jnp.arange(n_steps, dtype=total.dtype) * jnp.asarray(dt, dtype=total.dtype)
-    valid = raw <= total + 1e-9 * jnp.asarray(dt, dtype=total.dtype)
+    valid = raw <= total + GRID_EPS * jnp.asarray(dt, dtype=total.dtype)  # whole_steps
     return TimeGrid(times=jnp.minimum(raw, total), valid=valid)
 
 

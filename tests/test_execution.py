@@ -29,7 +29,7 @@ from ihm_jax.sim.batch import (
     variant_models,
     verdict_of_metrics,
 )
-from ihm_jax.sim.control import ClosedLoopOptions, loop_periods
+from ihm_jax.sim.control import ClosedLoopOptions, loop_periods, physics_substeps
 from ihm_jax.sim.model import SimOptions, build_model
 from ihm_jax.sim.rollout import closed_loop, tracking_metrics
 
@@ -115,7 +115,7 @@ def test_failures_are_reported_as_such_in_both_engines():
     fn = make_batch_rollout(
         sm,
         mjx.put_model(sm.model),
-        round(opts.dt / sopts.timestep),
+        physics_substeps(opts.dt, sopts.timestep),
         th,
         closed_loop=(prim0, opts, cl, loop_periods(prim0.durations, cl)),
     )
@@ -144,7 +144,7 @@ def test_mjx_closed_loop_with_variant_models_agrees_with_the_c_engine():
     fn = make_batch_rollout(
         sm,
         mjx.put_model(sm.model),
-        round(opts.dt / sopts.timestep),
+        physics_substeps(opts.dt, sopts.timestep),
         Thresholds.execution("rolling"),
         closed_loop=(prim0, opts, cl, loop_periods(prims.durations, cl)),
     )
@@ -172,6 +172,11 @@ def test_mjx_closed_loop_with_variant_models_agrees_with_the_c_engine():
         ):
             assert abs(float(getattr(res, key)[i]) - m[c_key]) <= tol, (key, i)
         assert int(res.control_failure_steps[i]) == m["control_failure_steps"] == 0
+        # One grid rule: both engines run the same control periods (each stops at its
+        # goal after the motion, or at its own motion + settling periods).
+        sub = physics_substeps(opts.dt, sopts.timestep)
+        assert (r.t.size - 1) % sub == 0
+        assert int(res.control_periods[i]) == (r.t.size - 1) // sub, i
         # The trajectories agree with the C engine's to a tenth of the criterion's limits:
         # 0.5 mm all along, 0.1 mm at the end (measured: 0.25 mm in the start transient,
         # where the engines' contact solutions part, and below 0.03 mm after it).

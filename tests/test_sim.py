@@ -157,6 +157,30 @@ def test_infeasible_plan_is_refused_not_simulated(tmp_path):
     assert not out.exists()
 
 
+def test_a_period_of_no_whole_physics_steps_is_refused_before_any_work(tmp_path, capsys):
+    """A plan step (the control period) of 10 ms is no whole number of 0.3 ms physics
+    steps: the C engine's closed loop, MJX's (which rounded it to 9.9 ms) and MJX's open
+    loop refuse it alike, before planning, naming both; nothing is written."""
+    from ihm_jax.cli import main
+    from ihm_jax.sim.control import physics_substeps
+
+    with pytest.raises(ValueError, match=r"whole number of physics steps.*0\.003"):
+        physics_substeps(0.01, 0.003)
+    assert physics_substeps(0.01, 5e-4) == 20 and physics_substeps(0.3, 0.1) == 3
+    out = tmp_path / "out"
+    common = ["--preset", "sliding", "--timestep", "0.0003", "--out", str(out)]
+    for argv in (
+        ["simulate", *common, "--closed-loop", "--no-figures"],
+        ["simulate", *common, "--engine", "mjx", "--no-figures"],
+        ["validate", *common, "--n", "2"],
+        ["validate", *common, "--n", "2", "--closed-loop"],
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert "whole number of physics steps" in err and "0.0003" in err, err
+        assert not out.exists()
+
+
 @pytest.mark.parametrize("ground_contact", ["solid", "planar"])
 def test_open_loop_records_consistent_contacts(sliding, ground_contact):
     """Over the first 0.1 s the C engine's contact forces balance the object's weight
@@ -404,6 +428,8 @@ def test_mjx_closed_loop_stops_at_the_goal_like_the_c_loop(sliding):
     moved = np.flatnonzero(np.diff(x) != 0)
     frozen_from = moved[-1] + 1  # the world's state is constant from here on
     assert 30 <= frozen_from < x.size - 2  # after the motion (30 periods), before the end
+    # One grid rule: the same control periods in both engines, up to the goal.
+    assert int(res.control_periods[0]) == (r.t.size - 1) // 20 == frozen_from
 
 
 def test_mjx_loads_without_printing_warp_notices():

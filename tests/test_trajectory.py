@@ -1,6 +1,7 @@
 """SVAJ polynomials against closed forms, numpy polynomials and finite differences."""
 
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -11,10 +12,12 @@ from ihm_jax.trajectory import (
     SVAJ,
     boundary_matrix,
     grid_size,
+    padded_steps,
     sample_svaj,
     svaj_coefficients,
     time_grid,
     validate_svaj,
+    whole_steps,
 )
 
 N_SEG = 4  # one shape for all random paths: one compilation per function
@@ -237,6 +240,53 @@ def test_time_grid_shapes_and_mask():
         jax.jit(lambda T: time_grid(T, 0.1).times)(1.0)
     with pytest.raises(ValueError, match="dt"):
         time_grid(1.0, 0.0)
+
+
+@pytest.mark.parametrize("durations", [(0.35, 0.35), (0.29, 0.41), (0.7005, 0.8045), (0.1, 0.6)])
+def test_one_grid_rule_for_every_consumer(durations):
+    """One rule counts steps: floor(T/dt + 1e-9). The planner's grid, the traced padded
+    grid's valid mask, the design studies' padded grid and the closed loop's periods,
+    goal test and scored rows all follow it, for sums of durations that are (0.7 =
+    0.35 + 0.35, 0.29 + 0.41 = 0.7000000000000001) and are not (1.505) whole steps."""
+    import dataclasses
+
+    from ihm_jax.design import design_steps
+    from ihm_jax.planner import plan
+    from ihm_jax.presets import preset
+    from ihm_jax.sim.control import ClosedLoopOptions, loop_counts, loop_periods
+
+    prim0, opts = preset("rolling")
+    prim = dataclasses.replace(prim0, durations=jnp.asarray(durations))
+    total, dt = float(np.sum(durations)), opts.dt
+    n = math.floor(total / dt + 1e-9) + 1  # the rule, written out
+    assert grid_size(total, dt) == n == int(whole_steps(total, dt)) + 1
+    p = plan(prim, opts)
+    assert p.t.shape == (n,) and bool(np.all(p.valid))
+    assert int(np.sum(time_grid(jnp.asarray(total), dt, n_steps=n + 7).valid)) == n
+    assert design_steps(total, dt) == n + 1 == padded_steps(total, dt, pad=1)
+    assert padded_steps(total, dt, multiple=32) == 32 * math.ceil(n / 32)
+    cl = ClosedLoopOptions(period=dt, settle_time=0.3)
+    c = loop_counts(prim.durations, cl)
+    assert int(c.motion_rows) == n - 1 and int(c.periods) == loop_periods(prim.durations, cl)
+    assert int(c.periods) == math.floor((total + 0.3) / dt + 1e-9)
+    # The goal test starts with the first period that ends at or after the motion's end.
+    g = int(c.goal_from)
+    assert g * dt >= total - 1e-9 > (g - 1) * dt
+    # A batch counts each world as it would alone.
+    batch = np.stack([np.asarray(durations), np.asarray(prim0.durations)])
+    cb = loop_counts(batch, cl)
+    assert int(cb.periods[0]) == int(c.periods) and int(cb.goal_from[0]) == g
+    assert loop_periods(batch, cl) == max(int(x) for x in cb.periods)
+
+
+def test_grid_rule_inputs_are_checked():
+    with pytest.raises(ValueError, match="dt"):
+        whole_steps(1.0, 0.0)
+    with pytest.raises(ValueError, match="total_duration"):
+        whole_steps(np.array([1.0, np.nan]), 0.01)
+    with pytest.raises(ValueError, match="multiple"):
+        padded_steps(1.0, 0.01, multiple=0)
+    np.testing.assert_array_equal(whole_steps(np.array([0.7, 1.505, 0.0]), 0.01), [70, 150, 0])
 
 
 def test_septic_jerk_boundary_conditions_through_the_constructor():

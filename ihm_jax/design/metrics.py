@@ -46,7 +46,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..planner import Plan, PlanOptions, Primitive, StepStatus, plan
-from ..trajectory import grid_size
+from ..trajectory import padded_steps
 
 __all__ = [
     "PlanMetrics",
@@ -110,8 +110,9 @@ def _min(x, mask, temperature):
 
 
 def design_steps(max_total: float, dt: float) -> int:
-    """Static grid length holding a motion of ``max_total`` seconds plus one padding step."""
-    return grid_size(float(max_total), float(dt)) + 1
+    """Static grid length holding a motion of ``max_total`` seconds plus one padding step
+    (the RMS integral's end sample)."""
+    return padded_steps(max_total, dt, pad=1)
 
 
 def metrics_of_plan(

@@ -56,7 +56,14 @@ from jax import Array
 
 from .. import _devices
 from ..planner import Plan, PlanOptions, Primitive, StepStatus
-from .control import ClosedLoopOptions, at_goal, control_step, initial_control_state
+from .control import (
+    ClosedLoopOptions,
+    at_goal,
+    control_step,
+    initial_control_state,
+    loop_counts,
+    physics_substeps,
+)
 from .model import SimModel
 
 __all__ = [
@@ -148,7 +155,9 @@ class BatchResult(NamedTuple):
     object_pose (B, n, 3), finger_normal (B, n), slip (B, n) are the recorded
     trajectories; the rest are (B,) metrics and the verdict. ``control_failure_steps``
     counts the physics steps run under a control step that was not OK (closed loop;
-    0 open loop).
+    0 open loop); ``control_periods`` the periods the world ran before it stopped at its
+    goal or its :attr:`~ihm_jax.sim.control.LoopCounts.periods` ran out (closed loop; the
+    plan's intervals open loop).
     """
 
     object_pose: Array
@@ -165,6 +174,7 @@ class BatchResult(NamedTuple):
     max_abs_qvel: Array
     finite: Array
     control_failure_steps: Array
+    control_periods: Array
     verdict: Array
 
 
@@ -338,7 +348,7 @@ def make_batch_rollout(
     if closed_loop is not None:
         cl_period, plan_dt = closed_loop[2].period, closed_loop[1].dt
         h = float(sm.model.opt.timestep)
-        if abs(cl_period - substeps * h) > 1e-9 * cl_period:
+        if physics_substeps(cl_period, h) != substeps:
             raise ValueError(
                 f"the control period {cl_period} s must be substeps × timestep ({substeps} × {h} s)"
             )
@@ -425,10 +435,13 @@ def make_batch_rollout(
         q_ok = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
         return finite & q_ok, jnp.maximum(vmax, jnp.max(jnp.abs(d.qvel)))
 
-    def judge(obs, pose_ref, ok, finite, vmax, lost, failures, dtype, total=None) -> BatchResult:
+    def judge(
+        obs, pose_ref, ok, finite, vmax, lost, failures, periods, dtype, rows=None
+    ) -> BatchResult:
         """Metrics and verdict of one world from its per-period observations; with
-        ``total`` (its motion's duration) only the rows at plan times up to it are
-        scored, as the C engine's metrics score only the plan's valid times."""
+        ``rows`` (its :attr:`~ihm_jax.sim.control.LoopCounts.motion_rows`) only the rows
+        ``i ≤ rows`` are scored, as the C engine's metrics score only the plan's valid
+        times."""
         pose0 = jnp.concatenate([start, jnp.zeros(1, start.dtype)]).astype(dtype)
         poses = jnp.concatenate([pose0[None], obs[0]])
         fn = jnp.concatenate([jnp.full((1,), jnp.inf, dtype), obs[1]])
@@ -436,10 +449,8 @@ def make_batch_rollout(
         depth = jnp.max(obs[3])
         m = min(poses.shape[0], pose_ref.shape[0])
         valid = jnp.ones(m, bool)
-        if total is not None and closed_loop is not None:
-            period = closed_loop[2].period  # row i is time i·Δ (Δ is the plan's dt)
-            row_t = jnp.arange(m, dtype=dtype) * jnp.asarray(period, dtype)
-            valid = row_t <= total + 1e-9 * period
+        if rows is not None:  # row i is time i·Δ (Δ is the plan's dt)
+            valid = jnp.arange(m) <= rows
         err = jnp.where(valid, jnp.linalg.norm(poses[:m, :2] - pose_ref[:m, :2], axis=1), 0.0)
         final = jnp.linalg.norm(poses[-1, :2] - pose_ref[-1, :2])
         ang = jnp.where(valid, jnp.abs(poses[:m, 2] - pose_ref[:m, 2]), 0.0)
@@ -491,6 +502,7 @@ def make_batch_rollout(
             max_abs_qvel=mask(vmax),
             finite=finite,
             control_failure_steps=jnp.asarray(failures, jnp.int32),
+            control_periods=jnp.asarray(periods, jnp.int32),
             verdict=verdict,
         )
 
@@ -513,9 +525,10 @@ def make_batch_rollout(
 
         carry0 = (d0, (jnp.asarray(True), jnp.zeros((), dtype)))
         (_, (finite, vmax)), obs = jax.lax.scan(interval, carry0, jnp.arange(n - 1))
-        return judge(obs, pose_ref, ok, finite, vmax, None, jnp.zeros((), jnp.int32), dtype)
+        zero = jnp.zeros((), jnp.int32)
+        return judge(obs, pose_ref, ok, finite, vmax, None, zero, n - 1, dtype)
 
-    def closed_block(tau, pose_ref, ok, d0, prims, fields):
+    def closed_block(tau, pose_ref, ok, counts, d0, prims, fields):
         """The closed loop of a block of worlds: a scan over periods around a vmap."""
         assert closed_loop is not None
         prim0, popts, cl, n_periods = closed_loop
@@ -537,11 +550,11 @@ def make_batch_rollout(
         )
         period_s = jnp.asarray(cl.period, dtype)
 
-        def world(m, prim, ok, d, cs, done, seen, prev, k):
+        def world(m, prim, ok, count, d, cs, done, seen, prev, k):
             """One period of one world; a world past its own periods (or at its goal)
-            stays as it is, as the C loop stops there."""
-            own = jnp.floor((jnp.sum(prim.durations) + cl.settle_time) / cl.period + 1e-9)
-            stopped = done | (k >= own)
+            stays as it is, as the C loop stops there. ``count``: its (periods,
+            goal_from, motion_rows)."""
+            stopped = done | (k >= count[0])
             pose = jnp.concatenate([start + d.qpos[2:4], d.qpos[4:5]]).astype(dtype)
             vel = d.qvel[2:5]
             if cl.velocity == "mean":  # the pose difference over the last period
@@ -571,16 +584,16 @@ def make_batch_rollout(
             obs = jax.tree.map(lambda a, b: jnp.where(stopped, a, b), seen, obs)
             if stop_at_goal:
                 end = jnp.concatenate([start + d_next.qpos[2:4], d_next.qpos[4:5]])
-                over = t + cl.period >= jnp.sum(prim.durations) - 1e-9
-                reached = over & at_goal(popts.kind, cl, prim.waypoints[-1], pose, end)
+                goal = at_goal(popts.kind, cl, prim.waypoints[-1], pose, end)
+                reached = (k + 1 >= count[1]) & goal
                 done = done | (running & reached)
             return d_next, cs, done, obs, pose, lost, steps, failed
 
         def period(carry, k):
             d, acc, cs, done, seen, prev, lost, steps, failed = carry
             d, cs, done, obs, prev, dl, ds, df = jax.vmap(
-                world, in_axes=(m_axes, prim_axis, 0, 0, 0, 0, 0, 0, None)
-            )(mxb, prims, ok, d, cs, done, seen, prev, k)
+                world, in_axes=(m_axes, prim_axis, 0, 0, 0, 0, 0, 0, 0, None)
+            )(mxb, prims, ok, counts, d, cs, done, seen, prev, k)
             acc = jax.vmap(health)(d, acc)
             if progress is not None:
                 jax.lax.cond(
@@ -600,14 +613,14 @@ def make_batch_rollout(
         )
         obs = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), obs)  # (B, periods, ...)
         lost_frac = lost / jnp.maximum(steps, 1)
-        totals = jnp.broadcast_to(jnp.sum(prims.durations, axis=-1), (b,))
+        periods = steps // substeps
 
-        def judged(o, r, k, f, v, lf, fl, tot):
-            return judge(o, r, k, f, v, lf, fl, dtype, total=tot)
+        def judged(o, r, k, f, v, lf, fl, pe, c):
+            return judge(o, r, k, f, v, lf, fl, pe, dtype, rows=c[2])
 
-        return jax.vmap(judged)(obs, pose_ref, ok, finite, vmax, lost_frac, failed, totals)
+        return jax.vmap(judged)(obs, pose_ref, ok, finite, vmax, lost_frac, failed, periods, counts)
 
-    def batched(tau, pose_ref, ok, prim_leaves, field_leaves, prim_tree, field_names):
+    def batched(tau, pose_ref, ok, counts, prim_leaves, field_leaves, prim_tree, field_names):
         """One block of worlds (one device's)."""
         b = tau.shape[0]
         if warp:  # sized for this block: every world's contacts in one list
@@ -620,19 +633,20 @@ def make_batch_rollout(
             return jax.vmap(open_world, in_axes=(0, 0, 0, None))(tau, pose_ref, ok, d0)
         prims = None if prim_tree is None else jax.tree.unflatten(prim_tree, prim_leaves)
         fields = dict(zip(field_names, field_leaves))
-        return closed_block(tau, pose_ref, ok, d0, prims, fields)
+        return closed_block(tau, pose_ref, ok, counts, d0, prims, fields)
 
     def program(arrays, shards, prim_tree, field_names):
         n_prim = 0 if prim_tree is None else prim_tree.num_leaves
-        tau, pose_ref, ok, *rest = arrays
 
-        def block(tau, pose_ref, ok, *rest):
-            return batched(tau, pose_ref, ok, rest[:n_prim], rest[n_prim:], prim_tree, field_names)
+        def block(tau, pose_ref, ok, counts, *rest):
+            fixed = (rest[:n_prim], rest[n_prim:], prim_tree, field_names)
+            return batched(tau, pose_ref, ok, counts, *fixed)
 
-        return _devices.over_shards(block, (tau, pose_ref, ok, *rest), (0,) * len(arrays), shards)
+        return _devices.over_shards(block, arrays, (0,) * len(arrays), shards)
 
     jitted = jax.jit(program, static_argnums=(1, 2, 3))
-    return BatchRollout(jitted, devices, warp)
+    loop = None if closed_loop is None else (closed_loop[0].durations, closed_loop[2])
+    return BatchRollout(jitted, devices, warp, loop)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -648,6 +662,7 @@ class BatchRollout:
     jitted: Callable
     devices: int | None
     warp: bool = False
+    loop: tuple | None = None  # closed loop: (nominal durations (S,), ClosedLoopOptions)
 
     def inputs(self, tau, pose_ref, plan_ok, prims=None, model_fields=None):
         """(arrays, prim_tree, field_names): the flat batched inputs of one call."""
@@ -659,8 +674,15 @@ class BatchRollout:
         prim_leaves, prim_tree = ([], None) if prims is None else jax.tree.flatten(prims)
         names = tuple(sorted(model_fields or {}))
         fields = [np.asarray(model_fields[k]) for k in names]
-        arrays = (tau, pose_ref, plan_ok, *prim_leaves, *fields)
         b = len(tau)
+        counts = np.zeros((b, 3), np.int32)  # open loop: unused
+        if self.loop is not None:
+            durations, cl = self.loop
+            durations = np.broadcast_to(durations, (b, np.shape(durations)[-1]))
+            if prims is not None:
+                durations = np.asarray(prims.durations)
+            counts = np.stack(loop_counts(durations, cl), axis=-1).astype(np.int32)
+        arrays = (tau, pose_ref, plan_ok, counts, *prim_leaves, *fields)
         for a in arrays[1:]:
             if np.shape(a)[:1] != (b,):
                 raise ValueError(

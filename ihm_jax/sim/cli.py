@@ -45,11 +45,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from ..io import write_json, write_npz
     from ..planner import plan
     from .batch import Thresholds, Verdict, verdict_of_metrics
-    from .control import ClosedLoopOptions, loop_periods
+    from .control import ClosedLoopOptions, loop_periods, physics_substeps
     from .model import SimOptions, build_model
     from .rollout import check_plan, closed_loop, open_loop, tracking_metrics
 
     _cfg, prim, opts = _load(args)
+    if args.closed_loop or args.engine == "mjx":  # whole physics steps per plan step
+        physics_substeps(opts.dt, args.timestep)
     p = plan(prim, opts)
     check_plan(p)  # an infeasible plan is refused, never simulated as if valid
     sopts = SimOptions(timestep=args.timestep, ground_contact=args.ground_contact)
@@ -71,7 +73,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from .batch import make_batch_rollout, plan_inputs
 
         tau, pose, ok = plan_inputs(p)
-        sub = round(opts.dt / sopts.timestep)
+        sub = physics_substeps(opts.dt, sopts.timestep)
         loop = (prim, opts, cl, loop_periods(prim.durations, cl)) if args.closed_loop else None
         fn = make_batch_rollout(
             sm,
@@ -177,7 +179,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         variant_models,
         verdict_counts,
     )
-    from .control import ClosedLoopOptions, loop_periods
+    from .control import ClosedLoopOptions, loop_periods, physics_substeps
     from .model import SimOptions, build_model
 
     closed = args.closed_loop
@@ -201,6 +203,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         ls_iterations=args.ls_iterations,
         ground_contact=args.ground_contact,
     )
+    sub = physics_substeps(opts.dt, sopts.timestep)  # before any work
     sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
     vary_scene = closed and args.vary_scene
     spread = args.spread if args.spread is not None else (0.2 if closed else 0.3)
@@ -215,7 +218,6 @@ def cmd_validate(args: argparse.Namespace) -> int:
     p = plan_batch(prims, opts)
     tau, pose, ok = plan_inputs(p)
     mx = put_model(sm.model, args.impl)
-    sub = round(opts.dt / sopts.timestep)
     t0 = time.perf_counter()
     extra: dict = {}
     if closed:

@@ -43,7 +43,6 @@ mechanism LP of that instant (the planner's own exact step,
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import NamedTuple
 
 import jax
@@ -54,16 +53,19 @@ from jax import Array
 from ..dynamics import mechanism as mech
 from ..planner import PlanOptions, StepStatus
 from ..planner import solve_step as planner_solve_step
-from ..trajectory import sample_svaj, svaj_coefficients
+from ..trajectory import GRID_EPS, sample_svaj, svaj_coefficients, whole_steps
 
 __all__ = [
     "LAWS",
     "ClosedLoopOptions",
     "ControlState",
+    "LoopCounts",
     "at_goal",
     "control_step",
+    "loop_counts",
     "loop_periods",
     "path_coordinate",
+    "physics_substeps",
     "solve_step",
 ]
 
@@ -151,12 +153,49 @@ class ControlState(NamedTuple):
     tau: Array  # (2,) torques applied last period
 
 
+class LoopCounts(NamedTuple):
+    """The closed loop's counts for each world, from its durations alone (int64, the
+    durations' batch shape), shared by the C engine and MJX.
+
+    Attributes:
+      periods: control periods the world runs: its motion plus the settling time, whole
+        periods (:func:`ihm_jax.trajectory.whole_steps`).
+      goal_from: the goal test (:func:`at_goal`) applies at the end of period ``k`` once
+        ``k + 1 ≥ goal_from``, the first period that ends at or after the motion's end.
+      motion_rows: the rows ``i Δ`` (``i ≤ motion_rows``) within the motion, scored
+        against the plan.
+    """
+
+    periods: np.ndarray
+    goal_from: np.ndarray
+    motion_rows: np.ndarray
+
+
+def loop_counts(durations, cl: ClosedLoopOptions) -> LoopCounts:
+    """:class:`LoopCounts` of ``durations`` (S,) or (B, S)."""
+    motion = np.sum(np.asarray(durations, dtype=np.float64), axis=-1)
+    rows = whole_steps(motion, cl.period)
+    goal_from = np.where(rows * cl.period >= motion - GRID_EPS * cl.period, rows, rows + 1)
+    return LoopCounts(whole_steps(motion + cl.settle_time, cl.period), goal_from, rows)
+
+
 def loop_periods(durations, cl: ClosedLoopOptions) -> int:
-    """Control periods of a closed-loop run: the motion plus the settling time, whole
-    periods (the same count in the C engine and on MJX). ``durations``: (S,) or (B, S),
-    the longest primitive's."""
-    total = float(np.max(np.sum(np.asarray(durations), axis=-1)))
-    return math.floor((total + cl.settle_time) / cl.period + 1e-9)
+    """Control periods of a closed-loop run, the longest world's
+    (:attr:`LoopCounts.periods`): the length of the MJX batch's scan. ``durations``:
+    (S,) or (B, S)."""
+    return int(np.max(loop_counts(durations, cl).periods))
+
+
+def physics_substeps(period: float, timestep: float) -> int:
+    """Physics steps per control period; the period must be a whole number of them
+    (within 1e-9 s), else ValueError naming both."""
+    sub = round(float(period) / float(timestep))
+    if sub < 1 or abs(sub * float(timestep) - float(period)) > 1e-9:
+        raise ValueError(
+            f"the control period {period} s must be a whole number of physics steps "
+            f"(timestep {timestep} s)"
+        )
+    return sub
 
 
 def initial_control_state(dtype=float) -> ControlState:

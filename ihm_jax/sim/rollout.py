@@ -23,13 +23,15 @@ import mujoco
 import numpy as np
 
 from ..planner import Plan, PlanOptions, Primitive, StepStatus
+from ..trajectory import whole_steps
 from .control import (
     ClosedLoopOptions,
     ControlState,
     at_goal,
     control_step_jit,
     initial_control_state,
-    loop_periods,
+    loop_counts,
+    physics_substeps,
 )
 from .model import SimModel, contact_point, object_pose
 
@@ -269,7 +271,7 @@ def open_loop(sm: SimModel, p: Plan, interpolation: str = "linear", record_every
     t_plan = np.asarray(p.t)[valid]
     tau_plan = np.asarray(p.tau)[valid]
     h = sm.model.opt.timestep
-    n = math.floor(t_plan[-1] / h + 1e-9)
+    n = int(whole_steps(t_plan[-1], h))
     d = _reset(sm)
     rec = _Recorder(sm)
     ok = int(StepStatus.OK)
@@ -279,7 +281,7 @@ def open_loop(sm: SimModel, p: Plan, interpolation: str = "linear", record_every
         if interpolation == "linear":
             tau = np.array([np.interp(t, t_plan, tau_plan[:, j]) for j in range(2)])
         else:
-            k = min(math.floor(t / (t_plan[1] - t_plan[0]) + 1e-9), t_plan.size - 1)
+            k = min(int(whole_steps(t, t_plan[1] - t_plan[0])), t_plan.size - 1)
             tau = tau_plan[k]
         _step_with_torques(sm, d, tau)
         if (i + 1) % record_every == 0 or i == n - 1:
@@ -322,13 +324,8 @@ def closed_loop(
 
     scene = prim.scene
     h = sm.model.opt.timestep
-    sub = round(cl.period / h)
-    if sub < 1 or abs(sub * h - cl.period) > 1e-9:
-        raise ValueError(
-            f"the control period {cl.period} s must be a whole number of physics steps ({h} s)"
-        )
-    total = float(np.sum(np.asarray(prim.durations))) + cl.settle_time
-    n_periods = loop_periods(prim.durations, cl)
+    sub = physics_substeps(cl.period, h)
+    counts = loop_counts(prim.durations, cl)
     goal = float(np.asarray(prim.waypoints)[-1])
     d = _reset(sm)
     rec = _Recorder(sm)
@@ -337,7 +334,7 @@ def closed_loop(
     rec.record(d, tau, int(StepStatus.OK), math.nan)
     wp, T = prim.waypoints, prim.durations
     prev_pose = object_pose(sm, d.qpos)
-    for k in range(n_periods):
+    for k in range(int(counts.periods)):
         pose = object_pose(sm, d.qpos)
         if cl.velocity == "mean" and k > 0:
             # Mean over the last period: averages the contact chatter out of the rate.
@@ -364,7 +361,7 @@ def closed_loop(
             rec.record(d, _applied_torques(sm, d.ctrl), status, ref)
         if rec.diverged:
             break
-        if stop_at_goal and d.time >= total - cl.settle_time - 1e-9:
+        if stop_at_goal and k + 1 >= counts.goal_from:
             if at_goal(opts.kind, cl, goal, pose, object_pose(sm, d.qpos)):
                 break
     return rec.result()

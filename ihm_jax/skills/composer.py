@@ -69,6 +69,7 @@ from ..hand.model import Grasp, Hand, contact_frame, finger_params, plane_normal
 from ..hand.plan3d import SupportOptions, _support_plans
 from ..hand.support import SupportProblem, SupportStatus, solve_support, support_status
 from ..planner import Plan, PlanOptions, Primitive, StepStatus, plan_batch
+from ..trajectory import GRID_EPS, padded_steps
 from .config import SearchSection, SkillConfig
 from .task import Task, pose
 
@@ -285,12 +286,12 @@ def _durations(du: np.ndarray, s: SearchSection) -> np.ndarray:
     to whole control steps so that the last planned step is the goal, at rest. (A
     segment longer than T_max at speed v is not a candidate: see ``too_long``.)"""
     T = np.abs(du)[:, None] / np.asarray(s.speeds)[None, :]
-    T = np.clip(T, s.min_duration, s.max_duration)
-    return np.ceil(T / s.dt - 1e-9) * s.dt
+    return _up_to_steps(np.clip(T, s.min_duration, s.max_duration), s.dt)
 
 
-def _bucket(n: int, step: int) -> int:
-    return max(step, math.ceil(n / step) * step)
+def _up_to_steps(T: np.ndarray, dt: float) -> np.ndarray:
+    """``T`` rounded up to whole steps of ``dt`` (the grid rule's slack)."""
+    return np.ceil(T / dt - GRID_EPS) * dt
 
 
 def _first_failure(status: np.ndarray, valid: np.ndarray) -> int:
@@ -397,9 +398,10 @@ def candidates(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, legs) -> Ca
     tab = np.array(rows, dtype=float)
     n = tab.shape[0]
     template = _planar_config(cfg, hc, hand, m, float(legs[0].u[0]), legs[0].v)
-    # One static shape per search grid (not per task): the longest allowed duration.
-    # Durations are whole steps of at most ceil(T_max / dt) (see _durations).
-    n_steps = _bucket(math.ceil(s.max_duration / s.dt - 1e-9) + 1, 32)
+    # One static shape per search grid (not per task): the longest allowed duration,
+    # itself whole steps (see _durations), in buckets of 32 steps.
+    longest = float(_up_to_steps(np.asarray(s.max_duration), s.dt))
+    n_steps = padded_steps(longest, s.dt, multiple=32)
     opts = dataclasses.replace(template.options(), n_steps=n_steps)
     values = {
         "object.position[0]": tab[:, 6],
