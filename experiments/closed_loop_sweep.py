@@ -190,8 +190,7 @@ def main(argv=None) -> int:
             text = "; ".join(fails) or "—"
         rows.append(f"| {kind} | {ok}/{len(mine)} | {text} |")
     out = Path(a.out)
-    from ihm_jax.io import write_json
-    from ihm_jax.plots import write_bytes
+    from ihm_jax.io import write_bytes, write_json
 
     write_json(
         out / "closed_loop_sweep.json",

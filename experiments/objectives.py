@@ -35,9 +35,8 @@ def main(argv=None) -> int:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from ihm_jax.io import write_json
+    from ihm_jax.io import write_bytes, write_json
     from ihm_jax.planner import StepStatus, plan
-    from ihm_jax.plots import write_bytes
     from ihm_jax.presets import preset
 
     kinds = ("sliding", "rolling", "tipping")

@@ -29,9 +29,8 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from ihm_jax.io import write_json
+    from ihm_jax.io import write_bytes, write_json
     from ihm_jax.planner import plan
-    from ihm_jax.plots import write_bytes
     from ihm_jax.presets import PRESETS, preset
     from ihm_jax.sim.batch import Thresholds, verdict_of_metrics
     from ihm_jax.sim.control import ClosedLoopOptions

@@ -183,9 +183,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         summary["simulation"] = simulation
     out = Path(args.out)
     (out / "tuned.toml").parent.mkdir(parents=True, exist_ok=True)
-    from ..io import _atomic
+    from ..io import write_bytes
 
-    _atomic(out / "tuned.toml", lambda f: f.write(text.encode()))
+    write_bytes(out / "tuned.toml", text.encode())
     write_npz(out / "history.npz", loss=r.history[:, 0])
     write_json(out / "summary.json", summary)
     if not args.no_figures:

@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ..planner import PlanOptions, Primitive, TorqueSegments, _torque_segments
+from ..planner import PlanOptions, Primitive, TorqueSegments, torque_segments
 from .links import scale_links
 from .metrics import design_steps, smooth_min
 
@@ -204,7 +204,8 @@ def narrowest_exact_range(
 
 
 def _segments(prims: Primitive, opts: PlanOptions, n_steps: int) -> TorqueSegments:
-    return jax.vmap(lambda p: _torque_segments(p, opts, n_steps))(prims)
+    fixed = dataclasses.replace(opts, n_steps=int(n_steps))  # the padded grid, static
+    return jax.vmap(lambda p: torque_segments(p, fixed))(prims)
 
 
 def _primitive_margins(segs: TorqueSegments, psi, temperature: float | None) -> jax.Array:

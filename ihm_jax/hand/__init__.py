@@ -18,6 +18,7 @@ from .plan3d import SupportOptions as SupportOptions
 from .plan3d import SupportPlan as SupportPlan
 from .plan3d import support_plan as support_plan
 from .plan3d import support_plan_batch as support_plan_batch
+from .plan3d import support_plans as support_plans
 from .rigid import contact_matrix as contact_matrix
 from .rigid import inverse_transform as inverse_transform
 from .rigid import rot_x as rot_x

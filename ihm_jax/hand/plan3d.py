@@ -37,7 +37,7 @@ from .support import (
     support_status,
 )
 
-__all__ = ["SupportOptions", "SupportPlan", "support_plan", "support_plan_batch"]
+__all__ = ["SupportOptions", "SupportPlan", "support_plan", "support_plan_batch", "support_plans"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -209,6 +209,7 @@ def _support_plans(plans, scenes, hand, grasp, opts):
 
 _jit = _devices.TunedJit(_support_plan, static_argnames=("opts",))
 _jit_batch = _devices.TunedJit(_support_plan_batch, static_argnames=("opts",))
+_jit_plans = _devices.TunedJit(_support_plans, static_argnames=("opts",))
 
 
 def support_plan(plan, scene, hand: Hand, grasp: Grasp, opts=SupportOptions()) -> SupportPlan:
@@ -222,3 +223,10 @@ def support_plan_batch(
     """The same for a batch of grasps (leading axis on every array leaf of ``grasps``):
     all grasps × steps go through one ``solve_socp`` call. Fields gain a leading axis."""
     return _jit_batch(plan, scene, hand, grasps, opts)
+
+
+def support_plans(plans, scenes, hand: Hand, grasp: Grasp, opts=SupportOptions()) -> SupportPlan:
+    """The same for a batch of planar plans with their scenes (a leading axis on every
+    array leaf of ``plans`` and ``scenes``) held by one grasp: all plans × steps go
+    through one ``solve_socp`` call. Fields gain a leading axis."""
+    return _jit_plans(plans, scenes, hand, grasp, opts)

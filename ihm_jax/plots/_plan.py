@@ -36,9 +36,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib import animation
 
-from ..io import save_figure
+from ..io import atomic_target, save_figure
 from ._axes import tidy_ylim
-from ._files import atomic_target
 
 __all__ = ["infer_kind", "plan_figures", "svaj_curves"]
 

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ._files import write_bytes
+from ..io import write_bytes
 
 PRESETS = ("sliding", "rolling", "tipping")
 

@@ -26,9 +26,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib import animation
 
-from ..io import save_figure
+from ..io import atomic_target, save_figure
 from ..plots import tidy_ylim
-from ..plots._files import atomic_target
 
 __all__ = ["simulation_figures"]
 

@@ -53,6 +53,7 @@ furthest point reached and the failure that stops it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import NamedTuple
@@ -66,7 +67,7 @@ from ..dynamics.clearance import link_clearance
 from ..dynamics.finger import inverse_kinematics
 from ..hand.config import HandConfig
 from ..hand.model import Grasp, Hand, contact_frame, finger_params, plane_normal, point_to_plane
-from ..hand.plan3d import SupportOptions, _support_plans
+from ..hand.plan3d import SupportOptions, support_plans
 from ..hand.support import SupportProblem, SupportStatus, solve_support, support_status
 from ..planner import Plan, PlanOptions, Primitive, StepStatus, plan_batch
 from ..trajectory import GRID_EPS, padded_steps
@@ -611,7 +612,7 @@ class _SupportVerifier:
         self.done: dict = {}  # (role, candidate) → (ok, max force, status name, arrays)
         self.n_checked = 0
         self.unreachable: dict = {}  # role → (n,) bool, by kinematics
-        self.fn = _support_batch(sopts)
+        self.fn = functools.partial(support_plans, opts=sopts)
 
     def checked(self, r, c) -> bool:
         return (r, int(c)) in self.done
@@ -653,16 +654,6 @@ class _SupportVerifier:
                 self.done[(r, int(c))] = (ok, mf, name, {k: a[q][v] for k, a in arrays.items()})
             self.n_checked += len(part)
         self.say(f"verified the supports of {self.n_checked} candidate(s)")
-
-
-def _support_batch(sopts):
-    return _SUPPORT_FNS.setdefault(
-        sopts,
-        jax.jit(lambda p, sc, hand, g: _support_plans(p, sc, hand, g, sopts)),
-    )
-
-
-_SUPPORT_FNS: dict = {}
 
 
 def _support_reach(hand, m, supports, legs, contacts, tab, per_segment: int = 8) -> np.ndarray:
