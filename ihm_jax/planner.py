@@ -9,7 +9,6 @@ steps at once, by the exact line solver or the interior-point LP → :class:`Pla
 from __future__ import annotations
 
 import dataclasses
-import enum
 import functools
 from typing import NamedTuple, cast
 
@@ -28,21 +27,8 @@ from .dynamics.finger import (
 )
 from .dynamics.objects import body_point_kinematics
 from .opt import LPStatus, solve_line_lp, solve_line_maximin, solve_lp
+from .status import StepStatus
 from .trajectory import sample_svaj, svaj_coefficients, time_grid
-
-
-class StepStatus(enum.IntEnum):
-    """Outcome of one time step of a plan."""
-
-    OK = 0
-    INFEASIBLE = 1  # no torques satisfy the cones, signs and limits
-    UNREACHABLE = 2  # the contact point is outside the finger's workspace
-    SINGULAR = 3  # the finger is straight or folded (J not invertible)
-    SOLVER_FAILED = 4  # the LP solver did not converge (IPM path)
-    PADDING = 5  # past the end of a shorter primitive in a padded batch
-    INVALID_INPUT = 6  # NaN/inf in this step's data
-    UNBOUNDED = 7  # the objective has no finite optimum ("margin" with no limit that binds)
-
 
 OBJECTIVES = ("sum", "max", "lightest", "margin")
 

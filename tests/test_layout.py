@@ -12,6 +12,7 @@ pkg._mod import x``, and ``module._x`` attribute reads through an imported modul
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1] / "ihm_jax"
@@ -103,3 +104,31 @@ def test_the_layout_check_finds_what_it_should():
     assert not _crossing("ihm_jax._devices.TunedJit", "ihm_jax.opt")  # the root's module
     assert not _crossing("ihm_jax.opt._ipm.advance", "ihm_jax.opt")
     assert not _crossing("ihm_jax.planner._n_steps", "ihm_jax")  # a sibling
+
+
+def raw_status_comparisons() -> list[str]:
+    """``status == 0``-like comparisons: a status or verdict (``st``) against an int
+    literal."""
+    found = []
+    for path in sorted(ROOT.rglob("*.py")):
+        source = path.read_text()
+        for node in ast.walk(ast.parse(source, str(path))):
+            if not isinstance(node, ast.Compare):
+                continue
+            sides = [node.left, *node.comparators]
+            named = any(
+                re.search(r"status|verdict|\bst\b", ast.get_source_segment(source, side) or "")
+                for side in sides
+            )
+            literal = any(
+                isinstance(v := (s.operand if isinstance(s, ast.UnaryOp) else s), ast.Constant)
+                and type(v.value) is int
+                for s in sides
+            )
+            if named and literal:
+                found.append(f"{path.relative_to(ROOT.parent)}:{node.lineno}")
+    return found
+
+
+def test_statuses_are_compared_by_enum_member():
+    assert raw_status_comparisons() == []

@@ -34,6 +34,7 @@ better).
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from collections.abc import Callable
 from typing import NamedTuple
@@ -48,6 +49,7 @@ from .links import scale_links
 from .metrics import design_steps, smooth_min
 
 __all__ = [
+    "ArcStatus",
     "FixedCDesign",
     "FixedCDesignResult",
     "StepArcs",
@@ -74,12 +76,20 @@ def _wrap_half(a):
     return _HALF_PI - jnp.mod(_HALF_PI - a, math.pi)
 
 
+class ArcStatus(enum.IntEnum):
+    """What a step's arc says of c."""
+
+    CONSTRAINS = 1  # a step of the motion: c must lie in its arc
+    PADDING = 0  # a grid step past the motion: no constraint
+    NO_C = -1  # a step that no c realises (unreachable, singular or infeasible)
+
+
 class StepArcs(NamedTuple):
     """The c values each step admits, as arcs of ψ = arctan c modulo π."""
 
     start: jax.Array  # (n,) the arc's first direction, in (−π/2, π/2]
     width: jax.Array  # (n,) its extent in [0, π] (π: every c)
-    status: jax.Array  # (n,) 1 constrains, 0 padding (no constraint), −1 no c at all
+    status: jax.Array  # (n,) int32 ArcStatus
     open_start: jax.Array  # (n,) bool: the first direction is a limit (infinite end)
 
 
@@ -109,7 +119,11 @@ def step_arcs(seg: TorqueSegments) -> StepArcs:
     width = jnp.abs(sweep)
     every = zero_end | (width >= math.pi * (1 - 1e-12)) | (~lo_fin & ~hi_fin)
     width = jnp.where(every, math.pi, width)
-    status = jnp.where(seg.valid, jnp.where(seg.feasible, 1, -1), 0)
+    status = jnp.where(
+        seg.valid,
+        jnp.where(seg.feasible, ArcStatus.CONSTRAINS, ArcStatus.NO_C),
+        ArcStatus.PADDING,
+    )
     return StepArcs(start, width, status.astype(jnp.int32), open_start & ~every)
 
 
@@ -125,7 +139,7 @@ def step_margins(seg: TorqueSegments, psi) -> jax.Array:
     outside = -jnp.minimum(delta - arcs.width, math.pi - delta)
     m = jnp.where(delta <= arcs.width, inside, outside)
     m = jnp.where(arcs.width >= math.pi, _HALF_PI, m)
-    return jnp.where(arcs.status == 1, m, jnp.where(arcs.status == 0, _HALF_PI, -_HALF_PI))
+    return _by_status(arcs, m, _HALF_PI, -_HALF_PI)
 
 
 def _step_upper_ends(arcs: StepArcs, alpha) -> jax.Array:
@@ -135,7 +149,17 @@ def _step_upper_ends(arcs: StepArcs, alpha) -> jax.Array:
     first = jnp.where(arcs.open_start, arcs.start + OPEN_END_RAD, arcs.start)
     b = jnp.where(in_arc, alpha, jnp.where(arcs.start > alpha, first, jnp.inf))
     # +inf (beyond ψ = π/2): no range with this lower end; −inf: no constraint.
-    return jnp.where(arcs.status == 1, b, jnp.where(arcs.status == 0, -jnp.inf, jnp.inf))
+    return _by_status(arcs, b, -jnp.inf, jnp.inf)
+
+
+def _by_status(arcs: StepArcs, constrains, padding, no_c) -> jax.Array:
+    """Per step: ``constrains`` where the arc constrains c, else the constant for padding
+    steps or for steps no c realises."""
+    return jnp.where(
+        arcs.status == ArcStatus.CONSTRAINS,
+        constrains,
+        jnp.where(arcs.status == ArcStatus.PADDING, padding, no_c),
+    )
 
 
 def range_requirements(prims: Primitive, opts: PlanOptions, c_min: np.ndarray) -> np.ndarray:

@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ..io import save_figure
+from ..status import SupportStatus
 
 _AX = ("x", "y", "z")
 
@@ -20,7 +21,7 @@ def _np(tree) -> dict:
 
 
 def _shade(ax, t, status) -> None:
-    bad = status != 0
+    bad = status != SupportStatus.OK
     if bad.any():
         ax.fill_between(
             t,
@@ -36,7 +37,7 @@ def _shade(ax, t, status) -> None:
 
 
 def _note(status) -> str:
-    n = int((status != 0).sum())
+    n = int((status != SupportStatus.OK).sum())
     return "all steps OK" if n == 0 else f"{n} of {status.size} steps not OK (shaded)"
 
 
@@ -53,7 +54,7 @@ def contact_forces_figure(sp, names, manip_name, path) -> Path:
     t, st = d["t"], d["status"]
     forces = {f"{manip_name} (manipulating)": P["manip_force"]}
     for j, n in enumerate(names):
-        forces[n] = np.where((st == 0)[:, None], d["f_world"][:, j], np.nan)
+        forces[n] = np.where((st == SupportStatus.OK)[:, None], d["f_world"][:, j], np.nan)
     fig, axs = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     for k in range(3):
         for lab, f in forces.items():
@@ -75,7 +76,7 @@ def support_finger_figure(sp, j, name, mu, fig_no, path) -> Path:
     """Figs 4.2/4.3: one support finger's force in its contact frame (z: inward normal)."""
     d = _np(sp)
     t, st = d["t"], d["status"]
-    f = np.where((st == 0)[:, None], d["f_local"][:, j], np.nan)
+    f = np.where((st == SupportStatus.OK)[:, None], d["f_local"][:, j], np.nan)
     fig, axs = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
     axs[0].plot(t, f[:, 2], label="f_z (normal)")
     axs[0].set_ylabel("normal [N]")
@@ -85,7 +86,7 @@ def support_finger_figure(sp, j, name, mu, fig_no, path) -> Path:
     axs[1].plot(t, ft, "k", lw=1, label="‖f_t‖")
     axs[1].plot(t, mu * f[:, 2], "k--", lw=1, label=f"μ f_z (μ = {mu:g})")
     axs[1].set_ylabel("tangential [N]")
-    oop = np.where(st == 0, d["out_of_plane"][:, j], np.nan)
+    oop = np.where(st == SupportStatus.OK, d["out_of_plane"][:, j], np.nan)
     axs[2].plot(t, oop, label="f · n_B (out of the finger's plane: bearing load)")
     axs[2].set_ylabel("out of plane [N]")
     axs[2].set_xlabel("t [s]")
@@ -103,7 +104,7 @@ def friction_margin_figure(sp, names, plan_margin, path) -> Path:
     t, st = d["t"], d["status"]
     fig, ax = plt.subplots(figsize=(8, 4))
     for j, n in enumerate(names):
-        ax.plot(t, np.where(st == 0, d["cone_margin"][:, j], np.nan), label=n)
+        ax.plot(t, np.where(st == SupportStatus.OK, d["cone_margin"][:, j], np.nan), label=n)
     ax.plot(t, plan_margin, "--", label="manipulating finger (planar cone)")
     ax.axhline(0, color="k", lw=0.8)
     _shade(ax, t, st)
@@ -125,13 +126,13 @@ def torques_figure(sp, names, path) -> Path:
         for k in range(2):
             ax.plot(
                 t,
-                np.where(st == 0, d["tau"][:, j, k], np.nan),
+                np.where(st == SupportStatus.OK, d["tau"][:, j, k], np.nan),
                 f"C{k}",
                 label=f"T{k + 1} = (Jᵀf)_{k + 1}",
             )
             ax.plot(
                 t,
-                np.where(st == 0, d["tau_dynamic"][:, j, k], np.nan),
+                np.where(st == SupportStatus.OK, d["tau_dynamic"][:, j, k], np.nan),
                 f"C{k}--",
                 lw=1,
                 label=f"T{k + 1} with M q̈ + C q̇ + g",
@@ -187,7 +188,8 @@ def hand_3d_figure(sp, hand, grasp, extent, path, instants=4, scale=0.01) -> Pat
             arrows.append((P["support_points"][k, j], d["f_world"][k, j], i))
         for p, f, i in arrows:
             ax.quiver(*p, *(f * scale), color=f"C{i}", arrow_length_ratio=0.2)
-        ax.set_title(f"t = {d['t'][k]:.2f} s" + ("" if d["status"][k] == 0 else " (not OK)"))
+        ok = d["status"][k] == SupportStatus.OK
+        ax.set_title(f"t = {d['t'][k]:.2f} s" + ("" if ok else " (not OK)"))
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.set_zlabel("z [m]")

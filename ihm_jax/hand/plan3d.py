@@ -26,6 +26,7 @@ from jax import Array
 
 from .. import _devices
 from ..dynamics.finger import inverse_dynamics, inverse_kinematics, joint_rates
+from ..status import StepStatus
 from .model import PLANE, Grasp, Hand, finger_jacobian, finger_params, plane_normal, point_to_plane
 from .placement import WRENCH_MODELS, PlacedPrimitive, place_primitive
 from .support import (
@@ -153,7 +154,8 @@ def _finish(plan, hand: Hand, grasp: Grasp, placed, kin, sol) -> SupportPlan:
     status = jnp.where(
         reachable.all(axis=1), support_status(sol.socp_status), SupportStatus.UNREACHABLE
     )
-    status = jnp.where(plan.status == 0, status, SupportStatus.PRIMITIVE_FAILED).astype(jnp.int32)
+    status = jnp.where(plan.status == StepStatus.OK, status, SupportStatus.PRIMITIVE_FAILED)
+    status = status.astype(jnp.int32)
     return SupportPlan(
         t=plan.t,
         status=status,

@@ -22,7 +22,6 @@ and a wrench with such a moment is infeasible (certified, not an error).
 
 from __future__ import annotations
 
-import enum
 from typing import NamedTuple
 
 import jax
@@ -30,6 +29,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..opt import SOCPStatus, solve_socp
+from ..status import SupportStatus
 from ._two_contact import two_contact
 from .rigid import contact_matrix
 
@@ -45,17 +45,6 @@ __all__ = [
 
 OUT_OF_PLANE = ("load", "zero")
 SOLVERS = ("auto", "socp")
-
-
-class SupportStatus(enum.IntEnum):
-    """Outcome of one instant of a support-force problem."""
-
-    OK = 0
-    INFEASIBLE = 1  # no forces inside the friction cones balance the wrench (certified)
-    UNREACHABLE = 2  # a support contact is off its finger's plane or out of its workspace
-    SOLVER_FAILED = 3  # the SOCP solver did not converge
-    PRIMITIVE_FAILED = 4  # the planar primitive's step itself was not OK
-    INVALID_INPUT = 5  # NaN/inf in the data
 
 
 class SupportProblem(NamedTuple):

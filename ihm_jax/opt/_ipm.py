@@ -10,6 +10,7 @@ or, where iteration counts vary, in phases that regroup the slow elements
 
 from __future__ import annotations
 
+import enum
 import functools
 from collections.abc import Callable
 from typing import NamedTuple
@@ -286,6 +287,13 @@ def start(metrics: Callable, st0, t):
     return (st0, st0, optimality, jnp.full_like(optimality, jnp.inf))
 
 
+class Phase(enum.IntEnum):
+    """Which problem an IPM state iterates on."""
+
+    PROBLEM = 0  # the problem as given
+    FEASIBILITY = 1  # its feasibility problem (c = 0), after a recession ray was found
+
+
 def phase_one(start, ray_status: int) -> Callable:
     """The :func:`advance` restart hook of a second phase. A problem whose cost descends
     along a recession ray is unbounded only if it is feasible, so when a phase-0
@@ -296,11 +304,11 @@ def phase_one(start, ray_status: int) -> Callable:
     ``ray`` and ``ray_s``."""
 
     def restart(st, status: Array):
-        go = (status == ray_status) & (st.phase == 0)
+        go = (status == ray_status) & (st.phase == Phase.PROBLEM)
         fresh = start._replace(
             iteration=st.iteration,
             status=jnp.array(RUNNING, jnp.int32),
-            phase=jnp.ones((), jnp.int32),
+            phase=jnp.asarray(Phase.FEASIBILITY, jnp.int32),
             ray=st.x,
             ray_s=st.s,
         )

@@ -194,14 +194,14 @@ class IPMState(NamedTuple):
     kappa: Array
     iteration: Array
     status: Array
-    phase: Array  # () 0: the LP; 1: its feasibility problem (c = 0), after a ray was found
+    phase: Array  # () int32 _ipm.Phase: the LP, or its feasibility problem after a ray
     ray: Array  # (n,) the recession ray found in phase 0 (zeros before)
     ray_s: Array  # (M,) its slacks −Ĝ ray
 
 
 def _cost(P: _Problem, st: IPMState) -> _Problem:
     """``P`` with the cost of ``st``'s phase: c, or 0 on the feasibility problem."""
-    return P._replace(c=jnp.where(st.phase == 1, jnp.zeros_like(P.c), P.c))
+    return P._replace(c=jnp.where(st.phase == _ipm.Phase.FEASIBILITY, jnp.zeros_like(P.c), P.c))
 
 
 # ----------------------------------------------------------------------------
@@ -502,7 +502,7 @@ def _initial_point(P: _Problem, kind: str, t: _Tols, refine: int) -> IPMState:
         kappa=jnp.ones((), dt),
         iteration=jnp.zeros((), jnp.int32),
         status=jnp.array(RUNNING, jnp.int32),
-        phase=jnp.zeros((), jnp.int32),
+        phase=jnp.asarray(_ipm.Phase.PROBLEM, jnp.int32),
         ray=jnp.zeros(n, dt),
         ray_s=jnp.zeros(M, dt),
     )
@@ -816,7 +816,7 @@ def _polished(
     ax = P.A @ x / P.dA / sc.rA if P.A.shape[0] else jnp.zeros(0, dt)
     gxs = _unscale_primal_rows(P, gx + s) / sc.rhat
     ray = (ctx < 0) & (jnp.max(jnp.abs(jnp.concatenate([ax, gxs, zero]))) <= -t.infeas * ctx)
-    ray = ray & ~farkas & (st.phase == 0)
+    ray = ray & ~farkas & (st.phase == _ipm.Phase.PROBLEM)
     out = st._replace(
         y=jnp.where(farkas, y, st.y),
         z=jnp.where(farkas, z, jnp.where(ray, jnp.ones_like(st.z), st.z)),
@@ -843,7 +843,7 @@ def _end(problem, carry, orig, opts: LPOptions) -> tuple[_Raw, tuple]:
     st = jax.tree.map(lambda a, b: jnp.where(unfinished, a, b), st_c, st)
     status = jnp.where(unfinished, status_c, status)
     # Phase 1 (_restart) found the LP feasible: it is unbounded along the kept ray.
-    unbounded = (st.phase == 1) & (status == LPStatus.SOLVED)
+    unbounded = (st.phase == _ipm.Phase.FEASIBILITY) & (status == LPStatus.SOLVED)
     status = jnp.where(unbounded, LPStatus.DUAL_INFEASIBLE, status).astype(jnp.int32)
     st = st._replace(x=jnp.where(unbounded, st.ray, st.x), s=jnp.where(unbounded, st.ray_s, st.s))
 

@@ -381,14 +381,14 @@ class IPMState(NamedTuple):
     kappa: Array
     iteration: Array
     status: Array
-    phase: Array  # () 0: the SOCP; 1: its feasibility problem (c = 0), after a ray
+    phase: Array  # () int32 _ipm.Phase: the SOCP, or its feasibility problem after a ray
     ray: Array  # (n,) the recession ray found in phase 0 (zeros before)
     ray_s: Array  # (m,) its slacks −G ray
 
 
 def _cost(P: _Problem, st: IPMState) -> _Problem:
     """``P`` with the cost of ``st``'s phase: c, or 0 on the feasibility problem."""
-    return P._replace(c=jnp.where(st.phase == 1, jnp.zeros_like(P.c), P.c))
+    return P._replace(c=jnp.where(st.phase == _ipm.Phase.FEASIBILITY, jnp.zeros_like(P.c), P.c))
 
 
 def _restart(K: _Cone, st0: IPMState):
@@ -601,7 +601,7 @@ def _initial_point(K: _Cone, P: _Problem, t: _Tols, refine: int) -> IPMState:
         kappa=jnp.ones((), dt),
         iteration=jnp.zeros((), jnp.int32),
         status=jnp.array(RUNNING, jnp.int32),
-        phase=jnp.zeros((), jnp.int32),
+        phase=jnp.asarray(_ipm.Phase.PROBLEM, jnp.int32),
         ray=jnp.zeros(n, dt),
         ray_s=jnp.zeros(m, dt),
     )
@@ -779,7 +779,7 @@ def _end(problem, carry, orig, opts: SOCPOptions) -> tuple[_Raw, tuple]:
     oc, _oA, ob, _oG, oh = orig
     status = jnp.where(st.status == RUNNING, SOCPStatus.MAX_ITERATIONS, st.status)
     # Phase 1 (_restart) found the SOCP feasible: it is unbounded along the kept ray.
-    unbounded = (st.phase == 1) & (status == SOCPStatus.SOLVED)
+    unbounded = (st.phase == _ipm.Phase.FEASIBILITY) & (status == SOCPStatus.SOLVED)
     status = jnp.where(unbounded, SOCPStatus.DUAL_INFEASIBLE, status).astype(jnp.int32)
     st = st._replace(x=jnp.where(unbounded, st.ray, st.x), s=jnp.where(unbounded, st.ray_s, st.s))
 

@@ -37,6 +37,7 @@ import numpy as np
 from matplotlib import animation
 
 from ..io import atomic_target, save_figure
+from ..status import StepStatus
 from ._axes import tidy_ylim
 
 __all__ = ["infer_kind", "plan_figures", "svaj_curves"]
@@ -88,7 +89,7 @@ _SOLVED = (
 
 
 def _mask_bad(d: dict) -> dict:
-    bad = d["status"] != 0
+    bad = d["status"] != StepStatus.OK
     if not bad.any():
         return d
     out = dict(d)
@@ -227,7 +228,7 @@ def _status_note(status: np.ndarray) -> str:
 
 def _shade_bad(ax, t: np.ndarray, status: np.ndarray, label: bool = True) -> None:
     """Red bands over the steps whose status is not OK."""
-    bad = status != 0
+    bad = status != StepStatus.OK
     if not bad.any():
         return
     dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
@@ -274,7 +275,7 @@ def _panels(d, kind, i, title, panels, path: Path, ncols: int = 1, note: str = "
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     sub = _status_note(status) + (f"; {note}" if note else "")
-    if (status != 0).any() and i not in (1, 8):
+    if (status != StepStatus.OK).any() and i not in (1, 8):
         sub += "\n(results of not-OK steps are not drawn)"
     fig.suptitle(f"{_fig_no(kind, i)}: {_NAME[kind]} — {title}\n{sub}", fontsize=10)
     fig.tight_layout()
@@ -311,8 +312,8 @@ class _Geometry:
         # The object's own contact point (pose ∘ body vector): must coincide with the tip.
         self.body_contact = pose[:, :2] + np.stack([c * r[0] - s * r[1], s * r[0] + c * r[1]], 1)
         fmax = max(
-            _hi(np.linalg.norm(d["F23"][d["status"] == 0], axis=1)),
-            _hi(np.linalg.norm(d["F34"][d["status"] == 0], axis=1)),
+            _hi(np.linalg.norm(d["F23"][d["status"] == StepStatus.OK], axis=1)),
+            _hi(np.linalg.norm(d["F34"][d["status"] == StepStatus.OK], axis=1)),
             1e-12,
         )
         self.fscale = 0.022 / fmax  # m per N: the largest force is drawn 2.2 cm long
@@ -382,7 +383,7 @@ class _Geometry:
         )
         ax.plot([0, j2[0]], [0, j2[1]], "o", ms=5, mfc="w", mec=color, alpha=alpha, zorder=6)
         ax.plot(*tp, marker="o", ms=5, color="red", zorder=7)
-        if forces and d["status"][k] == 0:
+        if forces and d["status"][k] == StepStatus.OK:
             f = -d["F23"][k] * self.fscale  # the finger's force on the object, at the contact
             ax.annotate(
                 "",
@@ -430,7 +431,7 @@ def _fig_mechanism(d, geo: _Geometry, kind: str, path: Path) -> Path:
     fig, axes = plt.subplots(nrows, ncols, figsize=(11, 3.3 * nrows + 0.9), squeeze=False)
     for ax, k in zip(axes.flat, idx):
         geo.draw(ax, k)
-        bad = d["status"][k] != 0
+        bad = d["status"][k] != StepStatus.OK
         ax.set_title(
             f"t = {d['t'][k]:.2f} s" + ("  (step not OK)" if bad else ""),
             fontsize=9,
@@ -472,7 +473,7 @@ def _fig_animation(d, geo: _Geometry, kind: str, path: Path, max_frames: int = 6
     def update(k):
         ax.cla()
         geo.draw(ax, k)
-        bad = d["status"][k] != 0
+        bad = d["status"][k] != StepStatus.OK
         ax.set_title(
             f"{_fig_no(kind, 0)} {_NAME[kind]}: t = {d['t'][k]:.2f} s"
             + ("  NOT OK" if bad else ""),
@@ -559,7 +560,7 @@ def _fig_transmission(d, kind, path: Path) -> Path:
     ax2.set_ylim(-0.2, 1.2)
     ax2.set_xlabel("t [s]")
     ax2.grid(alpha=0.3)
-    good = ok & (d["status"] == 0)
+    good = ok & (d["status"] == StepStatus.OK)
     rng = (
         f"c ∈ [{_g(np.nanmin(c[good]))}, {_g(np.nanmax(c[good]))}] on {good.sum()} steps"
         if good.any()
@@ -657,7 +658,7 @@ def _fig_friction(d, scene, kind, path: Path) -> Path:
         ]
         margins.append(("ground: μ_g F34y − |F34x|", d["ground_margin"], dict(color="tab:green")))
     tol = 1e-9
-    solved = np.where(d["status"] == 0, 0.0, np.nan)  # no flag where the step is not OK
+    solved = np.where(d["status"] == StepStatus.OK, 0.0, np.nan)  # no flag where the step is not OK
     flags = [
         (
             "finger in cone",

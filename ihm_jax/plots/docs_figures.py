@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..io import write_bytes
+from ..status import StepStatus
 
 PRESETS = ("sliding", "rolling", "tipping")
 
@@ -59,7 +60,7 @@ def _summary(d: dict) -> dict:
 
 
 def _max_dtau(a: dict, b: dict) -> float:
-    ok = (a["status"] == 0) & (b["status"] == 0)
+    ok = (a["status"] == StepStatus.OK) & (b["status"] == StepStatus.OK)
     return float(np.abs(a["tau"] - b["tau"])[ok].max()) if ok.any() else float("nan")
 
 

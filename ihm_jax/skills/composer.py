@@ -296,7 +296,7 @@ def _up_to_steps(T: np.ndarray, dt: float) -> np.ndarray:
 
 
 def _first_failure(status: np.ndarray, valid: np.ndarray) -> int:
-    bad = np.flatnonzero(valid & (status != 0))
+    bad = np.flatnonzero(valid & (status != StepStatus.OK))
     return int(bad[0]) if bad.size else -1
 
 

@@ -129,7 +129,7 @@ def execute(
         valid = np.asarray(p.valid)
         st = np.asarray(p.status)[valid]
         if np.any(st != StepStatus.OK):
-            names = sorted({StepStatus(int(v)).name for v in st[st != 0]})
+            names = sorted({StepStatus(int(v)).name for v in st[st != StepStatus.OK]})
             say(f"primitive {k}: the re-plan from x = {x0:.4f} m is not feasible ({names})")
             outcomes.append(
                 PrimitiveOutcome(
