@@ -99,7 +99,7 @@ def _c_run(job):
 
 
 def main(argv=None) -> int:
-    from ihm_jax._argtypes import add_impl_option
+    from ihm_jax.cli.options import add_impl_option
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=4096)
@@ -169,7 +169,6 @@ def main(argv=None) -> int:
     from ihm_jax.io import write_json
     from ihm_jax.planner import plan_batch
     from ihm_jax.presets import preset
-    from ihm_jax.sim._mjx import put_model
     from ihm_jax.sim.batch import (
         contacts_per_world,
         make_batch_rollout,
@@ -177,6 +176,7 @@ def main(argv=None) -> int:
         verdict_counts,
     )
     from ihm_jax.sim.control import physics_substeps
+    from ihm_jax.sim.mjx import put_model
     from ihm_jax.sim.model import SimOptions, build_model
     from ihm_jax.sim.rollout import open_loop
     from ihm_jax.variants import randomize
@@ -303,7 +303,6 @@ def _closed_loop(a) -> int:
     from ihm_jax.io import write_json
     from ihm_jax.planner import plan_batch
     from ihm_jax.presets import preset
-    from ihm_jax.sim._mjx import put_model
     from ihm_jax.sim.batch import (
         Thresholds,
         Verdict,
@@ -313,6 +312,7 @@ def _closed_loop(a) -> int:
         verdict_counts,
     )
     from ihm_jax.sim.control import ClosedLoopOptions, loop_periods, physics_substeps
+    from ihm_jax.sim.mjx import put_model
     from ihm_jax.sim.model import build_model
     from ihm_jax.variants import randomize
 

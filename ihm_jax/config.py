@@ -9,6 +9,7 @@ is allowed.
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from collections.abc import Mapping
@@ -412,3 +413,26 @@ def load_config(path: str | Path) -> Config:
         return parse_config(data)
     except ConfigError as err:
         raise ConfigError(f"{p}: {err}") from None
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        if isinstance(v, float) and math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+
+
+def config_toml(data: dict, header: str = "") -> str:
+    """A config dict (``Config.model_dump()``) as TOML text; None values are omitted."""
+    lines = [f"# {h}" for h in header.splitlines()]
+    for section, fields in data.items():
+        lines.append(f"\n[{section}]")
+        for k, v in fields.items():
+            if v is not None:
+                lines.append(f"{k} = {_toml_value(v)}")
+    return "\n".join(lines).lstrip("\n") + "\n"

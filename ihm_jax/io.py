@@ -50,19 +50,25 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> None:
-    """Strict JSON: a NaN or ±inf (a quantity that does not exist, such as the time of a
-    divergence that did not happen) is written as null."""
-    text = json.dumps(_strict(obj), indent=2, allow_nan=False)
+    """Strict JSON (:func:`jsonable`): a NaN or ±inf (a quantity that does not exist,
+    such as the time of a divergence that did not happen) is written as null."""
+    text = json.dumps(jsonable(obj), indent=2, allow_nan=False)
     _atomic(Path(path), lambda f: f.write(text.encode() + b"\n"))
 
 
-def _strict(obj: Any) -> Any:
+def jsonable(obj: Any) -> Any:
+    """``obj`` as strict-JSON data: dicts, lists and tuples recursively; NumPy arrays as
+    lists, NumPy scalars as Python numbers; NaN and ±inf as None."""
+    if isinstance(obj, dict):
+        return {k: jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
     if isinstance(obj, float | np.floating):
         return float(obj) if np.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _strict(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_strict(v) for v in obj]
+    if isinstance(obj, np.integer):
+        return int(obj)
     return obj
 
 

@@ -82,6 +82,33 @@ def test_cli_plan_writes_outputs(tmp_path):
     }
 
 
+def test_the_plan_workflow_is_a_library_call_the_cli_only_wraps(tmp_path):
+    """``report.plan_report`` + ``write_plan_report`` (no command line): the plan equals
+    ``planner.plan`` of the config, and the files equal what ``ihm-jax plan`` writes."""
+    from ihm_jax.io import jsonable
+    from ihm_jax.planner import plan
+    from ihm_jax.presets import preset_config
+    from ihm_jax.report import PLAN_ARRAYS, plan_report, write_plan_report
+
+    cfg = preset_config("rolling")
+    r = plan_report(cfg, label="preset:rolling")
+    ref = plan(cfg.primitive_arrays(), cfg.options())
+    np.testing.assert_array_equal(np.asarray(r.plan.tau), np.asarray(ref.tau))
+    assert r.summary["feasible"] and r.summary["steps"] == ref.t.shape[0]
+    assert not (tmp_path / "lib").exists()  # computing writes nothing
+    lib = write_plan_report(r, tmp_path / "lib", figures=False)
+    argv = ["plan", "--preset", "rolling", "--no-figures", "--out", str(tmp_path / "cli")]
+    assert main(argv) == 0
+    a, b = np.load(tmp_path / "lib" / "plan.npz"), np.load(tmp_path / "cli" / "plan.npz")
+    assert sorted(a.files) == sorted(PLAN_ARRAYS) == sorted(b.files)
+    for k in PLAN_ARRAYS:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    cli = json.loads((tmp_path / "cli" / "summary.json").read_text())
+    for s in (lib, cli):
+        s.pop("plan_seconds_including_compile")
+    assert jsonable(lib) == cli  # as write_json writes it
+
+
 def test_cli_plan_warns_when_a_link_is_below_the_ground(tmp_path, capsys):
     """Elbow down, the sliding finger's middle joint is below the ground line (the base
     sits on it): the LP does not see that, the plan says so."""

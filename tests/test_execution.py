@@ -67,7 +67,7 @@ def test_thesis_preset_executes_closed_loop(kind, tmp_path):
 def test_failures_are_reported_as_such_in_both_engines():
     """A control step that becomes infeasible, a lost contact and poisoned data are
     verdicts of their own, the same in the C engine and on MJX, never VALIDATED."""
-    from ihm_jax.sim._mjx import load_mjx
+    from ihm_jax.sim.mjx import load_mjx
 
     mjx = load_mjx()
     prim0, opts = preset("tipping")
@@ -129,7 +129,7 @@ def test_mjx_closed_loop_with_variant_models_agrees_with_the_c_engine():
     """Three rolling variants (masses, inertias, μ, durations, travel), each world with
     its own model on MJX: every verdict and error as in each variant's own C-engine
     model; the per-world models matter (the nominal model gives other trajectories)."""
-    from ihm_jax.sim._mjx import load_mjx
+    from ihm_jax.sim.mjx import load_mjx
 
     mjx = load_mjx()
     prim0, opts = preset("rolling")

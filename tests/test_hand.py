@@ -407,3 +407,21 @@ def test_cli_writes_forces_summary_and_figures(sliding, tmp_path):
     assert z["support_front_tau"].shape == (151, 2)
     for name in s["figures"]:
         assert (out / name).stat().st_size > 10_000
+    # The same workflow as a library call: the same arrays and summary, nothing printed
+    # unless asked.
+    from ihm_jax.hand.config import hand_preset
+    from ihm_jax.hand.report import support_report, write_support_report
+
+    said: list[str] = []
+    r = support_report(*hand_preset("sliding"), label="preset:sliding", say=said.append)
+    assert said and "solving the support forces" in said[0]
+    lib = write_support_report(r, tmp_path / "lib", figures=False)
+    z_lib = np.load(tmp_path / "lib" / "support.npz")
+    assert sorted(z_lib.files) == sorted(z.files)
+    for k in z.files:
+        np.testing.assert_array_equal(z_lib[k], z[k], err_msg=k)
+    for d in (lib, s):
+        d.pop("seconds_including_compile"), d.pop("figures", None)
+    from ihm_jax.io import jsonable
+
+    assert jsonable(lib) == s  # as write_json writes it

@@ -233,7 +233,7 @@ def test_closed_loop_sliding_reaches_goal_within_1mm(sliding):
 @pytest.fixture(scope="module")
 def mjx_batch(sliding):
     """One compiled MJX rollout (float64, 3 plan steps = 60 physics steps) for 4 plans."""
-    from ihm_jax.sim._mjx import load_mjx
+    from ihm_jax.sim.mjx import load_mjx
 
     mjx = load_mjx()
 
@@ -344,7 +344,7 @@ def test_mjx_agrees_with_c_engine_on_planar_ground_contacts():
     """
     import jax
 
-    from ihm_jax.sim._mjx import load_mjx
+    from ihm_jax.sim.mjx import load_mjx
 
     mjx = load_mjx()
 
@@ -405,7 +405,7 @@ def test_sim_options_validated():
 def test_mjx_closed_loop_stops_at_the_goal_like_the_c_loop(sliding):
     """The closed loop in JAX on MJX (float64): it reaches the goal, as the C loop does,
     and a world at its goal is frozen there (the loop stopped)."""
-    from ihm_jax.sim._mjx import load_mjx
+    from ihm_jax.sim.mjx import load_mjx
 
     mjx = load_mjx()
 
@@ -435,7 +435,7 @@ def test_mjx_closed_loop_stops_at_the_goal_like_the_c_loop(sliding):
 def test_mjx_loads_without_printing_warp_notices():
     """MJX prints "Failed to import warp" on stdout when Warp is absent; ihm-jax's
     loader keeps stdout clean (a CLI's output may be piped)."""
-    code = "from ihm_jax.sim._mjx import load_mjx; load_mjx()"
+    code = "from ihm_jax.sim.mjx import load_mjx; load_mjx()"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "Failed to import" not in r.stdout
     assert r.stdout == ""

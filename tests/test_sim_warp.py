@@ -28,7 +28,7 @@ STEPS = 4  # plan steps: 80 physics steps of 0.5 ms
 @pytest.fixture(scope="module")
 def warp_batch():
     """Three sliding variants and three planted failures, one Warp rollout (float32)."""
-    from ihm_jax.sim._mjx import load_mjx
+    from ihm_jax.sim.mjx import load_mjx
 
     mjx = load_mjx()
     prim, opts = preset("sliding")
@@ -93,7 +93,7 @@ def test_warp_finger_force_is_read_from_the_right_contact():
     step, and the force against the C engine's at the first two (after those the impact
     chatter separates the C engine's solution from both MJX implementations')."""
     from ihm_jax.planner import plan
-    from ihm_jax.sim._mjx import load_mjx
+    from ihm_jax.sim.mjx import load_mjx
 
     mjx = load_mjx()
     prim, opts = preset("sliding")
@@ -181,8 +181,8 @@ def test_warp_closed_loop_stops_at_the_goal_like_jax_mjx():
     import jax.numpy as jnp
 
     from ihm_jax.planner import plan
-    from ihm_jax.sim._mjx import load_mjx
     from ihm_jax.sim.control import ClosedLoopOptions
+    from ihm_jax.sim.mjx import load_mjx
 
     mjx = load_mjx()
     prim0, opts = preset("sliding")

@@ -308,6 +308,24 @@ def test_skill_cli_writes_plan_figures_and_outcome(tmp_path):
     assert comp["feasible"] and comp["primitives"][0]["manipulator"] == "manipulator"
     sim = json.loads((out / "simulation.json").read_text())
     assert sim["completed"] and len(sim["primitives"]) == len(comp["primitives"])
+    # The workflow is a library call the command only wraps: the same composition and
+    # plan, without the simulation's files when it is not asked for.
+    from ihm_jax.skills.config import load_skill_config
+    from ihm_jax.skills.report import run_skill
+
+    path = tmp_path / "skill.toml"
+    lib = tmp_path / "lib"
+    s = run_skill(*load_skill_config(path), lib, simulate=False, figures=False, label=str(path))
+    assert s["feasible"] and s["files"] == ["composition.json", "plan.npz"]
+    assert {p.name for p in lib.iterdir()} == {"composition.json", "plan.npz", "summary.json"}
+    lib_comp = json.loads((lib / "composition.json").read_text())
+    for d in (lib_comp, comp):
+        d["search"].pop("seconds", None)
+    assert lib_comp == comp
+    a, b = np.load(lib / "plan.npz"), np.load(out / "plan.npz")
+    assert sorted(a.files) == sorted(b.files)
+    for k in a.files:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
 def test_skill_cli_impossible_and_bad_config(tmp_path):

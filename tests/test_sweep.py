@@ -25,8 +25,7 @@ import numpy as np
 import pytest
 import zarr
 
-from ihm_jax.config import parse_config
-from ihm_jax.design.cli import config_toml
+from ihm_jax.config import config_toml, parse_config
 from ihm_jax.design.metrics import metrics_of_plan
 from ihm_jax.planner import StepStatus, plan
 from ihm_jax.presets import preset_config

@@ -206,6 +206,23 @@ def test_design_study_writes_the_exact_map_and_the_fixed_c_curve(tmp_path):
     assert np.all(exact[ok] >= suff[ok] - 1e-12)
     single = summary["single_actuator_fixed_c"]
     assert set(single) == {"sliding", "rolling", "tipping", "all_kinds"}
+    # The workflow is a library call the command only wraps: the same spec gives the
+    # same arrays and summary, and computing writes nothing.
+    from ihm_jax.design.report import design_study, load_study_spec
+    from ihm_jax.io import jsonable
+
+    r = design_study(load_study_spec(spec), check=12)
+    for name, arrays in r.files.items():
+        saved = np.load(out / name)
+        assert sorted(saved.files) == sorted(arrays), name
+        for k, v in arrays.items():
+            np.testing.assert_array_equal(saved[k], v, err_msg=f"{name}:{k}")
+    lib = jsonable(r.summary)  # as write_json writes it
+    lib.pop("seconds"), summary.pop("seconds")
+    assert lib == summary
+    (tmp_path / "bad.toml").write_text("[study]\nper_kin = 3\n")
+    with pytest.raises(ValueError, match="unknown study field"):
+        load_study_spec(tmp_path / "bad.toml")
 
 
 def test_margins_have_finite_gradients_at_zero_and_masked_segments():

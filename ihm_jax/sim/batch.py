@@ -183,7 +183,7 @@ def _contact_layout(mx, qpos):
     """The contacts' geom pairs and efc addresses after ``mjx.forward`` at ``qpos``: one
     program pruned to them (op by op, forward compiled about a thousand small programs,
     28 s on one core), shared by every rollout of the same model."""
-    from ._mjx import load_mjx
+    from .mjx import load_mjx
 
     mjx = load_mjx()
 
@@ -240,7 +240,7 @@ def contacts_per_world(sm: SimModel) -> tuple[int, int]:
     """(contacts, constraint rows) of one world in MJX's static JAX layout of the same
     model: every contact its collision pairs make in a state that is not exploding
     (Warp gets ``_WARP_HEADROOM`` times these)."""
-    from ._mjx import load_mjx
+    from .mjx import load_mjx
 
     mjx = load_mjx()
     d = mjx.make_data(mjx.put_model(sm.model))
@@ -343,7 +343,7 @@ def make_batch_rollout(
     The call's ``model_fields`` (:func:`variant_models`, JAX implementation only) give
     every world its own masses, inertias and friction.
     """
-    from ._mjx import load_mjx
+    from .mjx import load_mjx
 
     if closed_loop is not None:
         cl_period, plan_dt = closed_loop[2].period, closed_loop[1].dt

@@ -1,6 +1,6 @@
 """Batch planning at scale: sweep specs, chunked and sharded execution, Zarr results.
 
-``ihm-jax batch SPEC --out DIR`` (:mod:`ihm_jax.sweep.cli`) validates a spec
+``ihm-jax batch SPEC --out DIR`` (:mod:`ihm_jax.cli.sweep`) validates a spec
 (:mod:`.spec`), plans its variants chunk by chunk on every device (:mod:`.run`,
 values generated on the device from the variant index, :mod:`.expand`), writes them
 to a resumable Zarr store (:mod:`.store`), and summarises the store (:mod:`.report`).

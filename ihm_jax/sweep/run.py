@@ -12,7 +12,7 @@ SPMD-partitioned program (``shard_map`` over a mesh of D ≥ 2 devices) or a
 rounds differently in the last bit (measured: 1e-16 relative in the torques). One
 single-device executable per device gives the same bits on 1, 2 or 4 devices.
 
-Across processes (``jax.distributed.initialize``, see :mod:`ihm_jax.sweep.cli`),
+Across processes (``jax.distributed.initialize``, see :mod:`ihm_jax.cli.sweep`),
 process p plans chunks j ≡ p (mod P) on its own devices and writes them to the shared
 store; JAX's barrier (``sync_global_devices``) orders store creation and the final
 report. The host keeps at most one chunk in flight while it writes the previous one,

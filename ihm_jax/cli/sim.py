@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .._argtypes import add_ground_contact_option, add_impl_option, positive_float, positive_int
+from .options import add_ground_contact_option, add_impl_option, positive_float, positive_int
 
 
 def _load(args):
@@ -37,17 +37,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     """Plan a primitive, simulate it (open or closed loop), write npz, summary, figures, GIF."""
     if args.impl != "jax" and args.engine != "mjx":
         raise ValueError(f"--impl {args.impl} is an MJX implementation: add --engine mjx")
-    import jax
 
-    jax.config.update("jax_enable_x64", True)
     import numpy as np
 
     from ..io import write_json, write_npz
     from ..planner import plan
-    from .batch import Thresholds, Verdict, verdict_of_metrics
-    from .control import ClosedLoopOptions, loop_periods, physics_substeps
-    from .model import SimOptions, build_model
-    from .rollout import check_plan, closed_loop, open_loop, tracking_metrics
+    from ..sim.batch import Thresholds, Verdict, verdict_of_metrics
+    from ..sim.control import ClosedLoopOptions, loop_periods, physics_substeps
+    from ..sim.model import SimOptions, build_model
+    from ..sim.rollout import check_plan, closed_loop, open_loop, tracking_metrics
 
     _cfg, prim, opts = _load(args)
     if args.closed_loop or args.engine == "mjx":  # whole physics steps per plan step
@@ -69,8 +67,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         metrics["verdict"] = verdict_of_metrics(metrics, Thresholds.execution(opts.kind)).name
         arrays = {k: np.asarray(v) for k, v in r._asdict().items()}
     else:
-        from ._mjx import put_model
-        from .batch import make_batch_rollout, plan_inputs
+        from ..sim.batch import make_batch_rollout, plan_inputs
+        from ..sim.mjx import put_model
 
         tau, pose, ok = plan_inputs(p)
         sub = physics_substeps(opts.dt, sopts.timestep)
@@ -119,7 +117,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     }
     figures = []
     if args.engine == "mujoco" and not args.no_figures:
-        from .figures import simulation_figures
+        from ..sim.figures import simulation_figures
 
         figures = simulation_figures(r, p, prim.scene, opts.kind, out)
     elif not args.no_figures:
@@ -163,15 +161,11 @@ def _progress(label: str, units: str):
 def cmd_validate(args: argparse.Namespace) -> int:
     """A batch of variants of one primitive on MJX, open or closed loop: per-plan verdicts."""
     import jax
-
-    jax.config.update("jax_enable_x64", not args.float32)
     import numpy as np
 
     from ..io import write_json, write_npz
     from ..planner import plan_batch
-    from ..variants import randomize
-    from ._mjx import put_model
-    from .batch import (
+    from ..sim.batch import (
         Thresholds,
         Verdict,
         make_batch_rollout,
@@ -179,8 +173,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
         variant_models,
         verdict_counts,
     )
-    from .control import ClosedLoopOptions, loop_periods, physics_substeps
-    from .model import SimOptions, build_model
+    from ..sim.control import ClosedLoopOptions, loop_periods, physics_substeps
+    from ..sim.mjx import put_model
+    from ..sim.model import SimOptions, build_model
+    from ..variants import randomize
 
     closed = args.closed_loop
     if closed and args.tolerance is not None:

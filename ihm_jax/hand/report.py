@@ -1,41 +1,62 @@
-"""The ``support`` subcommand (registered by :mod:`ihm_jax.cli`).
+"""The support workflow behind ``ihm-jax support``: a primitive planned, placed on a
+hand, its support fingers' forces and torques solved, summarised and written.
 
-Plans the primitive, places it on the hand, solves the support forces of every step
-and writes ``support.npz``, ``summary.json`` and the figures. The config is validated
-before anything is computed or written, and each file is written atomically.
+:func:`support_report` computes (nothing written); :func:`write_support_report` writes
+``support.npz``, the figures and ``summary.json``, each atomically.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
+import dataclasses
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ..config import Config
+from ..io import write_json, write_npz
+from ..planner import Plan, plan
+from ..status import StepStatus, SupportStatus
+from .config import HandConfig
+from .figures import support_figures
+from .model import Grasp, Hand
+from .plan3d import SupportPlan, support_plan
+
+__all__ = ["SupportReport", "support_report", "write_support_report"]
 
 
-def run_support(cfg, prim_cfg, out: Path, *, figures: bool = True, label: str = "") -> dict:
-    """Compute and write everything for a validated hand config; returns the summary."""
-    import dataclasses
+class SupportReport(NamedTuple):
+    """A support plan with what ``support.npz`` and ``summary.json`` hold."""
 
-    import jax
+    plan: Plan  # the planar primitive's plan
+    support: SupportPlan
+    hand: Hand
+    grasp: Grasp
+    extent: tuple[float, ...]  # the object's (depth, width, height) for the figures
+    arrays: dict[str, np.ndarray]
+    summary: dict[str, Any]
 
-    jax.config.update("jax_enable_x64", True)
-    import numpy as np
 
-    from ..io import write_json, write_npz
-    from ..planner import StepStatus, plan
-    from .plan3d import support_plan
-    from .support import SupportStatus
+def support_report(
+    cfg: HandConfig, prim_cfg: Config, label: str = "", say: Callable[[str], None] | None = None
+) -> SupportReport:
+    """Plan ``prim_cfg``'s primitive, place it on ``cfg``'s hand and solve the support
+    forces and torques of every step (one jitted call); summarise them.
 
+    The summary holds per-status step counts, each support finger's force, cone-margin,
+    out-of-plane and torque ranges over OK steps, the wrench residual, and whether the
+    manipulating finger's transmission ([transmission]) can produce the plan's c and
+    torques. ``say`` receives progress lines and that warning (None: silent). Float64
+    needs ``jax_enable_x64``.
+    """
+    say = say or (lambda _m: None)
     prim, popts = prim_cfg.primitive_arrays(), prim_cfg.options()
     hand, grasp, opts = cfg.hand_arrays(), cfg.grasp_arrays(prim_cfg), cfg.options()
     t0 = time.perf_counter()
     p = plan(prim, popts)
-    print(
-        f"planned {p.t.shape[0]} steps of '{popts.kind}'; solving the support forces…",
-        file=sys.stderr,
-    )
+    say(f"planned {p.t.shape[0]} steps of '{popts.kind}'; solving the support forces…")
     sp = support_plan(p, prim.scene, hand, grasp, opts)
     sp.f_local.block_until_ready()
     elapsed = time.perf_counter() - t0
@@ -109,7 +130,7 @@ def run_support(cfg, prim_cfg, out: Path, *, figures: bool = True, label: str = 
         "torques_within_limit": t_in,
     }
     if not (c_in and t_in):
-        print(
+        say(
             f"warning: the manipulating finger's transmission cannot produce this plan: "
             f"c ∈ {transmission['c_range_plan']} against c_range {[c_lo, c_hi]}"
             + (
@@ -117,8 +138,7 @@ def run_support(cfg, prim_cfg, out: Path, *, figures: bool = True, label: str = 
                 if t_in
                 else f", |T| up to {transmission['max_abs_torque_plan']} N m "
                 f"against torque_limit {transmission['torque_limit']}"
-            ),
-            file=sys.stderr,
+            )
         )
     summary = {
         "config": label,
@@ -137,75 +157,26 @@ def run_support(cfg, prim_cfg, out: Path, *, figures: bool = True, label: str = 
         "support_fingers": fingers,
         "seconds_including_compile": round(elapsed, 3),
     }
-    write_npz(out / "support.npz", **arrays)
-    if figures:
-        from .figures import support_figures
+    extent = (float(grasp.depth), *prim_cfg.object.extent)
+    return SupportReport(p, sp, hand, grasp, extent, arrays, summary)
 
+
+def write_support_report(r: SupportReport, out: str | Path, figures: bool = True) -> dict:
+    """Write ``out/support.npz`` (``r.arrays``), the figures (``figures``; their names go
+    into the summary) and ``out/summary.json``; returns the summary."""
+    out = Path(out)
+    write_npz(out / "support.npz", **r.arrays)
+    summary = dict(r.summary)
+    if figures:
         files = support_figures(
-            sp,
-            hand,
-            grasp,
-            np.asarray(grasp.mu),
-            (float(grasp.depth), *prim_cfg.object.extent),
-            np.asarray(p.finger_margin),
+            r.support,
+            r.hand,
+            r.grasp,
+            np.asarray(r.grasp.mu),
+            r.extent,
+            np.asarray(r.plan.finger_margin),
             out,
         )
         summary["figures"] = [f.name for f in files]
     write_json(out / "summary.json", summary)
     return summary
-
-
-def cmd_support(args: argparse.Namespace) -> int:
-    from .config import hand_preset, load_hand_config
-
-    if args.config and args.preset:
-        raise ValueError("give a CONFIG file or --preset, not both")
-    if args.config:
-        cfg, prim_cfg = load_hand_config(args.config)
-    else:
-        cfg, prim_cfg = hand_preset(args.preset or "sliding")
-    over = {k: getattr(args, k) for k in ("wrench", "out_of_plane") if getattr(args, k)}
-    if over:
-        cfg = cfg.model_copy(update={"support": cfg.support.model_copy(update=over)})
-    label = str(args.config) if args.config else f"preset:{args.preset or 'sliding'}"
-    out = Path(args.out)
-    s = run_support(cfg, prim_cfg, out, figures=not args.no_figures, label=label)
-    print(
-        json.dumps(
-            {
-                k: s[k]
-                for k in (
-                    "config",
-                    "feasible",
-                    "steps",
-                    "status_counts",
-                    "max_force_range",
-                    "max_wrench_residual",
-                )
-            },
-            indent=2,
-        )
-    )
-    print(
-        f"wrote {out}/support.npz, summary.json" + ("" if args.no_figures else " and figures"),
-        file=sys.stderr,
-    )
-    return 0 if s["feasible"] else 1
-
-
-def add_subcommands(sub) -> None:
-    sp = sub.add_parser(
-        "support", help="support-finger forces and torques of a primitive on a hand"
-    )
-    sp.add_argument("config", nargs="?", help="hand TOML config (see configs/hands/)")
-    sp.add_argument(
-        "--preset",
-        choices=("sliding",),
-        default=None,
-        help="the default three-finger hand holding a thesis primitive",
-    )
-    sp.add_argument("--out", default="out/support")
-    sp.add_argument("--wrench", choices=("newton_euler", "static"), default=None)
-    sp.add_argument("--out-of-plane", choices=("load", "zero"), default=None)
-    sp.add_argument("--no-figures", action="store_true")
-    sp.set_defaults(func=cmd_support)

@@ -44,7 +44,7 @@ def add_ground_contact_option(
 
 
 def add_impl_option(parser: argparse.ArgumentParser) -> None:
-    """``--impl jax|warp``: MJX's implementation (:func:`ihm_jax.sim._mjx.put_model`)."""
+    """``--impl jax|warp``: MJX's implementation (:func:`ihm_jax.sim.mjx.put_model`)."""
     parser.add_argument(
         "--impl",
         choices=("jax", "warp"),

@@ -39,11 +39,10 @@ def cmd_batch(args: argparse.Namespace) -> int:
     """Validate the spec, plan every variant into OUT/results.zarr, write the report."""
     import jax
 
-    jax.config.update("jax_enable_x64", args.precision == "float64")
     _distributed(args)  # before anything touches a device (the spec builds arrays)
-    from .report import write_report
-    from .run import RunOptions, run_sweep
-    from .spec import load_spec, parse_spec
+    from ..sweep.report import write_report
+    from ..sweep.run import RunOptions, run_sweep
+    from ..sweep.spec import load_spec, parse_spec
 
     if args.spec:
         spec = load_spec(args.spec)

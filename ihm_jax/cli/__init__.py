@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from ._argtypes import positive_int
+from .options import positive_int
 
 DESCRIPTION = (
     "Plan in-hand manipulation with underactuated fingers: joint torques and the "
@@ -21,12 +21,10 @@ DESCRIPTION = (
 def _cmd_lp_demo(args: argparse.Namespace) -> int:
     """Solve a built-in batch of mechanism-sized LPs and check them against the planted optimum."""
     import jax
-
-    jax.config.update("jax_enable_x64", True)
     import numpy as np
 
-    from .opt import LPStatus, solve_lp
-    from .opt.problems import random_feasible_lp
+    from ..opt import LPStatus, solve_lp
+    from ..opt.problems import random_feasible_lp
 
     lp = random_feasible_lp(args.batch, seed=args.seed)
     t0 = time.perf_counter()
@@ -55,99 +53,23 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     """Plan a built-in thesis primitive; write plan.npz, summary.json and figures."""
     import dataclasses
 
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    import numpy as np
-
-    from .config import load_config
-    from .dynamics.clearance import link_clearance
-    from .io import write_json, write_npz
-    from .planner import StepStatus, plan
-    from .presets import preset_config
+    from ..config import load_config
+    from ..presets import preset_config
+    from ..report import plan_report, write_plan_report
 
     if args.config and args.preset:
         raise ValueError("give a CONFIG file or --preset, not both")
     cfg = load_config(args.config) if args.config else preset_config(args.preset or "sliding")
-    prim, opts = cfg.primitive_arrays(), cfg.options()
     overrides = {
         k: getattr(args, k)
         for k in ("solver", "derivatives", "cone", "objective", "ground_model")
         if getattr(args, k) is not None
     }
-    opts = dataclasses.replace(opts, **overrides)
-    cfg.check_objective(opts.objective)
+    opts = dataclasses.replace(cfg.options(), **overrides)
+    label = str(args.config) if args.config else f"preset:{args.preset or 'sliding'}"
     out = Path(args.out)
-    t0 = time.perf_counter()
-    p = plan(prim, opts)
-    p.tau.block_until_ready()
-    elapsed = time.perf_counter() - t0
-    d = {k: np.asarray(v) for k, v in p._asdict().items()}
-    status = d["status"]
-    ok = status == StepStatus.OK
-    bad = np.flatnonzero(status == StepStatus.UNREACHABLE)
-    if bad.size:
-        raise ValueError(
-            f"object.position {list(cfg.object.position)} / contact.position "
-            f"{list(cfg.contact.position)}: the contact leaves the finger's workspace "
-            f"(|L1 − L2| ≤ r ≤ L1 + L2) at {bad.size} of {status.size} steps, first at "
-            f"t = {d['t'][bad[0]]:.3f} s; move the object"
-        )
-    write_npz(
-        out / "plan.npz",
-        t=d["t"],
-        tau=d["tau"],
-        c=d["c"],
-        c_defined=d["c_defined"],
-        F14=d["F14"],
-        F12=d["F12"],
-        F23=d["F23"],
-        F34=d["F34"],
-        q=d["q"],
-        qd=d["qd"],
-        qdd=d["qdd"],
-        object_pose=d["object_pose"],
-        status=status,
-        finger_margin=d["finger_margin"],
-        ground_margin=d["ground_margin"],
-        ne_residual=d["ne_residual"],
-    )
-    cd = d["c"][d["c_defined"] & ok]
-    o = cfg.object
-    ground = o.position[1] - o.extent[1] / 2  # the object rests on the ground
-    lc = link_clearance(
-        d["q"], d["object_pose"], cfg.finger.link_lengths, o.size, ground, shape=o.shape
-    )
-    lc = type(lc)(*(x & d["valid"] for x in lc))
-    hits = lc.collides
-    summary = {
-        "config": str(args.config) if args.config else f"preset:{args.preset or 'sliding'}",
-        "options": dataclasses.asdict(opts),
-        "feasible": bool(ok.all()),
-        "steps": int(status.size),
-        "status_counts": {s.name: int((status == s).sum()) for s in StepStatus},
-        "torque_min": d["tau"].min(axis=0).tolist(),
-        "torque_max": d["tau"].max(axis=0).tolist(),
-        "c_range": [float(cd.min()), float(cd.max())] if cd.size else None,
-        "friction_ok": bool(
-            (d["finger_margin"][ok] >= -1e-9).all() and (d["ground_margin"][ok] >= -1e-9).all()
-        ),
-        "max_newton_euler_residual": float(d["ne_residual"].max()),
-        # The LP has no link geometry: links as segments against the object (shrunk by
-        # 0.5 mm) and the ground line, checked here.
-        "link_clearance": {
-            "ok": not hits.any(),
-            "steps_link_in_object": int(lc.in_object.sum()),
-            "steps_below_ground": int(lc.below_ground.sum()),
-            "first_at_s": float(d["t"][np.argmax(hits)]) if hits.any() else None,
-        },
-        "plan_seconds_including_compile": round(elapsed, 3),
-    }
-    if not args.no_figures:
-        from .plots import plan_figures
-
-        summary["figures"] = [f.name for f in plan_figures(p, prim.scene, out, primitive=prim)]
-    write_json(out / "summary.json", summary)
+    summary = write_plan_report(plan_report(cfg, opts, label), out, figures=not args.no_figures)
+    steps = summary["steps"]
     print(
         json.dumps(
             {
@@ -174,7 +96,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         ]
         print(
             f"warning: the links do not clear the scene: {' and '.join(what)} of "
-            f"{status.size} (first at t = {clear['first_at_s']:.3f} s). "
+            f"{steps} (first at t = {clear['first_at_s']:.3f} s). "
             "The LP has no link geometry; in a config, move the object or the contact "
             "point, or flip finger.elbow",
             file=sys.stderr,
@@ -184,7 +106,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             f"{k} {v}" for k, v in summary["status_counts"].items() if v and k != "OK"
         )
         print(
-            f"not feasible: {int((~ok).sum())} of {status.size} steps are not OK ({counts}); "
+            f"not feasible: {steps - summary['status_counts']['OK']} of {steps} steps are not "
+            f"OK ({counts}); "
             "see status in plan.npz and the figures (exit status 1)",
             file=sys.stderr,
         )
@@ -241,19 +164,19 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--ground-model", choices=("thesis", "edges"), default=None)
     pl.add_argument("--no-figures", action="store_true")
     pl.set_defaults(func=_cmd_plan)
-    from .sim.cli import add_subcommands
+    from .sim import add_subcommands
 
     add_subcommands(sub)  # simulate, validate
-    from .design.cli import add_subcommands as add_design
+    from .design import add_subcommands as add_design
 
     add_design(sub)  # tune, design-study
-    from .hand.cli import add_subcommands as add_hand_subcommands
+    from .hand import add_subcommands as add_hand_subcommands
 
     add_hand_subcommands(sub)  # support
-    from .sweep.cli import add_subcommands as add_sweep
+    from .sweep import add_subcommands as add_sweep
 
     add_sweep(sub)  # batch
-    from .skills.cli import add_subcommands as add_skills
+    from .skills import add_subcommands as add_skills
 
     add_skills(sub)  # skill, score
     return p
@@ -261,12 +184,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 def apply_compile_cache(args: argparse.Namespace) -> None:
     """``--compile-cache DIR`` / ``--no-compile-cache`` (default: the default folder)."""
-    from ._devices import no_compile_cache, use_compile_cache
+    from .._devices import no_compile_cache, use_compile_cache
 
     if args.no_compile_cache:
         no_compile_cache()
     else:
         use_compile_cache(args.compile_cache)
+
+
+def float64(args: argparse.Namespace) -> bool:
+    """The command's precision: float64 (the reference) unless it asks for float32
+    (``validate --float32``, ``batch --precision float32``)."""
+    return (
+        not getattr(args, "float32", False) and getattr(args, "precision", "float64") == "float64"
+    )
 
 
 def _check_out(out) -> None:
@@ -288,10 +219,13 @@ def main(argv: list[str] | None = None) -> int:
         _check_out(getattr(args, "out", None))
         if args.cpu_cores is not None and args.cpu_cores < 1:
             raise ValueError(f"--cpu-cores must be ≥ 1, got {args.cpu_cores}")
-        from ._devices import use_cpu_cores
+        from .._devices import use_cpu_cores
 
         use_cpu_cores(args.cpu_cores, warn=False)  # before the first JAX computation
         apply_compile_cache(args)
+        import jax
+
+        jax.config.update("jax_enable_x64", float64(args))  # the one place
         return int(args.func(args))
     except (ValueError, OSError) as e:  # boundary errors: one line, non-zero exit
         print(f"ihm-jax {args.command}: error: {e}", file=sys.stderr)
