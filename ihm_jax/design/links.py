@@ -36,9 +36,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ..planner import PlanOptions, Primitive
+from . import optimise
 from .metrics import Temperatures, design_steps, plan_metrics
 
 __all__ = ["LinkDesign", "LinkDesignResult", "coverage", "design_links", "scale_links"]
@@ -145,27 +145,24 @@ def design_links(
     def value(z):
         return coverage(prims, opts, n_steps, z, design.c_range, design.temperature)
 
-    @jax.jit
-    def value_and_grad(z):
+    def objective(z, _t):  # forward mode: two tangents
         basis = jnp.eye(2, dtype=z.dtype)
         (soft, hard), (tan, _) = jax.vmap(lambda v: jax.jvp(value, (z,), (v,)))(basis)
         return soft[0], hard[0], tan
 
-    opt = optax.apply_if_finite(optax.adam(design.learning_rate), max_consecutive_errors=1 << 30)
-    z = jnp.zeros(2)
-    state = opt.init(z)
+    tx = optimise.adam(design.learning_rate, maximise=True)  # ascend the coverage
+    step = jax.jit(optimise.make_step(objective, tx, project=lambda z: jnp.clip(z, -bound, bound)))
     history = []
-    best_z, best_hard = z, -1.0
-    for it in range(design.iterations):
-        soft, hard, g = value_and_grad(z)
-        soft, hard = float(soft), float(hard)
-        history.append([soft, hard, *np.exp(np.asarray(z))])
-        if hard > best_hard:
-            best_z, best_hard = z, hard
+
+    def record(it, rec):
+        soft, hard, z = float(rec[0]), float(rec[1]), np.asarray(rec[2])
+        history.append([soft, hard, *np.exp(z)])
         if progress and (it % 10 == 0 or it == design.iterations - 1):
             progress(it, soft, hard)
-        updates, state = opt.update(-g, state, z)  # ascend the coverage
-        z = jnp.clip(z + updates, -bound, bound)
+
+    state = optimise.init_state(tx, jnp.zeros(2), worst=-1.0)
+    state = optimise.run(step, state, design.iterations, on_iteration=record)
+    best_z, best_hard = state.best_params, float(state.best_score)
     before = float(jax.jit(value)(jnp.zeros(2))[1])
     f = jax.tree.map(lambda a: a[0], prims.scene.finger)
     scale = np.exp(np.asarray(best_z))

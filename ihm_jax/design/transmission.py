@@ -45,6 +45,7 @@ import numpy as np
 import optax
 
 from ..planner import PlanOptions, Primitive, TorqueSegments, torque_segments
+from . import optimise
 from .links import scale_links
 from .metrics import design_steps, smooth_min
 
@@ -385,32 +386,36 @@ def design_fixed_c(
     c0, cov0, _ = best_fixed_c(prims, opts, design.grid)
     bound = float(np.log(design.max_scale))
     t0, t1 = design.temperature
-    taus = t0 * (t1 / t0) ** (np.arange(design.iterations) / max(design.iterations - 1, 1))
+    # The temperature is annealed geometrically from t0 to t1 over the run.
+    taus = optax.exponential_decay(t0, max(design.iterations - 1, 1), t1 / t0)
+    value_and_grad = jax.value_and_grad(
+        lambda theta, tau: coverage(prims, opts, n, theta, tau), has_aux=True
+    )
 
     def objective(theta, tau):
-        return coverage(prims, opts, n, theta, tau)
+        (soft, hard), g = value_and_grad(theta, tau)
+        return soft, hard, g
 
-    value_and_grad = jax.jit(jax.value_and_grad(objective, has_aux=True))
-    opt = optax.apply_if_finite(optax.adam(design.learning_rate), max_consecutive_errors=1 << 30)
-    theta = jnp.array([0.0, 0.0, math.atan(c0)])
+    def project(theta):  # log-scales within ±bound; ψ on its circle of length π
+        theta = theta.at[:2].set(jnp.clip(theta[:2], -bound, bound))
+        return theta.at[2].set(_wrap_half(theta[2]))
+
     mask = jnp.array([1.0, 1.0, 1.0]) if design.design_lengths else jnp.array([0.0, 0.0, 1.0])
-    state = opt.init(theta)
+    tx = optimise.adam(design.learning_rate, maximise=True, mask=mask)  # ascend the coverage
+    step = jax.jit(optimise.make_step(objective, tx, project=project))
     history = []
-    best_theta, best_hard = theta, -1.0
-    for it in range(design.iterations):
-        (soft, hard), g = value_and_grad(theta, jnp.asarray(taus[it]))
-        soft, hard = float(soft), float(hard)
+
+    def record(it, rec):
+        soft, hard, theta = float(rec[0]), float(rec[1]), np.asarray(rec[2])
         c_it = math.tan(float(theta[2]))
-        history.append([soft, hard, c_it, *np.exp(np.asarray(theta[:2]))])
-        if hard > best_hard:
-            best_theta, best_hard = theta, hard
+        history.append([soft, hard, c_it, *np.exp(theta[:2])])
         if progress and (it % 10 == 0 or it == design.iterations - 1):
             progress(it, soft, hard, c_it)
-        updates, state = opt.update(-g * mask, state, theta)  # ascend the coverage
-        theta = theta + updates * mask
-        theta = theta.at[:2].set(jnp.clip(theta[:2], -bound, bound))
-        # ψ lives on a circle of length π: keep it in (−π/2, π/2].
-        theta = theta.at[2].set(_wrap_half(theta[2]))
+
+    theta0 = jnp.array([0.0, 0.0, math.atan(c0)])
+    state = optimise.init_state(tx, theta0, worst=-1.0)
+    state = optimise.run(step, state, design.iterations, schedule=taus, on_iteration=record)
+    best_theta, best_hard = state.best_params, float(state.best_score)
     scaled = scale_links(prims, best_theta[:2])
     c1, cov1, _ = best_fixed_c(scaled, opts, design.grid)
     c_it = math.tan(float(best_theta[2]))

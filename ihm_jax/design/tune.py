@@ -18,11 +18,12 @@ Both start from :math:`z = \log T^{(0)}`. Objectives (dimensionless, per primiti
   (``Scene.torque_limit``), so a plan that needs more torque is infeasible, never accepted.
 
 An iterate whose plan is infeasible (a step not OK, or the motion longer than the
-grid) has a NaN loss; ``optax.apply_if_finite`` then skips the Adam update, and the
-iterate is pulled halfway back to the last feasible one with the step size halved
-(a per-primitive backtracking). The result is the best feasible iterate, re-planned
-with the exact (unsmoothed) metrics. Gradients are forward-mode (S tangents): with a
-few durations and one loss this compiles and runs faster than reverse mode.
+grid) has a NaN loss; the loop's :func:`~ihm_jax.design.optimise.retreat_if_nonfinite`
+then skips the Adam update and pulls the iterate halfway back to the last feasible one
+with the step size halved (a per-primitive backtracking). The result is the best
+feasible iterate, re-planned with the exact (unsmoothed) metrics. Gradients are
+forward-mode (S tangents): with a few durations and one loss this compiles and runs
+faster than reverse mode.
 """
 
 from __future__ import annotations
@@ -35,9 +36,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ..planner import PlanOptions, Primitive
+from . import optimise
 from .metrics import PlanMetrics, Temperatures, design_steps, plan_metrics
 
 __all__ = ["OBJECTIVES", "TuneOptions", "TuneResult", "tune"]
@@ -127,30 +128,19 @@ def _value_and_grad(z, prim, opts, n_steps, aux):
     return vals[0], tans
 
 
-def _optimizer(lr: float):
-    return optax.apply_if_finite(optax.adam(lr), max_consecutive_errors=1 << 30)
-
-
 def _make_step(opts: PlanOptions, n_steps: int, lr: float):
-    opt = _optimizer(lr)
+    """One jitted, vmapped iteration of the loop (:mod:`ihm_jax.design.optimise`) for
+    every primitive: the loss is NaN where the plan is infeasible, and such an iterate
+    retreats halfway to the last feasible one."""
 
-    def one(state, prim, aux):
-        z, opt_state, z_good, scale, best_z, best_loss, rejected = state
+    def objective(z, _t, prim, aux):
         loss, g = _value_and_grad(z, prim, opts, n_steps, aux)
-        finite = jnp.isfinite(loss) & jnp.all(jnp.isfinite(g))
-        g = jnp.where(finite, g, jnp.nan)
-        updates, opt_state = opt.update(g, opt_state, z)
-        better = finite & (loss < best_loss)
-        best_z = jnp.where(better, z, best_z)
-        best_loss = jnp.where(better, loss, best_loss)
-        z_good = jnp.where(finite, z, z_good)
-        z_next = jnp.where(finite, z + scale * updates, 0.5 * (z + z_good))
-        scale = jnp.where(finite, scale, 0.5 * scale)
-        rejected = rejected + (~finite).astype(jnp.int32)
-        new = (z_next, opt_state, z_good, scale, best_z, best_loss, rejected)
-        return new, jnp.where(finite, loss, jnp.nan)
+        ok = jnp.isfinite(loss) & jnp.all(jnp.isfinite(g))
+        return loss, jnp.where(ok, loss, jnp.nan), jnp.where(ok, g, jnp.nan)
 
-    return jax.jit(jax.vmap(one))
+    tx = optimise.adam(lr, on_nonfinite="retreat")
+    step = optimise.make_step(objective, tx, maximise_score=False)
+    return tx, jax.jit(jax.vmap(step, in_axes=(0, None, 0, 0)))
 
 
 _STEPS: dict = {}
@@ -207,26 +197,19 @@ def tune(
     key = (opts, n_steps, options.learning_rate)
     if key not in _STEPS:
         _STEPS[key] = _make_step(opts, n_steps, options.learning_rate)
-    step = _STEPS[key]
+    tx, step = _STEPS[key]
     z0 = jnp.log(jnp.asarray(T0))
-    opt_state = jax.vmap(_optimizer(options.learning_rate).init)(z0)
-    state = (
-        z0,
-        opt_state,
-        z0,
-        jnp.ones(B, dtype),
-        z0,
-        jnp.full(B, jnp.inf, dtype),
-        jnp.zeros(B, jnp.int32),
-    )
+    state = jax.vmap(lambda z: optimise.init_state(tx, z, worst=jnp.inf))(z0)
     history = []
-    for it in range(options.iterations):
-        state, loss = step(state, prims, aux)
-        history.append(np.asarray(loss))
+
+    def record(it, rec):
+        history.append(np.asarray(rec[1]))  # the loss, NaN where infeasible
         if progress and (it % 10 == 9 or it == options.iterations - 1):
             progress(it + 1, history[-1])
+
+    state = optimise.run(step, state, options.iterations, prims, aux, on_iteration=record)
     hist = np.stack(history)
-    best_z = state[4]
+    best_z = state.best_params
     free = options.objective == "time"
     T = np.asarray(jnp.exp(best_z) if free else budget[:, None] * jax.nn.softmax(best_z, axis=1))
     scene = dataclasses.replace(
@@ -241,9 +224,9 @@ def tune(
         before=PlanMetrics._make(np.asarray(a) for a in before),
         after=PlanMetrics._make(np.asarray(a) for a in after),
         objective_before=hist[0],
-        objective_after=np.asarray(state[5]),
+        objective_after=np.asarray(state.best_score),
         history=hist,
-        rejected=np.asarray(state[6]),
+        rejected=np.asarray(state.rejected),
         torque_limit=limit,
         n_steps=n_steps,
     )

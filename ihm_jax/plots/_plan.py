@@ -384,26 +384,19 @@ class _Geometry:
         ax.plot([0, j2[0]], [0, j2[1]], "o", ms=5, mfc="w", mec=color, alpha=alpha, zorder=6)
         ax.plot(*tp, marker="o", ms=5, color="red", zorder=7)
         if forces and d["status"][k] == StepStatus.OK:
-            f = -d["F23"][k] * self.fscale  # the finger's force on the object, at the contact
-            ax.annotate(
-                "",
-                xy=tp + f,
-                xytext=tp,
-                zorder=8,
-                arrowprops=dict(arrowstyle="->", color="crimson", lw=1.6),
-            )
-            g = self.ground_point(k)
-            f = d["F34"][k] * self.fscale  # the ground's force on the object
-            ax.annotate(
-                "",
-                xy=g + f,
-                xytext=g,
-                zorder=8,
-                arrowprops=dict(arrowstyle="->", color="darkgreen", lw=1.6),
-            )
+            # The finger's force on the object at the contact; the ground's at its point.
+            _arrow(ax, tp, -d["F23"][k] * self.fscale, "crimson")
+            _arrow(ax, self.ground_point(k), d["F34"][k] * self.fscale, "darkgreen")
         ax.set_xlim(*self.xlim)
         ax.set_ylim(*self.ylim)
         ax.set_aspect("equal")
+
+
+def _arrow(ax, at, f, color) -> None:
+    """A force arrow ``f`` (already scaled to axis units) drawn from ``at``."""
+    ax.annotate(
+        "", xy=at + f, xytext=at, zorder=8, arrowprops=dict(arrowstyle="->", color=color, lw=1.6)
+    )
 
 
 def _legend_handles():

@@ -122,25 +122,33 @@ def simulation_figures(r, p, scene, kind: str, out, label: str = "simulation") -
 
     acc = np.gradient(s["object_vel"], t, axis=0) if t.size > 2 else np.zeros_like(s["object_vel"])
 
-    def motion(axes):
-        for j, c in ((0, "tab:blue"), (1, "tab:orange")):
-            xy = "xy"[j]
-            axes[0].plot(pl["t"], pl["object_vel"][:, j], "--", color=c, lw=1, label=f"plan v{xy}")
-            axes[0].plot(t, s["object_vel"][:, j], color=c, lw=1, label=f"{label} v{xy}")
-            axes[1].plot(pl["t"], pl["object_acc"][:, j], "--", color=c, lw=1, label=f"plan a{xy}")
-            axes[1].plot(t, acc[:, j], color=c, lw=0.8, alpha=0.8, label=f"{label} a{xy}")
-        axes[0].set_ylabel("velocity [m/s]")
-        axes[1].set_ylabel("acceleration [m/s²]")
+    def versus(plan_rows, sim_rows, names, ylabels):
+        """Panels of each channel j: the plan (dashed) against the simulation, rates
+        above, accelerations below."""
 
-    files.append(
-        _fig(
-            2,
-            f"Figs 3.8–3.9 ({kind}): object velocity and acceleration",
-            out / "sim_object_motion.png",
-            motion,
-        )
+        def draw(axes):
+            for j, (rate, accel) in enumerate(names):
+                c = f"C{j}"
+                axes[0].plot(pl["t"], plan_rows[0][:, j], "--", color=c, lw=1, label=f"plan {rate}")
+                axes[0].plot(t, sim_rows[0][:, j], color=c, lw=1, label=f"{label} {rate}")
+                axes[1].plot(
+                    pl["t"], plan_rows[1][:, j], "--", color=c, lw=1, label=f"plan {accel}"
+                )
+                kw = dict(color=c, lw=0.8, alpha=0.8, label=f"{label} {accel}")
+                axes[1].plot(t, sim_rows[1][:, j], **kw)
+            for ax, y in zip(axes, ylabels):
+                ax.set_ylabel(y)
+
+        return draw
+
+    motion = versus(
+        (pl["object_vel"], pl["object_acc"]),
+        (s["object_vel"], acc),
+        (("vx", "ax"), ("vy", "ay")),
+        ("velocity [m/s]", "acceleration [m/s²]"),
     )
-
+    title = f"Figs 3.8–3.9 ({kind}): object velocity and acceleration"
+    files.append(_fig(2, title, out / "sim_object_motion.png", motion))
     qv = s["qvel"]
     rates = np.stack([qv[:, 0], qv[:, 0] + qv[:, 1], qv[:, 4]], 1)
     prates = np.stack([pl["qd"][:, 0], pl["qd"][:, 0] + pl["qd"][:, 1], pl["object_vel"][:, 2]], 1)
@@ -148,26 +156,14 @@ def simulation_figures(r, p, scene, kind: str, out, label: str = "simulation") -
         [pl["qdd"][:, 0], pl["qdd"][:, 0] + pl["qdd"][:, 1], pl["object_acc"][:, 2]], 1
     )
     alpha = np.gradient(rates, t, axis=0) if t.size > 2 else np.zeros_like(rates)
-
-    def angular(axes):
-        for j, (nm, c) in enumerate(
-            (("ω1", "tab:blue"), ("ω2", "tab:orange"), ("ω3", "tab:green"))
-        ):
-            axes[0].plot(pl["t"], prates[:, j], "--", color=c, lw=1, label=f"plan {nm}")
-            axes[0].plot(t, rates[:, j], color=c, lw=1, label=f"{label} {nm}")
-            axes[1].plot(pl["t"], palpha[:, j], "--", color=c, lw=1, label=f"plan α{j + 1}")
-            axes[1].plot(t, alpha[:, j], color=c, lw=0.8, alpha=0.8, label=f"{label} α{j + 1}")
-        axes[0].set_ylabel("angular rate [rad/s]")
-        axes[1].set_ylabel("angular acc. [rad/s²]")
-
-    files.append(
-        _fig(
-            2,
-            f"Figs 3.10–3.11 ({kind}): links 1, 2 and object",
-            out / "sim_angular.png",
-            angular,
-        )
+    angular = versus(
+        (prates, palpha),
+        (rates, alpha),
+        (("ω1", "α1"), ("ω2", "α2"), ("ω3", "α3")),
+        ("angular rate [rad/s]", "angular acc. [rad/s²]"),
     )
+    title = f"Figs 3.10–3.11 ({kind}): links 1, 2 and object"
+    files.append(_fig(2, title, out / "sim_angular.png", angular))
     files.append(mechanism_gif(r, scene, kind, out / "sim_mechanism.gif"))
     return files
 
