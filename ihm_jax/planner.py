@@ -119,6 +119,9 @@ class Plan(NamedTuple):
 
     t: Array  # (n,)
     valid: Array  # (n,) False on padding
+    # (n, 4) s, v, a, j: the primitive's path coordinate (x, or the tilt φ for tipping)
+    # and its rates at t: the SVAJ the plan follows (padding rows repeat the last)
+    path: Array
     object_pose: Array  # (n, 3) x, y, θ of the object COM
     object_vel: Array  # (n, 3)
     object_acc: Array  # (n, 3)
@@ -416,7 +419,7 @@ def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
     total = jnp.sum(prim.durations)
     grid = time_grid(total, opts.dt, n_steps)
     t = grid.times
-    _path, motion, pk, q, qd, qdd, reachable, singular = _kinematics(prim, opts, t)
+    path, motion, pk, q, qd, qdd, reachable, singular = _kinematics(prim, opts, t)
     scene = prim.scene
     geos = jax.vmap(lambda a, b, c, m: _geometry(scene, opts, a, b, c, m))(q, qd, qdd, motion)
     branches = _BRANCHES[opts.actuation]
@@ -449,6 +452,7 @@ def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
     return Plan(
         t=t,
         valid=grid.valid,
+        path=jnp.stack([path.s, path.v, path.a, path.j], axis=-1),
         object_pose=motion.pose,
         object_vel=motion.vel,
         object_acc=motion.acc,

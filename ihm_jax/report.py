@@ -34,6 +34,7 @@ class PlanReport(NamedTuple):
     """A plan with its primitive and what ``summary.json`` says of it."""
 
     primitive: Primitive
+    options: PlanOptions
     plan: Plan
     summary: dict[str, Any]
 
@@ -100,7 +101,7 @@ def plan_report(cfg: Config, opts: PlanOptions | None = None, label: str = "") -
         },
         "plan_seconds_including_compile": round(elapsed, 3),
     }
-    return PlanReport(prim, p, summary)
+    return PlanReport(prim, opts, p, summary)
 
 
 def write_plan_report(r: PlanReport, out: str | Path, figures: bool = True) -> dict[str, Any]:
@@ -112,7 +113,7 @@ def write_plan_report(r: PlanReport, out: str | Path, figures: bool = True) -> d
     if figures:
         from .plots import plan_figures
 
-        files = plan_figures(r.plan, r.primitive.scene, out, primitive=r.primitive)
+        files = plan_figures(r.plan, r.primitive.scene, out, kind=r.options.kind)
         summary["figures"] = [f.name for f in files]
     write_json(out / "summary.json", summary)
     return summary

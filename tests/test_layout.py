@@ -99,8 +99,8 @@ def test_the_layout_check_finds_what_it_should():
     assert _crossing("ihm_jax.io._atomic", "ihm_jax.design")
     assert _crossing("ihm_jax.planner._torque_segments", "ihm_jax.design")
     assert _crossing("ihm_jax.hand.plan3d._support_plans", "ihm_jax.skills")
-    assert _crossing("ihm_jax.plots._plan.infer_kind", "ihm_jax.sim")  # a private module
-    assert not _crossing("ihm_jax.plots._plan.infer_kind", "ihm_jax.plots")
+    assert _crossing("ihm_jax.plots._plan.svaj_curves", "ihm_jax.sim")  # a private module
+    assert not _crossing("ihm_jax.plots._plan.svaj_curves", "ihm_jax.plots")
     assert not _crossing("ihm_jax._devices.TunedJit", "ihm_jax.opt")  # the root's module
     assert not _crossing("ihm_jax.opt._ipm.advance", "ihm_jax.opt")
     assert not _crossing("ihm_jax.planner._n_steps", "ihm_jax")  # a sibling

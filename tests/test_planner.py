@@ -32,6 +32,30 @@ def test_every_step_solved_with_tiny_newton_euler_residual(planned):
     assert float(jnp.max(p.ne_residual)) <= 1e-9
 
 
+def test_the_plan_carries_its_path_samples(planned):
+    """``Plan.path``: the 3-4-5 rest-to-rest SVAJ of each segment, written out in closed
+    form here, s₀ + Δs (10u³ − 15u⁴ + 6u⁵) and its rates; the object follows it (x, or
+    the tilt for tipping, with its velocity and acceleration)."""
+    prim, opts, p = planned
+    t, path = np.asarray(p.t), np.asarray(p.path)
+    wp, T = np.asarray(prim.waypoints), np.asarray(prim.durations)
+    ends = np.concatenate([[0.0], np.cumsum(T)])
+    k = np.clip(np.searchsorted(ends, t, side="right") - 1, 0, T.size - 1)
+    u = (t - ends[k]) / T[k]
+    ds = wp[k + 1] - wp[k]
+    s = wp[k] + ds * u**3 * (10 - 15 * u + 6 * u**2)
+    v = ds / T[k] * 30 * u**2 * (1 - u) ** 2
+    a = ds / T[k] ** 2 * 60 * u * (1 - 3 * u + 2 * u**2)
+    j = ds / T[k] ** 3 * 60 * (1 - 6 * u + 6 * u**2)
+    scale = np.abs(np.diff(wp)).max()
+    for col, ref in enumerate((s, v, a, j)):  # the d-th rate scales as Δs / T^d
+        np.testing.assert_allclose(path[:, col], ref, atol=1e-9 * scale / T.min() ** col)
+    i = 2 if opts.kind == "tipping" else 0
+    np.testing.assert_allclose(np.asarray(p.object_pose)[:, i], path[:, 0], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(p.object_vel)[:, i], path[:, 1], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(p.object_acc)[:, i], path[:, 2], atol=1e-9)
+
+
 def test_torques_equal_lagrangian_inverse_dynamics(planned):
     prim, _, p = planned
     tau = jax.vmap(lambda q, qd, qdd, f: inverse_dynamics(prim.scene.finger, q, qd, qdd, f))(

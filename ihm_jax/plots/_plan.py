@@ -26,7 +26,6 @@ status is not OK are shaded red in every time plot and counted in the titles.
 
 from __future__ import annotations
 
-import itertools
 from pathlib import Path
 
 import matplotlib
@@ -40,7 +39,7 @@ from ..io import atomic_target, save_figure
 from ..status import StepStatus
 from ._axes import tidy_ylim
 
-__all__ = ["infer_kind", "plan_figures", "svaj_curves"]
+__all__ = ["plan_figures", "svaj_curves"]
 
 _FIG0 = {"sliding": 5, "rolling": 15, "tipping": 25}  # thesis number of the mechanism figure
 _NAME = {"sliding": "Sliding", "rolling": "Rolling", "tipping": "Tipping"}
@@ -109,87 +108,18 @@ def _fig_no(kind: str, i: int) -> str:
 # ---------------------------------------------------------------- what the plan holds
 
 
-def infer_kind(plan_or_arrays, scene) -> str:
-    """The primitive kind from the object's motion (``object_motion``'s three laws).
-
-    sliding: θ ≡ 0. rolling: θ = −(x − x₀)/r on a square (disk) scene. tipping: otherwise.
-    """
-    d = plan_or_arrays if isinstance(plan_or_arrays, dict) else _np(plan_or_arrays)
-    x, th = d["object_pose"][:, 0], d["object_pose"][:, 2]
-    if np.all(np.abs(th) <= 1e-12):
-        return "sliding"
-    w, h = (float(v) for v in np.asarray(scene.size))
-    x0 = float(np.asarray(scene.start)[0])
-    if abs(w - h) <= 1e-12 and np.allclose(th, -(x - x0) / (0.5 * h), atol=1e-9, rtol=0):
-        return "rolling"
-    return "tipping"
-
-
 def _coordinate(kind: str) -> tuple[int, str, str]:
     """(pose index, symbol, unit) of the primitive's path coordinate."""
     return (2, "φ", "rad") if kind == "tipping" else (0, "x", "m")
 
 
-def _rest_to_rest(t: np.ndarray, s: np.ndarray, v_hint: np.ndarray):
-    """Rebuild the 3-4-5 rest-to-rest SVAJ from sampled positions, or None.
-
-    Candidate waypoints are the ends and the local minima of |v| (exactly 0 for an
-    analytic plan, O(dt²) for finite differences); a chain of candidates is accepted
-    only if every segment's quintic s₀ + Δs(10u³ − 15u⁴ + 6u⁵) reproduces the samples
-    to 1e-9 of the stroke. Returns (s, v, a, j) on ``t`` (j right-continuous).
-    """
-    n = t.shape[0]
-    if n < 3:
-        return None
-    scale = max(float(np.max(np.abs(s - s[0]))), 1e-12)
-    av = np.abs(v_hint)
-    vmax = max(float(av.max()), 1e-300)
-    inner = [
-        k
-        for k in range(1, n - 1)
-        if av[k] <= av[k - 1] and av[k] <= av[k + 1] and av[k] <= 0.05 * vmax
-    ]
-    cand = [0, *inner, n - 1]
-
-    def fits(i: int, j: int) -> bool:
-        T = t[j] - t[i]
-        if T <= 0:
-            return False
-        u = (t[i : j + 1] - t[i]) / T
-        model = s[i] + (s[j] - s[i]) * u**3 * (10 - 15 * u + 6 * u**2)
-        return float(np.max(np.abs(model - s[i : j + 1]))) <= 1e-9 * scale
-
-    prev: dict[int, int | None] = {0: None}
-    for jj, b in enumerate(cand[1:], start=1):
-        for a in reversed(cand[:jj]):
-            if a in prev and fits(a, b):
-                prev[b] = a
-                break
-    if n - 1 not in prev:
-        return None
-    bounds = [n - 1]
-    while prev[bounds[-1]] is not None:
-        bounds.append(prev[bounds[-1]])
-    bounds = bounds[::-1]
-    out = [np.zeros(n) for _ in range(4)]
-    for i, j in itertools.pairwise(bounds):
-        T, ds = t[j] - t[i], s[j] - s[i]
-        last = j == n - 1
-        sl = slice(i, j + 1 if last else j)
-        u = (t[sl] - t[i]) / T
-        out[0][sl] = s[i] + ds * u**3 * (10 - 15 * u + 6 * u**2)
-        out[1][sl] = ds / T * 30 * u**2 * (1 - u) ** 2
-        out[2][sl] = ds / T**2 * 60 * u * (1 - 3 * u + 2 * u**2)
-        out[3][sl] = ds / T**3 * 60 * (1 - 6 * u + 6 * u**2)
-    return tuple(out)
-
-
-def svaj_curves(d: dict, kind: str, primitive=None):
+def svaj_curves(d: dict, kind: str):
     """Desired (analytic) and finite-difference s, v, a, j of the path coordinate.
 
-    Returns ``(desired, fd, source)``: ``desired`` a dict s, v, a, j (None where it
-    cannot be had), ``fd`` the thesis's differences (``np.gradient`` of s, then of v,
-    then of a; central inside, one-sided at the ends), ``source`` a short label.
+    Returns ``(desired, fd, source)``: ``desired`` the plan's own SVAJ samples
+    (``Plan.path``), ``fd`` the thesis's differences (``np.gradient`` of the sampled
+    coordinate, then of v, then of a; central inside, one-sided at the ends), ``source``
+    a short label.
     """
     i, _, _ = _coordinate(kind)
     t = d["t"]
@@ -197,16 +127,8 @@ def svaj_curves(d: dict, kind: str, primitive=None):
     fd_v = np.gradient(s, t)
     fd_a = np.gradient(fd_v, t)
     fd = {"s": s, "v": fd_v, "a": fd_a, "j": np.gradient(fd_a, t)}
-    if primitive is not None:
-        from ..trajectory import sample_svaj, svaj_coefficients
-
-        coeffs = svaj_coefficients(primitive.waypoints, primitive.durations)
-        p = sample_svaj(coeffs, primitive.durations, t)
-        return {k: np.asarray(getattr(p, k)) for k in "svaj"}, fd, "SVAJ of the primitive"
-    rebuilt = _rest_to_rest(t, s, d["object_vel"][:, i])
-    if rebuilt is not None:
-        return dict(zip("svaj", rebuilt)), fd, "3-4-5 SVAJ rebuilt from the waypoints"
-    return None, fd, "desired SVAJ not recoverable from the plan"
+    desired = {k: d["path"][:, j] for j, k in enumerate("svaj")}
+    return desired, fd, "SVAJ of the primitive"
 
 
 # ------------------------------------------------------------------ shared decoration
@@ -490,9 +412,9 @@ def _fig_animation(d, geo: _Geometry, kind: str, path: Path, max_frames: int = 6
 # --------------------------------------------------------------------- time plots
 
 
-def _fig_trajectory(d, kind, path: Path, primitive=None) -> Path:
+def _fig_trajectory(d, kind, path: Path) -> Path:
     """Figs 2.6 / 2.16 / 2.26: the desired SVAJ of the path coordinate, with the FD curves."""
-    desired, fd, source = svaj_curves(d, kind, primitive)
+    desired, fd, source = svaj_curves(d, kind)
     _, sym, unit = _coordinate(kind)
     names = [
         ("s", f"{sym} [{unit}]"),
@@ -754,18 +676,14 @@ def _fig_object(d, kind, path: Path) -> Path:
 # ------------------------------------------------------------------------------- API
 
 
-def plan_figures(
-    plan, scene, out: str | Path, *, primitive=None, kind: str | None = None, animate: bool = True
-) -> list[Path]:
+def plan_figures(plan, scene, out: str | Path, *, kind: str, animate: bool = True) -> list[Path]:
     """Write the thesis's figure set of one plan into ``out``; returns the written paths.
 
     Args:
       plan: a single (unbatched) :class:`ihm_jax.planner.Plan`.
       scene: the primitive's :class:`ihm_jax.dynamics.mechanism.Scene`.
       out: folder (created if missing).
-      primitive: optional :class:`ihm_jax.planner.Primitive`; with it the desired SVAJ
-        curves come from its polynomials, without it they are rebuilt from the plan.
-      kind: "sliding", "rolling" or "tipping"; inferred from the motion if None.
+      kind: the primitive's kind, "sliding", "rolling" or "tipping" (``PlanOptions.kind``).
       animate: also write ``mechanism.gif``.
     """
     out = Path(out)
@@ -776,14 +694,13 @@ def plan_figures(
     if "valid" in d and not d["valid"].all():  # drop padding
         keep = d["valid"]
         d = {k: (v[keep] if v.ndim and v.shape[0] == keep.shape[0] else v) for k, v in d.items()}
-    kind = kind or infer_kind(d, scene)
     if kind not in _FIG0:
         raise ValueError(f"kind must be one of {tuple(_FIG0)}, got {kind!r}")
     geo = _Geometry(d, scene, kind)  # the drawing keeps q: a clipped finger shows why
     d = _mask_bad(d)
     paths = [
         _fig_mechanism(d, geo, kind, out / "mechanism.png"),
-        _fig_trajectory(d, kind, out / "trajectory.png", primitive),
+        _fig_trajectory(d, kind, out / "trajectory.png"),
         _fig_torques(d, kind, out / "torques.png"),
         _fig_transmission(d, kind, out / "transmission.png"),
         _fig_link1(d, kind, out / "link1_forces.png"),

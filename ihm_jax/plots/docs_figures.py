@@ -97,7 +97,7 @@ def write_docs_figures(dest: str | Path = "docs/figures") -> dict:
             base = _arrays(p)
             entry = {"options": dataclasses.asdict(opts), "base": _summary(base)}
             out = Path(tmp) / name
-            for f in plan_figures(p, prim.scene, out, primitive=prim, kind=name):
+            for f in plan_figures(p, prim.scene, out, kind=name):
                 target = dest / name / f.name
                 if f.suffix == ".png":
                     write_bytes(target, _quantised_png(f))
@@ -113,7 +113,7 @@ def write_docs_figures(dest: str | Path = "docs/figures") -> dict:
                 e = _arrays(pe)
                 entry["edges"] = _summary(e) | {"max_abs_dtau_vs_base": _max_dtau(e, base)}
                 for f in plan_figures(
-                    pe, prim.scene, Path(tmp) / "edges", primitive=prim, kind=name, animate=False
+                    pe, prim.scene, Path(tmp) / "edges", kind=name, animate=False
                 ):
                     if f.name in ("contact_forces.png", "friction.png"):
                         write_bytes(dest / "sliding_edges" / f.name, _quantised_png(f))
