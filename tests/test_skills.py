@@ -23,6 +23,7 @@ from ihm_jax.hand.support import SupportStatus
 from ihm_jax.planner import StepStatus, plan
 from ihm_jax.skills import compose, skill_preset, skill_task, translation_task
 from ihm_jax.skills.composer import (
+    CandidateTable,
     _manipulator_legs,
     _planar_config,
     _shortest_path,
@@ -109,9 +110,11 @@ def test_shortest_path_matches_exhaustive_enumeration(seed):
         {"skill": {"kind": "shift"}, "search": {"grid": N, "max_primitives": 3}}
     ).search
     pairs = [(i, j) for i in range(N) for j in range(i + 1, N + 1)]
-    tab = np.array([(0, p, i, j) for p, (i, j) in enumerate(pairs) for _ in range(options)], float)
-    feasible = rng.random(tab.shape[0]) < 0.5
-    cost = rng.random(tab.shape[0]) * 3
+    rows = np.array([(0, p, i, j) for p, (i, j) in enumerate(pairs) for _ in range(options)])
+    zero, n = np.zeros(len(rows)), len(rows)
+    tab = CandidateTable(*rows.T, *(zero.astype(int),) * 2, *(zero,) * 4, np.zeros(n, bool))
+    feasible = rng.random(n) < 0.5
+    cost = rng.random(n) * 3
     path = _shortest_path(tab, 0, pairs, feasible, cost, N, s)
     best = math.inf
     for q in range(0, s.max_primitives):  # q interior split points
@@ -119,15 +122,15 @@ def test_shortest_path_matches_exhaustive_enumeration(seed):
             pts = (0, *cuts, N)
             total = q * s.w_time * s.regrasp_time
             for a, b in itertools.pairwise(pts):
-                rows = np.flatnonzero((tab[:, 2] == a) & (tab[:, 3] == b) & feasible)
-                total += cost[rows].min() if rows.size else math.inf
+                idx = np.flatnonzero((tab.start == a) & (tab.end == b) & feasible)
+                total += cost[idx].min() if idx.size else math.inf
             best = min(best, total)
     if not math.isfinite(best):
         assert path is None
     else:
         got = sum(cost[c] for c in path) + (len(path) - 1) * s.w_time * s.regrasp_time
         assert len(path) <= s.max_primitives and got == pytest.approx(best, rel=1e-12)
-        ends = [(int(tab[c, 2]), int(tab[c, 3])) for c in path]
+        ends = [(int(tab.start[c]), int(tab.end[c])) for c in path]
         assert ends[0][0] == 0 and ends[-1][1] == N
         assert all(a[1] == b[0] for a, b in itertools.pairwise(ends))
 

@@ -56,7 +56,7 @@ import dataclasses
 import functools
 import math
 import time
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -366,14 +366,30 @@ def compose(task: Task, cfg: SkillConfig, hc: HandConfig, progress=None) -> Comp
     return Composition(task, False, "; ".join(reasons), None, [], [], math.nan, math.inf, stats)
 
 
+class CandidateTable(NamedTuple):
+    """One row per candidate primitive (every field (n,))."""
+
+    leg: np.ndarray  # int: the task leg
+    segment: np.ndarray  # int: index into ``Candidates.pairs``
+    start: np.ndarray  # int: i, the segment's first grid point on the leg
+    end: np.ndarray  # int: j, its last
+    speed: np.ndarray  # int: index into the search's speeds
+    contact: np.ndarray  # int: index into the search's contact offsets
+    u_start: np.ndarray  # the leg coordinate at i
+    u_end: np.ndarray  # … at j
+    duration: np.ndarray  # [s], whole control steps
+    offset: np.ndarray  # the contact point's offset from the top face's centre [m]
+    too_long: np.ndarray  # bool: slower than max_duration allows (planned, never chosen)
+
+    @property
+    def n(self) -> int:
+        return int(self.leg.shape[0])
+
+
 class Candidates(NamedTuple):
-    """The candidate primitives of a manipulator over a task's legs.
+    """The candidate primitives of a manipulator over a task's legs."""
 
-    ``table`` columns: leg, segment index, i, j, speed index, offset index, u_i, u_j,
-    duration, contact offset, too long (1.0: slower than max_duration allows).
-    """
-
-    table: np.ndarray  # (n, 11)
+    table: CandidateTable
     pairs: list  # segment index → (i, j)
     template: Config  # the planar primitive the candidates vary
     prims: Primitive  # with a leading (n,) axis on every leaf
@@ -396,8 +412,13 @@ def candidates(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, legs) -> Ca
                 for b in range(offs.size):
                     long = abs(du[p]) / s.speeds[a] > s.max_duration * (1 + 1e-9)
                     rows.append((k, p, i, j, a, b, leg.u[i], leg.u[j], T[p, a], offs[b], long))
-    tab = np.array(rows, dtype=float)
-    n = tab.shape[0]
+    cols = list(zip(*rows))
+    tab = CandidateTable._make(
+        [np.asarray(c, dtype=int) for c in cols[:6]]
+        + [np.asarray(c, dtype=float) for c in cols[6:10]]
+        + [np.asarray(cols[10], dtype=bool)]
+    )
+    n = tab.n
     template = _planar_config(cfg, hc, hand, m, float(legs[0].u[0]), legs[0].v)
     # One static shape per search grid (not per task): the longest allowed duration,
     # itself whole steps (see _durations), in buckets of 32 steps.
@@ -405,12 +426,12 @@ def candidates(cfg: SkillConfig, hc: HandConfig, hand: Hand, m: int, legs) -> Ca
     n_steps = padded_steps(longest, s.dt, multiple=32)
     opts = dataclasses.replace(template.options(), n_steps=n_steps)
     values = {
-        "object.position[0]": tab[:, 6],
+        "object.position[0]": tab.u_start,
         "object.position[1]": np.full(n, legs[0].v),
-        "primitive.waypoints[0]": tab[:, 6],
-        "primitive.waypoints[1]": tab[:, 7],
-        "primitive.durations[0]": tab[:, 8],
-        "contact.position[0]": tab[:, 9],
+        "primitive.waypoints[0]": tab.u_start,
+        "primitive.waypoints[1]": tab.u_end,
+        "primitive.durations[0]": tab.duration,
+        "contact.position[0]": tab.offset,
     }
     arrays = {k: jnp.asarray(v) for k, v in values.items()}
     prims = jax.jit(jax.vmap(template.primitive_arrays))(arrays)
@@ -422,8 +443,8 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
     N = s.grid
     cand = candidates(cfg, hc, hand, m, legs)
     tab, pairs, template, prims, opts = cand
-    too_long = tab[:, 10] > 0  # planned (one shape) but never chosen
-    n, n_steps = tab.shape[0], opts.n_steps
+    too_long = tab.too_long  # planned (one shape) but never chosen
+    n, n_steps = tab.n, opts.n_steps
     offs = cfg.search.contact_offsets
     say(
         f"planning {n} candidate primitives ({len(pairs)} segments × {len(s.speeds)} speeds × "
@@ -444,7 +465,7 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
     planar_ok = steps_ok & ~too_long
     tau = np.where(valid[..., None], np.abs(np.asarray(plans.tau)), 0.0)
     peak = tau.max(axis=(1, 2))
-    cost0 = s.w_time * tab[:, 8] + s.w_torque * peak
+    cost0 = s.w_time * tab.duration + s.w_torque * peak
     n_roles = len(roles)
     mu = np.array([mu_by_finger.get(hand.names[i], 0.9) for i in supports])
     if cfg.contact.mu_support is not None:
@@ -529,7 +550,7 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
             # fill the batch with the next cheapest unverified candidates of those segments
             for c in list(todo):
                 same = np.flatnonzero(
-                    (tab[:, 0] == tab[c, 0]) & (tab[:, 1] == tab[c, 1]) & feasible
+                    (tab.leg == tab.leg[c]) & (tab.segment == tab.segment[c]) & feasible
                 )
                 for c2 in same[np.argsort(cost[same], kind="stable")]:
                     if len(todo) >= verify.BATCH:
@@ -545,7 +566,7 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
         stale = {lead[1]}
     total, r, best_legs, why = results[0]
     cost = costs[r]
-    out = {
+    out: dict[str, Any] = {
         "n_candidates": n,
         "n_planar_feasible": int(planar_ok.sum()),
         "n_support_checked": verify.n_checked,
@@ -574,7 +595,7 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
                         duration=s.regrasp_time,
                         pose=prim_list[-1].goal,
                         what=f"{role.manipulator} lifts off and re-establishes contact at "
-                        f"{tab[c, 9]:+.4f} m from the top face's centre; the supports hold "
+                        f"{tab.offset[c]:+.4f} m from the top face's centre; the supports hold "
                         "the object",
                         hold_status=SupportStatus(holds[r][0]).name,
                         hold_max_force=float(holds[r][1]),
@@ -596,7 +617,7 @@ def _search_manipulator(task, cfg, hc, hand, m, supports, legs, roles, mu_by_fin
                     cost[c],
                 )
             )
-            t += float(tab[c, 8])
+            t += float(tab.duration[c])
     out["composition"] = Composition(task, True, "", role, prim_list, switches, t, float(total), {})
     return out
 
@@ -660,7 +681,7 @@ def _support_reach(hand, m, supports, legs, contacts, tab, per_segment: int = 8)
     """(n,) bool: every support contact stays in its finger's workspace along the
     candidate's path (sampled ``per_segment`` times per grid interval)."""
     base = np.asarray(hand.bases[m])
-    ok = np.ones(tab.shape[0], bool)
+    ok = np.ones(tab.n, bool)
     for k, leg in enumerate(legs):
         u = np.linspace(leg.u[0], leg.u[-1], per_segment * (leg.u.size - 1) + 1)
         com = base[:3, 3] + (base[:3, :3] @ np.stack([0 * u, u, np.full_like(u, leg.v)])).T
@@ -672,9 +693,9 @@ def _support_reach(hand, m, supports, legs, contacts, tab, per_segment: int = 8)
             prm, e = finger_params(hand, i), hand.elbows[i]
             _, reach = jax.vmap(lambda x, prm=prm, e=e: inverse_kinematics(prm, x, e))(uv)
             good &= np.asarray(reach)
-        rows = np.flatnonzero(tab[:, 0] == k)
-        lo = np.minimum(tab[rows, 6], tab[rows, 7])
-        hi = np.maximum(tab[rows, 6], tab[rows, 7])
+        rows = np.flatnonzero(tab.leg == k)
+        lo = np.minimum(tab.u_start[rows], tab.u_end[rows])
+        hi = np.maximum(tab.u_start[rows], tab.u_end[rows])
         tol = 1e-12 + 1e-9 * np.abs(u).max()
         inside = (u[None, :] >= lo[:, None] - tol) & (u[None, :] <= hi[:, None] + tol)
         ok[rows] = ~np.any(inside & ~good[None, :], axis=1)
@@ -707,7 +728,7 @@ def _shortest_path(tab, k, pairs, feasible, cost, N, s, max_primitives=None):
     (default ``s.max_primitives``)."""
     seg_best = {}
     for p, (i, j) in enumerate(pairs):
-        idx = np.flatnonzero((tab[:, 0] == k) & (tab[:, 1] == p) & feasible)
+        idx = np.flatnonzero((tab.leg == k) & (tab.segment == p) & feasible)
         if idx.size:
             c = idx[np.argmin(cost[idx])]
             seg_best[(i, j)] = (cost[c], int(c))
@@ -746,7 +767,7 @@ def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible, h
     for _ in range(limit):  # one more primitive per pass
         new = set()
         for p, (i, j) in enumerate(pairs):
-            if i in reach and np.any((tab[:, 0] == k) & (tab[:, 1] == p) & feasible):
+            if i in reach and np.any((tab.leg == k) & (tab.segment == p) & feasible):
                 new.add(j)
         reach |= new
     far = max(reach)
@@ -759,7 +780,7 @@ def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible, h
     starts = [p for p, (i, _) in enumerate(pairs) if i == far]
     counts: dict[str, int] = {}
     first_u = []
-    for c in np.flatnonzero((tab[:, 0] == k) & np.isin(tab[:, 1], starts)):
+    for c in np.flatnonzero((tab.leg == k) & np.isin(tab.segment, starts)):
         if not steps_ok[c]:
             f = _first_failure(st[c], valid[c])
             if f < 0:  # every LP solved: the finger passes through the box or the palm
@@ -768,7 +789,7 @@ def _explain(tab, k, pairs, legs, steps_ok, st, valid, verify, r, s, feasible, h
             else:
                 name = StepStatus(int(st[c, f])).name
             first_u.append(x[c, f])  # where the object is at that step
-        elif tab[c, 10] > 0:
+        elif tab.too_long[c]:
             name = "TOO_LONG"
         else:
             name = verify.status(r, c)
@@ -811,7 +832,7 @@ def with_path(
 def _primitive(template, tab, c, plans, S, valid, base, leg, k, t0, cost):
     v = np.asarray(valid)
     P = {f: np.asarray(getattr(plans, f))[c][v] for f in Plan._fields}
-    u0, u1, T, off = (float(x) for x in tab[c, 6:10])
+    u0, u1, T, off = (float(x[c]) for x in (tab.u_start, tab.u_end, tab.duration, tab.offset))
     R = leg.poses[0][:3, :3]
     start = pose(base[:3, 3] + base[:3, :3] @ np.array([0.0, u0, leg.v]), R)
     goal = pose(base[:3, 3] + base[:3, :3] @ np.array([0.0, u1, leg.v]), R)
