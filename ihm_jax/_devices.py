@@ -1,16 +1,17 @@
 """Spreading one batched call over the local devices (CPU cores or GPUs).
 
 JAX shows a CPU as one device, and XLA runs the small fused operations of a batched
-interior-point solve on one core (measured: CPU time / wall time = 1.1 on 2 cores).
-:func:`use_cpu_cores` exposes one device per core instead; the batched entry points
-(``solve_lp``, ``solve_socp``, ``plan_batch``, the MJX rollouts of
-``make_batch_rollout``) then cut their batch into one shard per local device, at least
-one chunk each, and run the shards side by side (``shard_map`` over a 1-D mesh). On a
-host with several GPUs the same path is plain data parallelism.
+interior-point solve on one core (docs/benchmarks.md). :func:`use_cpu_cores` exposes
+one device per core instead; the batched entry points (``solve_lp``, ``solve_socp``,
+``plan_batch``, the MJX rollouts of ``make_batch_rollout``) then cut their batch into
+one shard per local device, at least one chunk each, and run the shards side by side
+(``shard_map`` over a 1-D mesh). On a host with several GPUs the same path is plain
+data parallelism.
 
 Only top-level calls on uncommitted data are spread: inside a caller's ``jit``,
 ``vmap``, ``grad`` or ``shard_map`` (captured constants included), and for data the
-caller committed to a device, the call stays on one device, so it composes as before.
+caller committed to a device, the call stays on one device, so it composes with the
+caller's own transformations and placement.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ Shards = int | Mesh  # a device count, or the mesh a split batch lies on (split_
 
 # XLA options for the top-level programs of the batched solvers and planners. XLA:CPU's
 # YNNPACK fusions run these programs' tiny batched products slower than its own
-# emitters (docs/benchmarks.md: 1.1–1.4× faster without them). GPUs ignore the option.
+# emitters, so they are turned off (docs/benchmarks.md). GPUs ignore the option.
 CPU_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
@@ -54,9 +55,10 @@ def _options_known() -> bool:
 
 # Compiled programs the tuned entry points keep alive, least recently used first:
 # (instance serial, call signature) → the jax.jit wrapper that holds that program.
-# Each solver program holds some 2,000–2,900 memory maps of its code on XLA:CPU, and
-# Linux stops a process at vm.max_map_count (65,530 by default): XLA's compiler then
-# aborts. So the count is bounded, and on Linux the process's maps too.
+# Each solver program holds thousands of memory maps of its code on XLA:CPU
+# (docs/benchmarks.md), and Linux stops a process at vm.max_map_count (65,530 by
+# default): XLA's compiler then aborts. So the count is bounded, and on Linux the
+# process's maps too.
 _PROGRAMS: collections.OrderedDict[tuple, Any] = collections.OrderedDict()
 _SERIAL = itertools.count()
 MAX_PROGRAMS = 12  # default bound (ihm_jax.set_max_programs; IHM_JAX_MAX_PROGRAMS)
@@ -251,10 +253,10 @@ def use_compile_cache(
     """Keep compiled XLA programs in ``path`` (default :func:`default_compile_cache`),
     so that a later process loads them instead of compiling them again.
 
-    Compiling a solver is most of a first call: 15–35 s for one ``solve_lp`` program on
-    one CPU core, about 2 s to load it back (docs/benchmarks.md). Loaded programs are
-    the compiled ones, so results are bit for bit the same. It applies to the programs
-    compiled after the call; calling it again with another folder moves the cache there.
+    Compiling a solver is most of a first call, and loading the program back takes a
+    fraction of that time (docs/benchmarks.md). Loaded programs are the compiled ones,
+    so results are bit for bit the same. It applies to the programs compiled after the
+    call; calling it again with another folder moves the cache there.
     A ``JAX_COMPILATION_CACHE_DIR`` set in the environment wins over ``path``.
     ``min_compile_s``: programs that compile faster are not stored (default:
     ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` if set, else 1 s). The folder is
@@ -349,12 +351,11 @@ def _pad_and_place(arrays: Sequence, axes: Sequence, size: int, shards: int) -> 
 
     Host data (NumPy, or uncommitted CPU arrays, which NumPy views without a copy) are
     padded on the host; for ``shards > 1`` they are sent block by block in one
-    ``device_put`` (:func:`_host_blocks`; padding and placing array by array took 4 ms
-    for 10³ LPs on 2 CPU devices, and one jitted program 4 ms too), for one shard they
-    stay NumPy arrays for the solver's own transfer. Data committed to a device are
-    padded there and moved by ``device_put``. Other data (on a GPU, or a Python scalar
-    among them) are padded and placed by one small jitted program, so GPU data never
-    pass through the host.
+    ``device_put`` (:func:`_host_blocks`; cheaper than padding and placing array by
+    array, or than one jitted program), for one shard they stay NumPy arrays for the
+    solver's own transfer. Data committed to a device are padded there and moved by
+    ``device_put``. Other data (on a GPU, or a Python scalar among them) are padded and
+    placed by one small jitted program, so GPU data never pass through the host.
     """
     if all(_host_side(a) for a in arrays):
         host = [np.asarray(a) for a in arrays]
@@ -370,7 +371,7 @@ def _host_blocks(host: Sequence, axes: Sequence, size: int, shards: int) -> tupl
     """Host arrays as arrays of ``size`` split one block per device, sent in one
     ``device_put``. A block the batch fills is a view of the host data; only the block
     where the batch ends is padded (as :func:`pad_batch`), so at most one block is copied
-    (10⁴ LPs on 2 CPU devices: 2.2 ms, against 4.4 ms for padding the whole batch)."""
+    instead of the whole batch (docs/benchmarks.md)."""
     per = size // shards
 
     def block(a, k):
@@ -494,7 +495,7 @@ def _placer(axes: tuple, size: int, shards: int) -> Callable:
 @functools.lru_cache(maxsize=256)
 def _cutter(batch: int) -> Callable:
     """One small program that cuts every output to its first ``batch`` elements (an eager
-    slice per output of a sharded array took 7 ms for an LP solution on 2 CPU devices)."""
+    slice per output of a sharded array is slower)."""
     return jax.jit(lambda tree: jax.tree.map(lambda a: a[:batch], tree))
 
 
@@ -538,8 +539,8 @@ def bucket_size(batch: int, unit: int | None) -> int:
     the next size m · 2ᵉ with m ∈ {8, …, 15} (at most 12.5 % padding). Both are rounded
     up to whole units, which the chunked solve pads to anyway. Above
     :data:`BUCKET_MAX`: the size itself. A bucket's batch sizes share one compiled
-    program, where each size would otherwise compile its own (tens of seconds for a
-    solver on the CPU).
+    program, where each size would otherwise compile its own (a solver's compile is
+    most of a first call; docs/benchmarks.md).
     """
     if batch <= 0 or batch > BUCKET_MAX:
         return batch

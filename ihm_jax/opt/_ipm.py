@@ -179,10 +179,10 @@ class Stages(NamedTuple):
 
 # A phased batch (map_phased) moves its still-running elements to other lanes of the
 # vmap. XLA:CPU runs the lanes of a full SIMD vector with the same instructions but the
-# remainder of a width that is not a whole number of vectors with others (measured: a
-# 37-wide chunk changed an SOCP's x by 9e-9 when the NaN elements before it moved it
-# by 5 lanes). Chunks of whole 16-lane groups (AVX-512 float32, the widest) keep an
-# element's result independent of the lane it lands in.
+# remainder of a width that is not a whole number of vectors with others, which round
+# differently in the last bits (docs/solvers.md). Chunks of whole 16-lane groups
+# (AVX-512 float32, the widest) keep an element's result independent of the lane it
+# lands in.
 LANES = 16
 
 
@@ -281,8 +281,7 @@ def start(metrics: Callable, st0, t):
 
     The starting point is kept as the fallback iterate, but its progress is not a
     reference for divergence: it is no step's result, and on a badly scaled problem
-    the first step's measures can exceed it many times on the way to the optimum
-    (costs × 10⁴ were stopped as diverged after one iteration)."""
+    the first step's measures can exceed it many times on the way to the optimum."""
     optimality, _ = _merits(metrics, t, st0)
     return (st0, st0, optimality, jnp.full_like(optimality, jnp.inf))
 
@@ -380,10 +379,10 @@ def advance(
         opt_new, prog_new = merits(new)
         # Growth is divergence only once an iterate was within 10³ of the tolerances:
         # before that the measures of a badly scaled problem can swing by orders of
-        # magnitude on the way (costs × 10⁸ were stopped as diverged at the second
-        # iteration). Past it, a dual that blows up near the optimum (2 of 10⁵ grasp
-        # SOCPs, 15× the gap tolerance at best) ends NUMERICAL_ERROR at once instead of
-        # iterating to the cap, which on a GPU, one vmap, every lane waits for.
+        # magnitude on the way to the optimum. Past it, a dual that blows up near the
+        # optimum (a rare grasp SOCP that stalls short of the gap tolerance) ends
+        # NUMERICAL_ERROR at once instead of iterating to the cap, which on a GPU, one
+        # vmap, every lane waits for (docs/benchmarks.md).
         blew_up = (prog_new > 1e3 * best_prog) & (best_opt <= 1e3)
         diverged = (status == RUNNING) & (stalled | blew_up)
         fallback = jnp.where(best_opt <= 10.0, solved, numerical_error)
@@ -398,8 +397,8 @@ def advance(
         failed = status == numerical_error
         new = jax.tree.map(lambda a, b: jnp.where(failed, a, b), st, new)
         if restart is not None:
-            # A restart's start is no fallback (not measured: that would be a second
-            # evaluation of the measures in every iteration of every lane).
+            # A restart's start is no fallback (its measures are not evaluated: that
+            # would be a second evaluation in every iteration of every lane).
             new, status, fresh = restart(new, status)
             best = jax.tree.map(lambda a, b: jnp.where(fresh, a, b), new, best)
             best_opt = jnp.where(fresh, jnp.inf, best_opt)

@@ -8,8 +8,7 @@ The LU pair (partial pivoting, for the general path) is written in JAX on the CP
 ``fori_loop`` of rank-1 updates (the row exchange one of them), so no CPU solver
 program calls LAPACK: jaxlib's batched LAPACK kernels can deadlock on a multi-core
 CPU. On a GPU it is ``jax.lax.linalg.lu`` (cuSOLVER/cuBLAS batched), which compiles
-in seconds where large unrolled programs did not. Which is faster where is measured
-in ``docs/benchmarks.md``.
+quickly where large unrolled programs compile too slowly (``docs/benchmarks.md``).
 """
 
 from __future__ import annotations
@@ -90,10 +89,9 @@ def pivoted_lu(K: Array) -> tuple[Array, Array]:
     Step k takes the largest remaining entry of column k as pivot and exchanges rows k
     and π by the rank-1 update ``M + (e_k − e_π)(M_π − M_k)ᵀ`` (zero when π = k), so
     under ``vmap`` every operation is element-wise over the batch. The steps are one
-    ``fori_loop``: unrolled, the IPM's ``kkt="lu"`` program compiled in 45 s instead of
-    25 s on one core and ran no faster (docs/benchmarks.md). A zero pivot (an exactly
-    singular K) is left in U; the solve then gives non-finite entries, which callers
-    test.
+    ``fori_loop``, which compiles faster than the unrolled steps and runs as fast
+    (docs/benchmarks.md). A zero pivot (an exactly singular K) is left in U; the solve
+    then gives non-finite entries, which callers test.
 
     Returns:
       lu: (N, N) with U on and above the diagonal and L's multipliers (unit diagonal

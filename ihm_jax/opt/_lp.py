@@ -1,56 +1,34 @@
 r"""Primal–dual interior-point LP solver on the homogeneous self-dual embedding.
 
-One instance of
-
-.. math::
-
-    \min_x\; c^\top x \quad\text{s.t.}\quad A x = b,\quad G x \le h,\quad l \le x \le u
-
-is solved in the canonical form :math:`A x = b,\; \hat G x + s = \hat h,\; s \ge 0`
-with :math:`\hat G = [G; -I; I]` (rows whose bound is infinite are masked). The
-homogeneous self-dual embedding (Ye–Todd–Mizuno; the ECOS/Clarabel variant)
+One instance of :math:`\min_x c^\top x` s.t. :math:`Ax = b,\ Gx \le h,\ l \le x \le u` is
+solved in the canonical form :math:`Ax = b,\ \hat G x + s = \hat h,\ s \ge 0`,
+:math:`\hat G = [G; -I; I]` (infinite bounds masked), by the homogeneous self-dual
+embedding (Ye–Todd–Mizuno; the ECOS/Clarabel variant)
 
 .. math::
 
     \begin{bmatrix}0\\0\\s\\\kappa\end{bmatrix} =
     \begin{bmatrix} 0 & A^\top & \hat G^\top & c\\ -A & 0 & 0 & b\\
     -\hat G & 0 & 0 & \hat h\\ -c^\top & -b^\top & -\hat h^\top & 0\end{bmatrix}
-    \begin{bmatrix}x\\y\\z\\\tau\end{bmatrix},\qquad s, z, \tau, \kappa \ge 0
+    \begin{bmatrix}x\\y\\z\\\tau\end{bmatrix},\qquad s, z, \tau, \kappa \ge 0,
 
-always has a solution; τ > 0 gives the optimum (x/τ, y/τ, z/τ), κ > 0 a certificate of
-primal (bᵀy + ĥᵀz < 0) or dual (cᵀx < 0) infeasibility. Each iteration takes a
-Mehrotra predictor–corrector step. The Newton system reduces to
+which always has a solution: τ > 0 gives the optimum (x, y, z)/τ, κ > 0 a certificate
+of primal (bᵀy + ĥᵀz < 0) or dual (cᵀx < 0) infeasibility. Each iteration is a
+Mehrotra predictor–corrector step; its Newton system
+:math:`[\hat G^\top W^{-2}\hat G,\ A^\top;\ A,\ 0]\,(\Delta x, \Delta y) = r`,
+:math:`W^2 = \mathrm{diag}(s/z)`, is eliminated on null(A) after one pivoted QR of Aᵀ
+(``kkt="nullspace"``, CPU default) or factorised by pivoted LU with ±δ regularisation
+(``kkt="lu"``), then refined (:func:`_kkt_factor`). Redundant equality rows are handled
+by the numerical rank; inconsistent ones give an exact Farkas certificate. Data are
+Ruiz-equilibrated; a claimed optimum that fails the re-check on the original data is
+NUMERICAL_ERROR (statuses: docs/solvers.md). An LP whose full-rank equality rows leave
+at most one free direction (n − p ≤ 1) is first solved along its line by a ratio test
+(``_lp_line``), kept if it passes the re-check; the IPM decides and certifies the rest.
 
-.. math::
-
-    \begin{bmatrix} \hat G^\top W^{-2} \hat G & A^\top\\ A & 0\end{bmatrix}
-    \begin{bmatrix}\Delta x\\ \Delta y\end{bmatrix} = r, \qquad W^2 = \mathrm{diag}(s/z).
-
-``kkt="nullspace"`` (the CPU default): A is fixed for the whole solve, so a pivoted QR
-:math:`A^\top\Pi = Q[T; 0]` is taken once (unrolled Householder, no LAPACK); in the
-basis Q the equality rows fix the range part of Δx by a triangular solve and only the
-SPD block on null(A), :math:`Q_n^\top(\hat G^\top W^{-2}\hat G + \delta I)Q_n`, is
-factorised (unrolled Cholesky, batch-friendly; at its true size n − min(n, p) for an
-LP whose equality rows have full rank, in a batch); Δy follows from
-:math:`\Pi T^{-1} Q_r^\top(\cdot)`. Redundant rows are handled by the numerical rank;
-inconsistent ones give an exact Farkas certificate from a QR of A. ``kkt="lu"`` (the
-GPU default): the quasi-definite matrix with ±δ regularisation by pivoted
-LU. Either is refined against the unregularised operator.
-Data are Ruiz-equilibrated first; every claimed optimum is re-checked on the original
-data and downgraded to NUMERICAL_ERROR if the re-check fails.
-
-Before any of this, an LP whose equality rows have full rank and leave at most one
-free direction (n − p ≤ 1: the one-DoF mechanism LPs) is solved exactly on its line of
-solutions by a ratio test (``_lp_line``, ``exact_line=True``); the optimum is kept if
-it passes the re-check at the IPM's tolerances, and the IPM runs on every LP it does
-not decide (infeasibility is always the IPM's to certify).
-
-Gradients (``jax.grad``/``jax.vjp``) come from implicit differentiation of the KKT
-conditions at the returned point (custom VJP, no unrolling). At a non-degenerate optimum
-they are the exact derivatives; at a degenerate one (a constraint both active and with
-zero multiplier) the LP solution map is not differentiable and the gradient returned is
-that of the central-path point at the final barrier parameter μ — a one-sided
-derivative in the limit μ → 0. Elements that are not SOLVED get zero gradients.
+Gradients (implicit differentiation of the KKT conditions at the returned point, custom
+VJP) are exact at a non-degenerate optimum; at a degenerate one (a constraint active
+with zero multiplier) those of the central-path point at the final μ, one-sided as
+μ → 0; zero for elements that are not SOLVED.
 """
 
 from __future__ import annotations
@@ -70,7 +48,7 @@ from ._status import RUNNING, LPStatus
 from ._validate import check_options, iteration_cap, prepare
 
 INF_BOUND = 1e20  # |bound| ≥ this means infinite (the HiGHS convention)
-CPU_CHUNK = 128  # LPs per vmapped chunk on CPU (docs/benchmarks.md: 1.0–1.3× at 10⁴ LPs)
+CPU_CHUNK = 128  # LPs per vmapped chunk on CPU, sized for the cache (docs/benchmarks.md)
 _BATCH_AXIS = "lp_batch"  # solve_lp's vmap, over which _begin and _advance pick KKT paths
 COMPACT_MIN = 256  # one-vmap batches above this gather the line path's leftovers (_gathered)
 
@@ -87,12 +65,10 @@ class LPOptions:
         per iteration of the null-space block, in float64 batches of size
         n − min(n, p) for an LP whose equality rows have full rank; no LAPACK),
         ``"lu"`` (pivoted LU of the quasi-definite system: in JAX on the CPU, no LAPACK;
-        cuSOLVER on a GPU) or ``"auto"``:
-        nullspace on the CPU, lu elsewhere (on an H100 the unrolled program had not
-        compiled after 228 s, lu compiles in 6 s;
-        docs/benchmarks.md).
+        cuSOLVER on a GPU) or ``"auto"``: nullspace on the CPU, lu elsewhere (the
+        unrolled program compiles too slowly on a GPU; docs/benchmarks.md).
       refine: iterative-refinement passes per KKT solve (0: the null-space Cholesky is
-        backward stable and refinement did not change any test result; see benchmarks).
+        backward stable, so refinement is off by default; docs/benchmarks.md).
       ruiz_iters: Ruiz equilibration passes over [A; G].
       step_fraction: fraction of the step to the boundary that is taken.
       exact_line: solve an LP whose equality rows have full rank n − 1 or n (its
@@ -484,7 +460,7 @@ def _initial_point(P: _Problem, kind: str, t: _Tols, refine: int) -> IPMState:
     dt = P.c.dtype
     K = _kkt_factor(P, jnp.ones(M, dt), kind, t)
     # Primal: min ‖s‖ s.t. Ax = b, Ĝx + s = ĥ.   Dual: min ‖z‖ s.t. Aᵀy + Ĝᵀz + c = 0.
-    # (Two solves: one of two right-hand sides, vmapped over them, measured slower.)
+    # (Two solves: one solve of two right-hand sides, vmapped over them, is slower.)
     x, _, sz = _kkt_solve(P, K, jnp.zeros(n, dt), P.b, P.h, kind, refine)
     _, y, z = _kkt_solve(P, K, -P.c, jnp.zeros(p, dt), jnp.zeros(M, dt), kind, refine)
     s = -sz
@@ -711,7 +687,8 @@ def _advance(problem, carry, cap, opts: LPOptions, batch_axis: str | None = None
         )
 
     if kind != "nullspace" or P.c.dtype != jnp.float64:
-        # float32: the full-rank path SOLVED 99.85 % of the test's 2,000 LPs, under 99.9 %.
+        # float64 only: in float32 the full-rank path solves fewer LPs than the float32
+        # accuracy test requires (docs/benchmarks.md).
         return run(kind, carry)
     return _ipm.by_kind(
         P.full_rank,
@@ -756,8 +733,8 @@ def _solve_ipm(c, A, b, G, h, lb, ub, max_iter, opts: LPOptions, batch_axis=None
 def _line_result(orig, valid: Array, t: _Tols) -> tuple[_Raw, Array]:
     """The line path's result (``_lp_line``) and whether it is accepted: invalid data,
     or an optimum that passes the re-check at the IPM's own tolerances (not the 10×
-    band :func:`_finish` allows an IPM result: in float32 that band let the tail of
-    objective errors double)."""
+    band :func:`_finish` allows an IPM result, which in float32 would widen the tail of
+    the line path's objective errors)."""
     cand = _lp_line.line_candidate(orig, valid, t.feas, t.rank_tol, t.tiny)
     raw = _Raw(cand.x, cand.y, cand.zhat, cand.shat, cand.status, jnp.zeros((), jnp.int32))
     pres, dres, gap, _ = _recheck(raw, orig, t)
@@ -794,8 +771,8 @@ def _polished(
     on = (zr >= 1e-6 * jnp.max(jnp.concatenate([zr, jnp.zeros(1, dt)]))) & (P.row_on > 0)
     S = on.astype(dt)
     H = P.A.T @ P.A + _g_normal(P, S) + t.static_reg * jnp.eye(n, dtype=dt)
-    # Pivoted LU (SPD H): a fori_loop on the CPU, cuSOLVER on a GPU, where an unrolled
-    # Cholesky made the whole solver's compile 5× longer.
+    # Pivoted LU (SPD H): a fori_loop on the CPU, cuSOLVER on a GPU; an unrolled
+    # Cholesky here would lengthen the whole solver's GPU compile (docs/benchmarks.md).
     fac = _linalg.lu_factor(H)
     y, z = st.y, zr * S
     for _ in range(2):
@@ -1028,8 +1005,7 @@ def _orig_from_data(c, A, b, G, h, lb, ub):
     """The masked original data, as :func:`_canonicalise` builds it (differentiable)."""
     # Finite data, h and ub < +inf allowed, lb > −inf: a · 0 is NaN exactly where a is
     # NaN or ±inf, so one sum of zeros tests every entry (a float reduction, which XLA
-    # vectorises; the reductions of booleans it replaces took 2–3 % more of a 10⁴-LP
-    # solve on one core).
+    # vectorises better than reductions of booleans).
     zeros = (c, A, b, G, jnp.minimum(h, 0.0), jnp.maximum(lb, 0.0), jnp.minimum(ub, 0.0))
     valid = sum(jnp.sum(lax.stop_gradient(a) * 0.0) for a in zeros) == 0.0
     z0 = lambda a: jnp.where(valid, a, jnp.zeros_like(a))  # noqa: E731
@@ -1085,10 +1061,9 @@ def _gathered_fwd(arrays, max_iter, opts: LPOptions, axes, chunk):
     left.
 
     Running the IPM in the chunk (or the vmap) that holds an undecided LP would make
-    the whole chunk iterate: on the CPU, with 1.1 % of float32 LPs failing the line
-    re-check, most chunks of 128; on the GPU, one LP made all 4 × 10⁶ run the IPM
-    (docs/benchmarks.md). Each LP is solved by the same path as in :func:`_solve_one`;
-    only its neighbours in the IPM's vmap differ.
+    the whole chunk iterate: a few undecided LPs would make most chunks, and in one
+    vmap the whole batch, run the IPM (docs/benchmarks.md). Each LP is solved by the
+    same path as in :func:`_solve_one`; only its neighbours in the IPM's vmap differ.
     """
     line, decided, sol = _ipm.map_chunks(
         functools.partial(_line_solution, opts), arrays, axes, chunk
@@ -1164,9 +1139,9 @@ def _solve_batched(arrays, max_iter, opts: LPOptions, axes, chunk, shards):
             return _devices.over_shards(
                 lambda *a: _gathered(a, max_iter, opts, axes, chunk), arrays, axes, shards
             )
-        # No phases (_ipm.map_phased): mechanism-sized LPs take 5–8 iterations, so a
+        # No phases (_ipm.map_phased): mechanism-sized LPs take few iterations, so a
         # chunk's slowest element costs little, and keeping each chunk's whole solve in
-        # cache measured faster (docs/benchmarks.md).
+        # cache is faster (docs/benchmarks.md).
         name = _BATCH_AXIS if any(ax == 0 for ax in axes) else None
         return _ipm.map_batch(
             functools.partial(_solve_single, max_iter=max_iter, opts=opts, batch_axis=name),

@@ -21,8 +21,8 @@ lies since its component along u is zero.
 An empty interval or an unbounded descent is left to the IPM, which certifies it on
 equilibrated data: a Farkas vector built here from the two ends is exact along the
 line, but whether its residual matters depends on the scale of x, which only
-equilibration estimates (on badly scaled test LPs such vectors passed a componentwise
-test for feasible LPs).
+equilibration estimates (on badly scaled data such a vector can pass a componentwise
+test for a feasible LP).
 
 The optimum is a candidate: ``_lp`` accepts it only if it passes the re-check an
 interior-point result must, and runs the IPM on the rest.
@@ -83,8 +83,8 @@ def line_candidate(orig, valid: Array, feas: float, rank_tol: float, tiny: float
     dt = c.dtype
     eps = jnp.finfo(dt).eps
     # Rows of A scaled to unit ∞-norm, then its columns (Ã = D_r A D_c; x and y are
-    # scaled back: with columns of very different sizes an unscaled QR left x0 off by
-    # 2e-7 componentwise, and the objective by 3e-6), then Ãᵀ = Q_r T.
+    # scaled back: with columns of very different sizes an unscaled QR loses accuracy
+    # in x0 and the objective; docs/benchmarks.md), then Ãᵀ = Q_r T.
     amax = jnp.max(jnp.abs(A), axis=1) if n else jnp.zeros(p, dt)
     ra = 1.0 / jnp.where(amax > 0, amax, 1.0)
     As, bs = A * ra[:, None], b * ra

@@ -8,46 +8,26 @@ One instance of the standard conic form (the ECOS/CVXOPT convention)
     \qquad \mathcal K = \mathbb R_+^{l} \times Q^{q_1} \times \dots \times Q^{q_k},
 
 with :math:`Q^d = \{(u_0, u_1) \in \mathbb R \times \mathbb R^{d-1} : u_0 \ge \|u_1\|\}`
-(first entry the norm bound). The cone sizes are static. The homogeneous self-dual
-embedding
-
-.. math::
-
-    \begin{bmatrix}0\\0\\s\\\kappa\end{bmatrix} =
-    \begin{bmatrix} 0 & A^\top & G^\top & c\\ -A & 0 & 0 & b\\
-    -G & 0 & 0 & h\\ -c^\top & -b^\top & -h^\top & 0\end{bmatrix}
-    \begin{bmatrix}x\\y\\z\\\tau\end{bmatrix},\qquad s, z \in \mathcal K,\;
-    \tau, \kappa \ge 0
-
-always has a solution; τ > 0 gives the optimum (x, y, z)/τ, κ > 0 a certificate of
-primal (bᵀy + hᵀz < 0, Aᵀy + Gᵀz = 0, z ∈ K) or dual (cᵀx < 0, Ax = 0, −Gx ∈ K)
-infeasibility. Each iteration takes a Mehrotra predictor–corrector step in the
-Nesterov–Todd scaling: per cone block a symmetric W with :math:`W^{-1}s = Wz = \lambda`
-(for Qᵈ, :math:`W = \beta(2 v v^\top - J)`, J = diag(1, −I), vᵀJv = 1), and the
-linearised complementarity :math:`\lambda \circ (W^{-1}\Delta s + W\Delta z) = r` in the
-Jordan algebra of the cone. The Newton system reduces to
-
-.. math::
-
-    \begin{bmatrix} G^\top W^{-2} G & A^\top\\ A & 0\end{bmatrix}
-    \begin{bmatrix}\Delta x\\ \Delta y\end{bmatrix} = r,
-
-solved as in :mod:`ihm_jax.opt._lp`'s ``nullspace`` mode: A is fixed for the whole
-solve, so a pivoted Householder QR :math:`A^\top = Q R \Pi^\top` (unrolled, no LAPACK)
-is taken once; the equality rows fix the range part of Δx by a triangular solve and
-only the SPD block :math:`Q_n^\top (G^\top W^{-2} G + \delta I) Q_n` on null(A) is
-inverted (unrolled Gauss–Jordan, so that each of the six solves per iteration is one
-matrix–vector product). Redundant rows are handled by the numerical rank;
-inconsistent ones give an exact Farkas certificate. Data are Ruiz-equilibrated first
-(one scale per cone block, so the cones are preserved); every claimed optimum or
-certificate is re-checked on the original data and downgraded to NUMERICAL_ERROR if the
-re-check fails.
-
-Gradients come from implicit differentiation of the KKT conditions (custom VJP, no
-unrolling), with the complementarity linearised in the final NT scaling: the exact
-derivative at a strictly complementary optimum, the central-path derivative at the
-final barrier parameter otherwise (e.g. at a cone apex), and always finite. Elements
-that are not SOLVED get zero gradients.
+(first entry the norm bound; the cone sizes are static), is solved on the homogeneous
+self-dual embedding of :mod:`ihm_jax.opt._lp` (G, h for Ĝ, ĥ; s, z ∈ K; τ, κ ≥ 0):
+τ > 0 gives the optimum (x, y, z)/τ, κ > 0 a certificate of primal (bᵀy + hᵀz < 0,
+Aᵀy + Gᵀz = 0, z ∈ K) or dual (cᵀx < 0, Ax = 0, −Gx ∈ K) infeasibility. Each iteration
+is a Mehrotra predictor–corrector step in the Nesterov–Todd scaling: per cone block a
+symmetric W with :math:`W^{-1}s = Wz = \lambda` (for Qᵈ, :math:`W = \beta(2 v v^\top - J)`,
+J = diag(1, −I), vᵀJv = 1) and the linearised complementarity
+:math:`\lambda \circ (W^{-1}\Delta s + W\Delta z) = r` in the cone's Jordan algebra.
+The Newton system :math:`[G^\top W^{-2} G,\ A^\top;\ A,\ 0]\,(\Delta x, \Delta y) = r`
+is solved as in the LP's ``nullspace`` mode: one unrolled pivoted Householder QR
+:math:`A^\top = Q R \Pi^\top` per problem fixes the range part of Δx, and the SPD block
+:math:`Q_n^\top (G^\top W^{-2} G + \delta I) Q_n` on null(A) is inverted by unrolled
+Gauss–Jordan, so each of the six solves per iteration is one matrix–vector product.
+Redundant rows are handled by the numerical rank, inconsistent ones give an exact Farkas
+certificate. Data are Ruiz-equilibrated (one scale per cone block, so the cones are
+kept); a claimed optimum or certificate that fails the re-check on the original data is
+NUMERICAL_ERROR (statuses: docs/solvers.md). Gradients (implicit differentiation of the
+KKT conditions, custom VJP, the complementarity linearised in the final NT scaling) are
+exact at a strictly complementary optimum, else those of the central path at the final
+barrier parameter (e.g. at a cone apex), always finite, and zero where not SOLVED.
 """
 
 from __future__ import annotations
@@ -74,7 +54,7 @@ from ._validate import (
     prepare,
 )
 
-CPU_CHUNK = 64  # SOCPs per vmapped chunk on CPU (docs/benchmarks.md: 2× at 10⁴ SOCPs)
+CPU_CHUNK = 64  # SOCPs per vmapped chunk on CPU, sized for the cache (docs/benchmarks.md)
 
 
 class SOCPInputError(LPInputError):
@@ -94,9 +74,9 @@ class SOCPOptions:
       tol_gap: relative duality-gap tolerance (same defaults).
       tol_infeas: relative tolerance of infeasibility certificates (1e-9 / 1e-6).
       refine: iterative-refinement passes per KKT solve, against the unreduced system
-        (one pass takes the residuals from ~1e-8 to ~1e-12 near the optimum). The
+        (near the optimum one pass gains several digits in the residuals). The
         predictor's solve takes none: its direction only sets the centring and the
-        second-order term (docs/benchmarks.md: about 6 % faster, the same statuses).
+        second-order term (docs/benchmarks.md).
       ruiz_iters: Ruiz equilibration passes over [A; G].
       step_fraction: fraction of the step to the cone boundary that is taken.
     """
@@ -976,7 +956,8 @@ def _cone_sizes(l, q, m: int) -> _Cone:
 
 
 # Iteration counts after which a chunked batch regroups its still-running SOCPs
-# (_ipm.map_phased): grasp SOCPs take 6–22 iterations, 28 % of them more than 9.
+# (_ipm.map_phased): grasp SOCPs' iteration counts spread widely, so the few slow ones
+# should not keep whole chunks iterating (docs/benchmarks.md).
 _PHASES = (8, 10, 12, 15)
 
 

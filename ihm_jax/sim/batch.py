@@ -8,26 +8,10 @@ each interval the object pose, the finger contact's normal force, penetration an
 tangential slip speed are recorded (slip is sampled once per plan step, not every
 physics step).
 
-Per-plan verdicts (:class:`Verdict`), worst first:
-
-- ``PLAN_INFEASIBLE``: the plan is not OK at every valid step: it is *not* simulated
-  as if valid (its torques are replaced by zeros and its metrics are NaN);
-- ``NON_FINITE``: a NaN or inf anywhere in qpos or qvel;
-- ``EXPLODED``: |qvel| above ``max_qvel`` or the object displaced by more than
-  ``max_displacement`` (a diverging state that has not reached inf yet);
-- ``CONTROL_FAILED``: closed loop: the step LP of some control period was not OK
-  (infeasible, unreachable, singular, unbounded): its torques were held, so the run
-  is not counted as executed;
-- ``CONTACT_LOST``: finger normal force below ``lost_force`` at more than
-  ``max_contact_loss`` of the recorded steps (closed loop: of every physics step);
-- ``SLIPPED``: the largest sampled slip speed above ``max_slip``;
-- ``TRACKING_ERROR``: final or max object error above its tolerance (COM position, or
-  the tilt with ``Thresholds.angle``);
-- ``VALIDATED``: none of the above.
-
-Nothing raises inside jit/vmap; every flag is per element. :meth:`Thresholds.execution`
-is the execution criterion of docs/validation.md, and :func:`verdict_of_metrics` applies
-the same limits to a C-engine rollout's :func:`~ihm_jax.sim.rollout.tracking_metrics`.
+Each plan gets one :class:`Verdict`, the worst that applies. Nothing raises inside
+jit/vmap; every flag is per element. :meth:`Thresholds.execution` is the execution
+criterion of docs/validation.md, and :func:`verdict_of_metrics` applies the same limits
+to a C-engine rollout's :func:`~ihm_jax.sim.rollout.tracking_metrics`.
 
 In closed loop every world may carry its own primitive and its own model (masses,
 inertias, friction: :func:`variant_models`); the loop is a scan over control periods
@@ -80,7 +64,24 @@ __all__ = [
 
 
 class Verdict(enum.IntEnum):
-    """Outcome of one simulated plan (compare by name)."""
+    """Outcome of one simulated plan (compare by name), worst first; a plan gets the
+    first that applies:
+
+    - ``PLAN_INFEASIBLE``: the plan is not OK at every valid step: it is *not* simulated
+      as if valid (its torques are replaced by zeros and its metrics are NaN);
+    - ``NON_FINITE``: a NaN or inf anywhere in qpos or qvel;
+    - ``EXPLODED``: |qvel| above ``max_qvel`` or the object displaced by more than
+      ``max_displacement`` (a diverging state that has not reached inf yet);
+    - ``CONTROL_FAILED``: closed loop: the step LP of some control period was not OK
+      (infeasible, unreachable, singular, unbounded): its torques were held, so the run
+      is not counted as executed;
+    - ``CONTACT_LOST``: finger normal force below ``lost_force`` at more than
+      ``max_contact_loss`` of the recorded steps (closed loop: of every physics step);
+    - ``SLIPPED``: the largest sampled slip speed above ``max_slip``;
+    - ``TRACKING_ERROR``: final or max object error above its tolerance (COM position,
+      or the tilt with ``Thresholds.angle``);
+    - ``VALIDATED``: none of the above.
+    """
 
     VALIDATED = 0
     TRACKING_ERROR = 1
@@ -181,8 +182,8 @@ class BatchResult(NamedTuple):
 @jax.jit
 def _contact_layout(mx, qpos):
     """The contacts' geom pairs and efc addresses after ``mjx.forward`` at ``qpos``: one
-    program pruned to them (op by op, forward compiled about a thousand small programs,
-    28 s on one core), shared by every rollout of the same model."""
+    program pruned to them (run op by op, forward would compile many small programs),
+    shared by every rollout of the same model."""
     from .mjx import load_mjx
 
     mjx = load_mjx()

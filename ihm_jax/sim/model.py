@@ -1,47 +1,32 @@
 r"""MJCF model of a motion primitive, built from the same scene the planner reads.
 
-Frames. The planner works in the finger's plane, world frame at joint 1, x along the
-ground, y up (docs/model.md). MuJoCo is 3D; the plane is mapped to MuJoCo's x–z plane,
+Frames. The planner's plane (world frame at joint 1, x along the ground, y up;
+docs/model.md) is MuJoCo's x–z plane, :math:`(x, y)_{plan} \mapsto (x, 0, y)_{mj}`,
+:math:`g_{mj} = (g_x, 0, g_y)`, and every hinge turns about :math:`-\hat y_{mj}`, so a
+positive hinge angle is the planner's counter-clockwise rotation.
+``qpos = [q1, q2, Δx, Δy, θ]``: q1 the absolute angle of link 1, q2 the elbow angle
+relative to link 1 (the planner's q), and the object COM's displacement from
+``scene.start`` and its rotation (slide, slide, hinge), so the object pose is
+``start + (Δx, Δy), θ``.
 
-.. math::  (x, y)_{plan} \mapsto (x, 0, y)_{mj}, \qquad g_{mj} = (g_x, 0, g_y),
+Bodies and contacts (docs/validation.md, "Model and settings"). The links carry the
+configured masses, COM distances and planar inertias (out-of-plane moments equal to
+them, never excited); the object is a box (sliding, tipping) or a cylinder on its side
+(rolling); the ground is a plane through the object's lowest point at t = 0. Only
+explicit pairs collide: fingertip–object (μ_finger) and object–ground (μ_ground),
+condim 3, elliptic cones (``SimOptions.cone``). The ground pair is the object's own
+geom (``ground_contact="solid"``: 4 corners of a box, 3 contacts of a cylinder) or its
+section in the finger's plane (``"planar"``: a box's bottom edges as spheres of
+``edge_radius``, a cylinder as a sphere of its radius: 2 or 1 contacts, fewer rows for
+MJX's solver, valid while the object tilts by less than 90°). The fingertip is a sphere
+of radius ρ on link 2 whose surface point along the t = 0 contact normal is the link's
+end (the planner's point tip); as it rolls, the contact point moves by at most
+ρ |Δθ₂| from the link end.
 
-and every hinge turns about :math:`-\hat y_{mj}`, so a positive hinge angle is the
-planner's counter-clockwise rotation. Generalised coordinates, in this order,
-
-    qpos = [q1, q2, Δx, Δy, θ]
-
-with q1 the absolute angle of link 1, q2 the elbow angle relative to link 1 (the
-planner's q), and (Δx, Δy, θ) the object COM's displacement from ``scene.start`` and
-its rotation (slide, slide, hinge). So the object pose is ``start + (Δx, Δy), θ``.
-
-Bodies. Links 1 and 2 carry the configured masses, COM distances and planar
-inertias (about the hinge axis; the two out-of-plane principal moments are set equal
-to it, which the planar joints never excite). The object is a box (sliding, tipping)
-or a cylinder lying on its side (rolling), with the configured mass and planar
-inertia. The ground is a plane through the object's lowest point at t = 0.
-
-Contacts. Only explicit pairs exist (every geom has contype = conaffinity = 0):
-fingertip–object with μ_finger and object–ground with μ_ground, condim 3, elliptic cones
-(pyramidal on request, ``SimOptions.cone``). The finger's links never collide (the base
-sits on the ground line). The object–ground pair is the object's own geom against the
-plane (``ground_contact="solid"``: a box gives 4 corner contacts, a cylinder 3) or, with
-``ground_contact="planar"``, its section in the finger's plane: a box's two bottom edges
-as spheres of radius ``edge_radius`` (their surfaces on the bottom face and the sides),
-a cylinder's circle as a sphere of its radius. The motion is planar, so the solid geom's
-contacts at ±depth/2 only duplicate each other; the planar pairs give 2 (box) or 1
-(cylinder) contacts, fewer rows for MJX's solver (docs/benchmarks.md). They hold while
-the object tilts by less than 90°, before a face other than the bottom one touches.
-
-The fingertip is a sphere of radius ρ (``SimOptions.fingertip_radius``) fixed to link 2
-so that its surface point along the t = 0 contact normal is the link's end (L2 from
-joint 2): at t = 0 the planner's point tip is exactly on the contact point. As the
-finger turns relative to the object the sphere rolls and the contact point moves by at
-most ρ |Δθ₂| from the link end (a documented difference from the point contact).
-
-Actuation. ``"two"``: a torque motor on each joint, ctrl = (T1, T2).
-``"single"``: one motor on a fixed tendon :math:`\ell = c\,q_1 + q_2`, whose
-generalised force is :math:`u\,\partial\ell/\partial q = u (c, 1)`, i.e.
-T1 = c T2 with T2 = u — the thesis's transmission (Eq 2.32) with a constant c.
+Actuation. ``"two"``: a torque motor on each joint, ctrl = (T1, T2). ``"single"``: one
+motor on a fixed tendon :math:`\ell = c\,q_1 + q_2`, whose generalised force is
+:math:`u\,\partial\ell/\partial q = u (c, 1)`: T1 = c T2, T2 = u (the thesis's Eq 2.32
+with a constant c).
 """
 
 from __future__ import annotations
@@ -71,23 +56,23 @@ class SimOptions:
     Attributes:
       timestep: physics step [s]; 0.5 ms resolves the stiff contacts below
         (MuJoCo wants ``timeconst ≥ 2 timestep``).
-      solref: contact (timeconst [s], dampratio): a critically damped 2 ms spring. The
-        default 20 ms lets a 4 N push sink millimetres into the object; 5 ms let the
-        sliding finger lose the object open loop. At 2 ms the box still rocks on its
-        bottom edges at ~400 Hz (force chatter; docs/validation.md).
+      solref: contact (timeconst [s], dampratio): a critically damped 2 ms spring.
+        MuJoCo's default 20 ms lets a 4 N push sink millimetres into the object, and
+        softer springs let the sliding finger lose the object open loop; at 2 ms the
+        box still rocks on its bottom edges (force chatter; docs/validation.md).
       solimp: contact impedance (d0, d_width, width [m], mid, power). d near 1 makes
         the contact nearly hard; the penetration at the thesis's forces is ~10 µm.
       impratio: frictional-to-normal impedance ratio of elliptic cones (MuJoCo's
-        default 1). Larger values make friction stickier, but at 10 the light objects'
-        rotation (a disk of 1e-5 kg m² between the finger and the ground) is driven
-        unstable: every rolling run spun the disk out within 0.1 s, at any timestep
-        from 0.5 to 0.1 ms (docs/validation.md, "Contact settings").
+        default 1). Larger values make friction stickier, but at 10 they drive the
+        rotation of a light object between the finger and the ground (the rolling
+        disk) unstable at timesteps from 0.5 to 0.1 ms (docs/validation.md, "Contact
+        settings").
       solver: "Newton" (reference) or "CG".
       cone: friction cone, "elliptic" (reference: the thesis's circular cone, exactly)
         or "pyramidal" (4 facets per contact; cheaper per iteration in MJX).
       iterations, ls_iterations, tolerance: constraint-solver limits.
-      integrator: "implicitfast" (reference: it damped the contact chatter that "Euler"
-        showed between the 0.5 kg link and the 0.05 kg box) or "Euler".
+      integrator: "implicitfast" (reference: it damps the contact chatter that "Euler"
+        shows between a heavy link and a light box; docs/validation.md) or "Euler".
       fingertip_radius: ρ of the spherical fingertip [m].
       ground_contact: "solid" (reference: the object's geom against the plane) or
         "planar" (its section in the finger's plane: fewer contacts, faster in MJX).

@@ -9,8 +9,8 @@ Results depend only on M, never on C, D or the number of processes, bit for bit.
 That is why the micro-batch, not ``shard_map``, is the unit of work: XLA compiles an
 SPMD-partitioned program (``shard_map`` over a mesh of D ≥ 2 devices) or a
 ``lax.map`` loop differently from a plain vmapped call, and the fused arithmetic then
-rounds differently in the last bit (measured: 1e-16 relative in the torques). One
-single-device executable per device gives the same bits on 1, 2 or 4 devices.
+rounds differently in the last bit. One single-device executable per device gives the
+same bits whatever the device count (tested on 1, 2 and 4 devices).
 
 Across processes (``jax.distributed.initialize``, see :mod:`ihm_jax.cli.sweep`),
 process p plans chunks j ≡ p (mod P) on its own devices and writes them to the shared
@@ -42,7 +42,8 @@ from .store import Layout, create_store, open_store
 __all__ = ["RunOptions", "RunResult", "default_micro", "run_sweep", "store_path"]
 
 # Variants per vmapped micro-batch: cache-sized on the CPU (planner.CPU_CHUNK), large
-# on an accelerator (throughput saturates near 10⁵ primitives per call on one H100).
+# on an accelerator, where throughput grows with the batch until the device is
+# saturated (docs/benchmarks.md).
 MICRO = {"cpu": 128}
 MICRO_ACCELERATOR = 65_536
 CPU_CHUNK_TARGET = 4096  # variants per chunk on the CPU (a Zarr chunk of 32 KiB per metric)
