@@ -146,6 +146,42 @@ class Plan(NamedTuple):
     status: Array  # (n,) StepStatus
 
 
+@dataclasses.dataclass(frozen=True)
+class PlanModel:
+    """What a plan is made of: the primitive's arrays, its path's SVAJ coefficients
+    (computed once, from the waypoints and durations) and the static options (the kind
+    among them). A pytree: the options are static, the rest are leaves, so a batch of
+    models is a vmapped :func:`make_model`.
+
+    Attributes:
+      primitive: the :class:`Primitive` (scene, waypoints (S+1,), durations (S,)).
+      coefficients: (S, order+1) per-segment polynomial coefficients in normalised time
+        (:func:`ihm_jax.trajectory.svaj_coefficients`).
+      options: the :class:`PlanOptions` (static).
+    """
+
+    primitive: Primitive
+    coefficients: Array
+    options: PlanOptions
+
+    def path(self, t: Array):
+        """The path coordinate s and its rates v, a, j at times ``t`` (any shape):
+        the stored SVAJ sampled, the goal at rest past the motion
+        (:func:`ihm_jax.trajectory.sample_svaj`)."""
+        return sample_svaj(self.coefficients, self.primitive.durations, t)
+
+
+jax.tree_util.register_dataclass(
+    PlanModel, data_fields=["primitive", "coefficients"], meta_fields=["options"]
+)
+
+
+def make_model(prim: Primitive, opts: PlanOptions = PlanOptions()) -> PlanModel:
+    """The :class:`PlanModel` of a primitive planned with ``opts`` (jit- and vmap-safe;
+    differentiable in every leaf of ``prim``)."""
+    return PlanModel(prim, svaj_coefficients(prim.waypoints, prim.durations), opts)
+
+
 def _central_diff(y: Array, dt: float) -> tuple[Array, Array]:
     """First and second derivatives along axis 0: central inside, one-sided at the ends."""
     v = cast(Array, jnp.gradient(y, dt, axis=0))  # one axis: one array, not a list
@@ -154,8 +190,7 @@ def _central_diff(y: Array, dt: float) -> tuple[Array, Array]:
 
 
 def _kinematics(prim: Primitive, opts: PlanOptions, t: Array):
-    coeffs = svaj_coefficients(prim.waypoints, prim.durations)
-    path = sample_svaj(coeffs, prim.durations, t)
+    path = make_model(prim, opts).path(t)
     scene = prim.scene
     motion = jax.vmap(lambda s, v, a: mech.object_motion(opts.kind, scene, s, v, a))(
         path.s, path.v, path.a

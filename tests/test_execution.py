@@ -217,6 +217,7 @@ def test_closed_loop_keeps_the_transmission_range(kind, c_range):
 def test_loop_friction_safety_plans_the_safer_step_or_falls_back(kind):
     """ClosedLoopOptions.friction_safety: the period's torques are the step planned with
     cones μ/(s_scene s_loop) where that step is OK, else the primitive's own step."""
+    from ihm_jax.planner import make_model
     from ihm_jax.sim.control import control_step, initial_control_state
 
     prim, opts = preset(kind)
@@ -228,8 +229,8 @@ def test_loop_friction_safety_plans_the_safer_step_or_falls_back(kind):
 
     def step(scene, safety):
         cl = ClosedLoopOptions(period=opts.dt, friction_safety=safety)
-        tau, status, _, _ = control_step(scene, prim.waypoints, prim.durations, opts, cl, t,
-                                         pose, vel, state, jnp.asarray(True))  # fmt: skip
+        model = make_model(dataclasses.replace(prim, scene=scene), opts)
+        tau, status, _, _ = control_step(model, cl, t, pose, vel, state, jnp.asarray(True))
         return np.asarray(tau), int(status)
 
     plain, st_plain = step(prim.scene, (1.0, 1.0))

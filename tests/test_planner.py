@@ -56,6 +56,29 @@ def test_the_plan_carries_its_path_samples(planned):
     np.testing.assert_allclose(np.asarray(p.object_acc)[:, i], path[:, 2], atol=1e-9)
 
 
+def test_the_model_holds_the_path_once_and_batches_as_a_pytree():
+    """``make_model``: the options are static (not leaves), the coefficients a leaf; a
+    batch of models is a vmap, each element the model of its primitive; the model's
+    path at the plan's times is the plan's path."""
+    from ihm_jax.planner import PlanModel, make_model
+
+    prim, opts = preset("rolling")
+    m = make_model(prim, opts)
+    assert isinstance(m, PlanModel) and m.options is opts
+    assert len(jax.tree.leaves(m)) == len(jax.tree.leaves(prim)) + 1
+    p = plan(prim, opts)
+    got = m.path(p.t)
+    np.testing.assert_allclose(
+        np.stack([got.s, got.v, got.a, got.j], axis=-1), np.asarray(p.path), rtol=1e-13, atol=1e-13
+    )
+    slow = dataclasses.replace(prim, durations=prim.durations * 1.5)
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), prim, slow)
+    ms = jax.jit(jax.vmap(lambda q: make_model(q, opts)))(both)
+    assert ms.options == opts and ms.coefficients.shape == (2, *m.coefficients.shape)
+    one = make_model(slow, opts)
+    np.testing.assert_allclose(ms.coefficients[1], one.coefficients, rtol=1e-14)
+
+
 def test_torques_equal_lagrangian_inverse_dynamics(planned):
     prim, _, p = planned
     tau = jax.vmap(lambda q, qd, qdd, f: inverse_dynamics(prim.scene.finger, q, qd, qdd, f))(

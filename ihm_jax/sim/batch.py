@@ -39,7 +39,7 @@ import numpy as np
 from jax import Array
 
 from .. import _devices
-from ..planner import Plan, PlanOptions, Primitive, StepStatus
+from ..planner import Plan, PlanOptions, Primitive, StepStatus, make_model
 from .control import (
     ClosedLoopOptions,
     at_goal,
@@ -550,8 +550,14 @@ def make_batch_rollout(
             lambda x: jnp.broadcast_to(x, (b, *x.shape)), initial_control_state(dtype)
         )
         period_s = jnp.asarray(cl.period, dtype)
+        # Each world's path coefficients, once for the whole run.
+        models = (
+            make_model(prims, popts)
+            if prim_axis is None
+            else jax.vmap(lambda p: make_model(p, popts))(prims)
+        )
 
-        def world(m, prim, ok, count, d, cs, done, seen, prev, k):
+        def world(m, model, ok, count, d, cs, done, seen, prev, k):
             """One period of one world; a world past its own periods (or at its goal)
             stays as it is, as the C loop stops there. ``count``: its (periods,
             goal_from, motion_rows)."""
@@ -561,9 +567,7 @@ def make_batch_rollout(
             if cl.velocity == "mean":  # the pose difference over the last period
                 vel = jnp.where(k > 0, (pose - prev) / period_s, vel)
             t = k * period_s
-            tau_k, status, cs, _ = control_step(
-                prim.scene, prim.waypoints, prim.durations, popts, cl, t, pose, vel, cs, k == 0
-            )
+            tau_k, status, cs, _ = control_step(model, cl, t, pose, vel, cs, k == 0)
             tau_k = jnp.where(ok, tau_k, 0.0)
             u = to_ctrl(tau_k)
 
@@ -585,7 +589,7 @@ def make_batch_rollout(
             obs = jax.tree.map(lambda a, b: jnp.where(stopped, a, b), seen, obs)
             if stop_at_goal:
                 end = jnp.concatenate([start + d_next.qpos[2:4], d_next.qpos[4:5]])
-                goal = at_goal(popts.kind, cl, prim.waypoints[-1], pose, end)
+                goal = at_goal(popts.kind, cl, model.primitive.waypoints[-1], pose, end)
                 reached = (k + 1 >= count[1]) & goal
                 done = done | (running & reached)
             return d_next, cs, done, obs, pose, lost, steps, failed
@@ -594,7 +598,7 @@ def make_batch_rollout(
             d, acc, cs, done, seen, prev, lost, steps, failed = carry
             d, cs, done, obs, prev, dl, ds, df = jax.vmap(
                 world, in_axes=(m_axes, prim_axis, 0, 0, 0, 0, 0, 0, 0, None)
-            )(mxb, prims, ok, counts, d, cs, done, seen, prev, k)
+            )(mxb, models, ok, counts, d, cs, done, seen, prev, k)
             acc = jax.vmap(health)(d, acc)
             if progress is not None:
                 jax.lax.cond(

@@ -10,7 +10,8 @@ mechanism LP of that instant (the planner's own exact step,
 2. The commanded acceleration, by ``ClosedLoopOptions.law``:
 
    - ``"track"`` (default): computed-torque tracking of the nominal path. With the
-     plan's SVAJ samples (the last waypoint at rest once the motion is over),
+     model's path :math:`s_r` (``PlanModel.path``: its SVAJ sampled, the last waypoint
+     at rest once the motion is over),
 
      .. math:: a_{cmd} = \ddot s_r(t + \Delta/2) + 2\zeta\omega(\dot s_r(t) - \dot s)
                + \omega^2 (s_r(t) - s) - \hat d,
@@ -51,7 +52,7 @@ import numpy as np
 from jax import Array
 
 from ..dynamics import mechanism as mech
-from ..planner import PlanOptions, StepStatus
+from ..planner import PlanModel, PlanOptions, StepStatus
 from ..planner import solve_step as planner_solve_step
 from ..trajectory import GRID_EPS, sample_svaj, svaj_coefficients, whole_steps
 
@@ -230,10 +231,7 @@ def solve_step(scene: mech.Scene, opts: PlanOptions, motion: mech.ObjectMotion, 
 
 
 def control_step(
-    scene: mech.Scene,
-    waypoints: Array,
-    durations: Array,
-    opts: PlanOptions,
+    model: PlanModel,
     cl: ClosedLoopOptions,
     t: Array,
     pose: Array,
@@ -244,8 +242,9 @@ def control_step(
     """One period of the loop: torques to hold over [t, t + Δ) (module docstring).
 
     Args:
-      scene, waypoints (S+1,), durations (S,): the primitive.
-      opts, cl: planner and loop options (static).
+      model: the primitive's :class:`~ihm_jax.planner.PlanModel` (its path sampled,
+        never rebuilt; its options static).
+      cl: loop options (static).
       t: () time; pose, vel: (3,) measured object pose and velocity.
       state: :class:`ControlState` from the previous period.
       first: () bool, True in the first period (no measured acceleration yet).
@@ -254,6 +253,8 @@ def control_step(
       (tau (2,), status () StepStatus, new state, reference: the path coordinate
       tracked this period ("track") or the goal waypoint driven to ("replan")).
     """
+    prim, opts = model.primitive, model.options
+    scene, waypoints, durations = prim.scene, prim.waypoints, prim.durations
     dt = cl.period
     s, v = path_coordinate(opts.kind, pose, vel)
     ends = jnp.cumsum(durations)
@@ -266,9 +267,8 @@ def control_step(
     if cl.law == "track":
         # Feed-forward: the reference acceleration at the period's middle (the torques
         # are held over it); feedback: the errors now.
-        coeffs = svaj_coefficients(waypoints, durations)
         times = jnp.clip(jnp.stack([t, t + 0.5 * dt]), 0.0, ends[-1])
-        ref = sample_svaj(coeffs, durations, times)
+        ref = model.path(times)
         w = cl.bandwidth
         a_ref = ref.a[1] + 2.0 * cl.damping * w * (ref.v[0] - v) + w * w * (ref.s[0] - s)
         goal = ref.s[0]
@@ -318,4 +318,4 @@ def control_step(
     return tau, status, new, goal
 
 
-control_step_jit = jax.jit(control_step, static_argnames=("opts", "cl"))
+control_step_jit = jax.jit(control_step, static_argnames=("cl",))

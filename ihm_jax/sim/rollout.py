@@ -22,7 +22,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from ..planner import Plan, PlanOptions, Primitive, StepStatus
+from ..planner import Plan, PlanOptions, Primitive, StepStatus, make_model
 from ..trajectory import whole_steps
 from .control import (
     ClosedLoopOptions,
@@ -322,7 +322,6 @@ def closed_loop(
         check_plan(p)
     import jax.numpy as jnp
 
-    scene = prim.scene
     h = sm.model.opt.timestep
     sub = physics_substeps(cl.period, h)
     counts = loop_counts(prim.durations, cl)
@@ -332,7 +331,7 @@ def closed_loop(
     state: ControlState = initial_control_state()
     tau = np.zeros(2)
     rec.record(d, tau, int(StepStatus.OK), math.nan)
-    wp, T = prim.waypoints, prim.durations
+    model = make_model(prim, opts)  # the path's coefficients, once for the whole run
     prev_pose = object_pose(sm, d.qpos)
     for k in range(int(counts.periods)):
         pose = object_pose(sm, d.qpos)
@@ -343,10 +342,7 @@ def closed_loop(
             vel = d.qvel[2:5].copy()
         prev_pose = pose
         tau_j, status, state, ref = control_step_jit(
-            scene,
-            wp,
-            T,
-            opts,
+            model,
             cl,
             jnp.asarray(k * cl.period),  # the period's start, as MJX counts it
             jnp.asarray(pose),
