@@ -77,7 +77,7 @@ def _c_run(job):
     import jax
     import numpy as np
 
-    from ihm_jax.planner import plan
+    from ihm_jax.planner import make_model, plan
     from ihm_jax.presets import preset
     from ihm_jax.sim.batch import Thresholds, verdict_of_metrics
     from ihm_jax.sim.control import ClosedLoopOptions
@@ -93,7 +93,7 @@ def _c_run(job):
     smb = build_model(
         pb.scene, opts.kind, opts.elbow, SimOptions(cone=cone, ground_contact=ground_contact)
     )
-    r = closed_loop(smb, pb, opts, ClosedLoopOptions(period=opts.dt), pl)
+    r = closed_loop(smb, make_model(pb, opts), ClosedLoopOptions(period=opts.dt), pl)
     v = verdict_of_metrics(tracking_metrics(r, pl, smb), Thresholds.execution(kind))
     return int(v), int(r.t.size - 1), time.perf_counter() - t0
 

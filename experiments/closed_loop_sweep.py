@@ -85,7 +85,7 @@ def _run(job):
     import jax
     import numpy as np
 
-    from ihm_jax.planner import StepStatus, plan
+    from ihm_jax.planner import StepStatus, make_model, plan
     from ihm_jax.presets import preset, randomized
     from ihm_jax.sim.batch import Thresholds, verdict_of_metrics
     from ihm_jax.sim.model import build_model
@@ -110,7 +110,7 @@ def _run(job):
         return kind, i, "PLAN_INFEASIBLE", {"plan_status": names}
     sm = build_model(physics, kind, opts.elbow, sim)
     cl = ClosedLoopOptions(period=opts.dt, **cl_kw)
-    r = closed_loop(sm, prim, opts, cl, p)
+    r = closed_loop(sm, make_model(prim, opts), cl, p)
     m = tracking_metrics(r, p, sm)
     v = verdict_of_metrics(m, Thresholds.execution(kind))
     return kind, i, v.name, {k: m[k] for k in KEYS}

@@ -30,7 +30,7 @@ def main(argv=None) -> int:
 
     jax.config.update("jax_enable_x64", True)
     from ihm_jax.io import write_bytes, write_json
-    from ihm_jax.planner import plan
+    from ihm_jax.planner import make_model, plan
     from ihm_jax.presets import PRESETS, preset
     from ihm_jax.sim.batch import Thresholds, verdict_of_metrics
     from ihm_jax.sim.control import ClosedLoopOptions
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
             if mode == "open_loop":
                 r = open_loop(sm, p)
             else:
-                r = closed_loop(sm, prim, opts, ClosedLoopOptions(period=opts.dt), p)
+                r = closed_loop(sm, make_model(prim, opts), ClosedLoopOptions(period=opts.dt), p)
             m = tracking_metrics(r, p, sm, scene=prim.scene)
             m["verdict"] = verdict_of_metrics(m, Thresholds.execution(name)).name
             results[f"{name}/{mode}"] = m

@@ -189,8 +189,9 @@ def _central_diff(y: Array, dt: float) -> tuple[Array, Array]:
     return v, a
 
 
-def _kinematics(prim: Primitive, opts: PlanOptions, t: Array):
-    path = make_model(prim, opts).path(t)
+def _kinematics(model: PlanModel, t: Array):
+    prim, opts = model.primitive, model.options
+    path = model.path(t)
     scene = prim.scene
     motion = jax.vmap(lambda s, v, a: mech.object_motion(opts.kind, scene, s, v, a))(
         path.s, path.v, path.a
@@ -451,10 +452,15 @@ def solve_step(
 
 
 def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
+    return _plan_model(make_model(prim, opts), n_steps)
+
+
+def _plan_model(model: PlanModel, n_steps: int) -> Plan:
+    prim, opts = model.primitive, model.options
     total = jnp.sum(prim.durations)
     grid = time_grid(total, opts.dt, n_steps)
     t = grid.times
-    path, motion, pk, q, qd, qdd, reachable, singular = _kinematics(prim, opts, t)
+    path, motion, pk, q, qd, qdd, reachable, singular = _kinematics(model, t)
     scene = prim.scene
     geos = jax.vmap(lambda a, b, c, m: _geometry(scene, opts, a, b, c, m))(q, qd, qdd, motion)
     branches = _BRANCHES[opts.actuation]
@@ -536,7 +542,8 @@ def _torque_segments(prim: Primitive, opts: PlanOptions, n_steps: int) -> Torque
     inf = jnp.full(2, jnp.inf, prim.scene.mass.dtype)
     scene = dataclasses.replace(prim.scene, c_range=jnp.stack([-inf[0], inf[1]]))
     grid = time_grid(jnp.sum(prim.durations), opts.dt, n_steps)
-    _path, motion, _pk, q, qd, qdd, reachable, singular = _kinematics(prim, opts, grid.times)
+    kin = _kinematics(make_model(prim, opts), grid.times)
+    _path, motion, _pk, q, qd, qdd, reachable, singular = kin
     geos = jax.vmap(lambda a, b, c, m: _geometry(scene, opts, a, b, c, m))(q, qd, qdd, motion)
 
     def one(geo):
@@ -581,6 +588,7 @@ def _n_steps(prim: Primitive, opts: PlanOptions) -> int:
 
 
 _plan_jit = _devices.TunedJit(_plan_arrays, static_argnames=("opts", "n_steps"))
+_plan_model_jit = _devices.TunedJit(_plan_model, static_argnames=("n_steps",))
 
 
 def _plan_chunks(
@@ -607,9 +615,19 @@ _plan_batch_jit = _devices.TunedJit(
 CPU_CHUNK = 128
 
 
-def plan(prim: Primitive, opts: PlanOptions = PlanOptions()) -> Plan:
-    """Plan one primitive: every time step's LP solved in one jitted call."""
-    return _plan_jit(prim, opts, _n_steps(prim, opts))
+def plan(model: PlanModel | Primitive, opts: PlanOptions | None = None) -> Plan:
+    """Plan one primitive: every time step's LP solved in one jitted call.
+
+    ``plan(model)`` plans a :class:`PlanModel` (its path's coefficients as they are,
+    its options); ``plan(prim, opts)`` (``opts`` default ``PlanOptions()``) is
+    ``plan(make_model(prim, opts))``, the model built inside the call.
+    """
+    if isinstance(model, PlanModel):
+        if opts is not None:
+            raise ValueError("a PlanModel carries its options: call plan(model)")
+        return _plan_model_jit(model, _n_steps(model.primitive, model.options))
+    opts = PlanOptions() if opts is None else opts
+    return _plan_jit(model, opts, _n_steps(model, opts))
 
 
 def plan_batch(

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from ihm_jax.cli import main
-from ihm_jax.planner import StepStatus, plan, plan_batch
+from ihm_jax.planner import StepStatus, make_model, plan, plan_batch
 from ihm_jax.presets import preset, randomized
 from ihm_jax.sim.batch import (
     Thresholds,
@@ -88,14 +88,14 @@ def test_failures_are_reported_as_such_in_both_engines():
     sm_heavy = build_model(heavy, "tipping", opts.elbow, sopts)
     p = plan(tight, opts)
     assert (np.asarray(p.status) == StepStatus.OK).all()  # a feasible plan
-    m = tracking_metrics(closed_loop(sm_heavy, tight, opts, cl, p), p, sm_heavy)
+    m = tracking_metrics(closed_loop(sm_heavy, make_model(tight, opts), cl, p), p, sm_heavy)
     assert m["control_failure_steps"] > 0 and not executed("tipping", m)
     failed = (Verdict.CONTROL_FAILED, Verdict.EXPLODED, Verdict.NON_FINITE)  # worst first
     assert verdict_of_metrics(m, th) in failed
     # 2. The finger force on its cone edge (objective "lightest"): the box is lost.
     light = dataclasses.replace(opts, objective="lightest")
     p = plan(prim0, light)
-    m = tracking_metrics(closed_loop(sm, prim0, light, cl, p), p, sm)
+    m = tracking_metrics(closed_loop(sm, make_model(prim0, light), cl, p), p, sm)
     assert not executed("tipping", m), m
     assert verdict_of_metrics(m, th) in (
         Verdict.CONTACT_LOST,
@@ -155,7 +155,7 @@ def test_mjx_closed_loop_with_variant_models_agrees_with_the_c_engine():
         prim = jax.tree.map(lambda a, i=i: a[i], prims)
         p = plan(prim, opts)
         smi = build_model(prim.scene, "rolling", opts.elbow, sopts)
-        r = closed_loop(smi, prim, opts, cl, p)
+        r = closed_loop(smi, make_model(prim, opts), cl, p)
         m = tracking_metrics(r, p, smi)
         assert executed("rolling", m), m
         assert Verdict(int(res.verdict[i])) == verdict_of_metrics(
@@ -205,7 +205,7 @@ def test_closed_loop_keeps_the_transmission_range(kind, c_range):
     p = plan(prim, opts)
     assert (np.asarray(p.status) == StepStatus.OK).all()
     sm = build_model(prim.scene, kind, opts.elbow)
-    r = closed_loop(sm, prim, opts, ClosedLoopOptions(period=opts.dt), p)
+    r = closed_loop(sm, make_model(prim, opts), ClosedLoopOptions(period=opts.dt), p)
     assert executed(kind, tracking_metrics(r, p, sm))
     T1, T2 = r.tau[1:].T
     assert np.all(np.abs(T2) > 1e-3)  # c is defined at every applied step
@@ -217,7 +217,6 @@ def test_closed_loop_keeps_the_transmission_range(kind, c_range):
 def test_loop_friction_safety_plans_the_safer_step_or_falls_back(kind):
     """ClosedLoopOptions.friction_safety: the period's torques are the step planned with
     cones μ/(s_scene s_loop) where that step is OK, else the primitive's own step."""
-    from ihm_jax.planner import make_model
     from ihm_jax.sim.control import control_step, initial_control_state
 
     prim, opts = preset(kind)

@@ -77,6 +77,12 @@ def test_the_model_holds_the_path_once_and_batches_as_a_pytree():
     assert ms.options == opts and ms.coefficients.shape == (2, *m.coefficients.shape)
     one = make_model(slow, opts)
     np.testing.assert_allclose(ms.coefficients[1], one.coefficients, rtol=1e-14)
+    # plan(model) plans the model as it is: the plan of plan(prim, opts), to rounding.
+    pm = plan(m)
+    np.testing.assert_allclose(np.asarray(pm.tau), np.asarray(p.tau), rtol=1e-12, atol=1e-12)
+    assert np.array_equal(np.asarray(pm.status), np.asarray(p.status))
+    with pytest.raises(ValueError, match="carries its options"):
+        plan(m, opts)
 
 
 def test_torques_equal_lagrangian_inverse_dynamics(planned):

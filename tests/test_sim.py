@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from ihm_jax.config import parse_config
-from ihm_jax.planner import plan
+from ihm_jax.planner import make_model, plan
 from ihm_jax.presets import preset, preset_config
 from ihm_jax.sim.batch import Verdict, make_batch_rollout, plan_inputs
 from ihm_jax.sim.control import ClosedLoopOptions, solve_step
@@ -143,7 +143,7 @@ def test_infeasible_plan_is_refused_not_simulated(tmp_path):
     with pytest.raises(ValueError, match="not feasible"):
         open_loop(sm, p)
     with pytest.raises(ValueError, match="not feasible"):
-        closed_loop(sm, prim, opts, p=p)
+        closed_loop(sm, make_model(prim, opts), p=p)
     _, _, ok = plan_inputs(p)
     assert not ok.any()
     # The CLI: one line, exit 2, nothing written.
@@ -217,7 +217,7 @@ def test_closed_loop_sliding_reaches_goal_within_1mm(sliding):
     """The thesis's sliding example: the loop stops at the goal, within 1 mm, at rest."""
     prim, opts, p, sm = sliding
     cl = ClosedLoopOptions(period=opts.dt)
-    r = closed_loop(sm, prim, opts, cl, p)
+    r = closed_loop(sm, make_model(prim, opts), cl, p)
     m = tracking_metrics(r, p, sm)
     assert m["finite"]
     assert m["final_position_error_m"] <= 1e-3, m
@@ -413,7 +413,7 @@ def test_mjx_closed_loop_stops_at_the_goal_like_the_c_loop(sliding):
     prim = dataclasses.replace(prim0, waypoints=jnp.array([0.05, 0.06]), durations=jnp.array([0.3]))
     p = plan(prim, opts)
     cl = ClosedLoopOptions(period=opts.dt, settle_time=0.2)
-    r = closed_loop(sm, prim, opts, cl, p)
+    r = closed_loop(sm, make_model(prim, opts), cl, p)
     c_final = abs(r.object_pose[-1, 0] - 0.06)
     assert c_final <= 1e-3
     n_periods = round((0.3 + cl.settle_time) / cl.period)

@@ -153,6 +153,7 @@ def _simulate(
 ) -> dict:
     """Both plans in MuJoCo's C engine, open loop and closed loop (tracking; the thesis's
     re-planning law with ``min_horizon``)."""
+    from ..planner import make_model
     from ..sim.control import ClosedLoopOptions
     from ..sim.model import SimOptions, build_model
     from ..sim.rollout import closed_loop, open_loop, tracking_metrics
@@ -181,7 +182,7 @@ def _simulate(
         sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
         runs = {
             "open_loop": open_loop(sm, p),
-            "closed_loop": closed_loop(sm, prim, opts, cl, p),
+            "closed_loop": closed_loop(sm, make_model(prim, opts), cl, p),
         }
         out[label] = {}
         for mode, r in runs.items():

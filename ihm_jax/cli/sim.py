@@ -41,7 +41,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..io import write_json, write_npz
-    from ..planner import plan
+    from ..planner import make_model, plan
     from ..sim.batch import Thresholds, Verdict, verdict_of_metrics
     from ..sim.control import ClosedLoopOptions, loop_periods, physics_substeps
     from ..sim.model import SimOptions, build_model
@@ -50,7 +50,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     _cfg, prim, opts = _load(args)
     if args.closed_loop or args.engine == "mjx":  # whole physics steps per plan step
         physics_substeps(opts.dt, args.timestep)
-    p = plan(prim, opts)
+    model = make_model(prim, opts)  # the path's coefficients, once
+    p = plan(model)
     check_plan(p)  # an infeasible plan is refused, never simulated as if valid
     sopts = SimOptions(timestep=args.timestep, ground_contact=args.ground_contact)
     sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
@@ -59,7 +60,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if args.engine == "mujoco":
         r = (
-            closed_loop(sm, prim, opts, cl, p, stop_at_goal=not args.hold)
+            closed_loop(sm, model, cl, p, stop_at_goal=not args.hold)
             if args.closed_loop
             else open_loop(sm, p)
         )

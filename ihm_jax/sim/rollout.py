@@ -22,7 +22,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from ..planner import Plan, PlanOptions, Primitive, StepStatus, make_model
+from ..planner import Plan, PlanModel, StepStatus
 from ..trajectory import whole_steps
 from .control import (
     ClosedLoopOptions,
@@ -293,8 +293,7 @@ def open_loop(sm: SimModel, p: Plan, interpolation: str = "linear", record_every
 
 def closed_loop(
     sm: SimModel,
-    prim: Primitive,
-    opts: PlanOptions,
+    model: PlanModel,
     cl: ClosedLoopOptions | None = None,
     p: Plan | None = None,
     stop_at_goal: bool = True,
@@ -311,12 +310,14 @@ def closed_loop(
     (docs/validation.md).
 
     Args:
-      sm: the compiled model; prim, opts: the primitive and planner options.
+      sm: the compiled model; model: the primitive's :class:`~ihm_jax.planner.PlanModel`
+        (the one it was planned from: its path is tracked, its options plan each step).
       cl: loop options; p: the nominal plan, if given checked feasible first.
 
     Returns:
       :class:`Rollout` (status: the StepStatus of each period's step LP).
     """
+    prim, opts = model.primitive, model.options
     cl = ClosedLoopOptions(period=opts.dt) if cl is None else cl
     if p is not None:
         check_plan(p)
@@ -331,7 +332,6 @@ def closed_loop(
     state: ControlState = initial_control_state()
     tau = np.zeros(2)
     rec.record(d, tau, int(StepStatus.OK), math.nan)
-    model = make_model(prim, opts)  # the path's coefficients, once for the whole run
     prev_pose = object_pose(sm, d.qpos)
     for k in range(int(counts.periods)):
         pose = object_pose(sm, d.qpos)

@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from ..hand.rigid import rot_x
-from ..planner import StepStatus, plan
+from ..planner import StepStatus, make_model, plan
 from ..sim.control import ClosedLoopOptions
 from ..sim.model import SimOptions, build_model
 from ..sim.rollout import Rollout, closed_loop, open_loop, tracking_metrics
@@ -125,7 +125,8 @@ def execute(
             x0 = carried
             c = with_path(c, x0, goal)
         prim, opts = c.primitive_arrays(), c.options()
-        p = plan(prim, opts)
+        model = make_model(prim, opts)
+        p = plan(model)
         valid = np.asarray(p.valid)
         st = np.asarray(p.status)[valid]
         if np.any(st != StepStatus.OK):
@@ -148,7 +149,7 @@ def execute(
         sm = build_model(prim.scene, opts.kind, opts.elbow, sim_options or SimOptions())
         if closed:
             cl = ClosedLoopOptions(period=opts.dt, settle_time=cfg.simulation.settle_time)
-            r = closed_loop(sm, prim, opts, cl, p, stop_at_goal=True)
+            r = closed_loop(sm, model, cl, p, stop_at_goal=True)
         else:
             r = open_loop(sm, p)
         m = tracking_metrics(r, p, sm, scene=prim.scene)
