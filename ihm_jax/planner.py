@@ -469,7 +469,7 @@ def _plan_model(model: PlanModel, n_steps: int) -> Plan:
     else:
         x, obj, st = _ipm_steps(scene, opts, geos, branches)
     # Materialise the solution once: without the barrier XLA re-fuses (and recomputes)
-    # the whole per-step solve into each of the Plan's many outputs (3× slower on CPU).
+    # the whole per-step solve into each of the Plan's many outputs (docs/benchmarks.md).
     x, obj, st, geos = jax.lax.optimization_barrier((x, obj, st, geos))
     F23, F34 = jax.vmap(
         lambda g, xx: mech.contact_forces(opts.kind, opts.ground_model, scene, g, xx)
@@ -609,9 +609,8 @@ _plan_batch_jit = _devices.TunedJit(
     _plan_chunks, static_argnames=("tree", "opts", "n_steps", "chunk", "shards")
 )
 
-# Primitives per vmapped chunk on CPU: a chunk's intermediates stay in cache (measured
-# 2.7× the throughput of one vmap over 4,000 primitives, docs/benchmarks.md); on an
-# accelerator the whole batch goes in one vmap.
+# Primitives per vmapped chunk on CPU: a chunk's intermediates stay in cache
+# (docs/benchmarks.md); on an accelerator the whole batch goes in one vmap.
 CPU_CHUNK = 128
 
 
