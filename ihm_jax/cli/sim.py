@@ -49,7 +49,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     _cfg, prim, opts = _load(args)
     if args.closed_loop or args.engine == "mjx":  # whole physics steps per plan step
-        physics_substeps(opts.dt, args.timestep)
+        sub = physics_substeps(opts.dt, args.timestep)
     model = make_model(prim, opts)  # the path's coefficients, once
     p = plan(model)
     check_plan(p)  # an infeasible plan is refused, never simulated as if valid
@@ -72,7 +72,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from ..sim.mjx import put_model
 
         tau, pose, ok = plan_inputs(p)
-        sub = physics_substeps(opts.dt, sopts.timestep)
         loop = (prim, opts, cl, loop_periods(prim.durations, cl)) if args.closed_loop else None
         fn = make_batch_rollout(
             sm,

@@ -20,7 +20,6 @@ from ..io import write_json, write_npz
 from ..planner import Plan, plan
 from ..status import StepStatus, SupportStatus
 from .config import HandConfig
-from .figures import support_figures
 from .model import Grasp, Hand
 from .plan3d import SupportPlan, support_plan
 
@@ -168,6 +167,8 @@ def write_support_report(r: SupportReport, out: str | Path, figures: bool = True
     write_npz(out / "support.npz", **r.arrays)
     summary = dict(r.summary)
     if figures:
+        from .figures import support_figures  # matplotlib only when drawing
+
         files = support_figures(
             r.support,
             r.hand,

@@ -682,10 +682,12 @@ class BatchRollout:
         b = len(tau)
         counts = np.zeros((b, 3), np.int32)  # open loop: unused
         if self.loop is not None:
-            durations, cl = self.loop
-            durations = np.broadcast_to(durations, (b, np.shape(durations)[-1]))
-            if prims is not None:
-                durations = np.asarray(prims.durations)
+            nominal, cl = self.loop
+            durations = (
+                np.broadcast_to(nominal, (b, np.shape(nominal)[-1]))
+                if prims is None
+                else np.asarray(prims.durations)
+            )
             counts = np.stack(loop_counts(durations, cl), axis=-1).astype(np.int32)
         arrays = (tau, pose_ref, plan_ok, counts, *prim_leaves, *fields)
         for a in arrays[1:]:

@@ -276,13 +276,14 @@ def open_loop(sm: SimModel, p: Plan, interpolation: str = "linear", record_every
     rec = _Recorder(sm)
     ok = int(StepStatus.OK)
     rec.record(d, tau_plan[0], ok, math.nan)
+    if interpolation == "hold":  # the plan step each physics step holds, all at once
+        held = np.minimum(whole_steps(np.arange(n) * h, t_plan[1] - t_plan[0]), t_plan.size - 1)
     for i in range(n):
         t = i * h
         if interpolation == "linear":
             tau = np.array([np.interp(t, t_plan, tau_plan[:, j]) for j in range(2)])
         else:
-            k = min(int(whole_steps(t, t_plan[1] - t_plan[0])), t_plan.size - 1)
-            tau = tau_plan[k]
+            tau = tau_plan[held[i]]
         _step_with_torques(sm, d, tau)
         if (i + 1) % record_every == 0 or i == n - 1:
             rec.record(d, _applied_torques(sm, d.ctrl), ok, math.nan)
