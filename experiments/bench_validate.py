@@ -215,7 +215,7 @@ def main(argv=None) -> int:
     phys = a.n * a.steps * sub
     # C engine, same settings, a subset, then extrapolated.
     k = min(a.c_subset, a.n)
-    host = {f: np.asarray(getattr(p, f))[:k] for f in p._fields}  # off the devices, untimed
+    host = {f: np.asarray(a)[:k] for f, a in p.steps().items()}  # off the devices, untimed
     t0 = time.perf_counter()
     diffs = []
     for b in range(k):

@@ -84,7 +84,7 @@ def main(argv=None) -> int:
                 from ihm_jax.sim.figures import simulation_figures
 
                 tmp = Path(a.out) / "figs" / f"{name}_{mode}"
-                simulation_figures(r, p, prim.scene, opts.kind, tmp, label=mode.replace("_", " "))
+                simulation_figures(r, p, tmp, label=mode.replace("_", " "))
                 tag = "_planar" if a.ground_contact == "planar" else ""
                 dest = Path(a.figures) / f"{name}_{mode}{tag}_position.png"
                 write_bytes(dest, (tmp / "sim_position.png").read_bytes())

@@ -22,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from .dynamics import FingerParams
 from .dynamics.mechanism import Scene
+from .dynamics.primitives import LAWS, Kind, law
 from .planner import PlanOptions, Primitive
 
 Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -152,33 +153,31 @@ class Config(Section):
     @model_validator(mode="after")
     def _start_matches_path(self):
         p = self.primitive
-        if p.kind == "sliding" and self.robust.friction_safety[1] != 1.0:
+        lw = law(p.kind)
+        if not lw.static_ground and self.robust.friction_safety[1] != 1.0:
             raise ValueError(
                 f"robust.friction_safety[1] = {self.robust.friction_safety[1]} applies to a "
                 "static ground contact (rolling, tipping); sliding's ground friction is "
                 "kinetic, a law rather than a bound: leave it at 1"
             )
         self.check_objective(self.solver.objective)
-        if (
-            p.kind in ("sliding", "rolling")
-            and abs(self.object.position[0] - p.waypoints[0]) > 1e-9
-        ):
+        if lw.start_on_path and abs(self.object.position[0] - p.waypoints[0]) > 1e-9:
             raise ValueError(
                 f"object.position[0] = {self.object.position[0]} must equal "
                 f"primitive.waypoints[0] = {p.waypoints[0]} for {p.kind} (the waypoints are "
                 "the COM x coordinate)"
             )
-        if p.kind == "tipping" and abs(p.waypoints[0]) > 1e-12:
+        if not lw.start_on_path and abs(p.waypoints[0]) > 1e-12:
             raise ValueError(
                 f"primitive.waypoints[0] must be 0 for tipping (the tilt starts "
                 f"from rest on the ground), got {p.waypoints[0]}"
             )
-        if self.solver.ground_model == "edges" and p.kind != "sliding":
-            raise ValueError("solver.ground_model = 'edges' applies to sliding only")
-        if p.kind == "rolling" and self.object.shape != "disk":
-            raise ValueError("primitive.kind = 'rolling' needs object.shape = 'disk'")
-        if p.kind in ("sliding", "tipping") and self.object.shape != "box":
-            raise ValueError(f"primitive.kind = '{p.kind}' needs object.shape = 'box'")
+        if (Kind(p.kind), self.solver.ground_model) not in LAWS:
+            raise ValueError(
+                f"solver.ground_model = '{self.solver.ground_model}' applies to sliding only"
+            )
+        if self.object.shape != lw.shape:
+            raise ValueError(f"primitive.kind = '{p.kind}' needs object.shape = '{lw.shape}'")
         self._contact_on_surface()
         return self
 
@@ -222,7 +221,7 @@ class Config(Section):
     def options(self, n_steps: int | None = None) -> PlanOptions:
         s = self.solver
         return PlanOptions(
-            kind=self.primitive.kind,
+            kind=Kind(self.primitive.kind),
             ground_model=s.ground_model,
             derivatives=s.derivatives,
             objective=s.objective,
@@ -365,7 +364,7 @@ def field_unit(path: str, kind: str) -> str:
     rad (tipping: the tilt)."""
     base = path.split("[", 1)[0]
     if base == "primitive.waypoints":
-        return "rad" if kind == "tipping" else "m"
+        return law(kind).coordinate[2]
     return _UNITS.get(base, "")
 
 

@@ -26,6 +26,7 @@ from .dynamics.finger import (
     link_kinematics,
 )
 from .dynamics.objects import body_point_kinematics
+from .dynamics.primitives import Kind, Law, law
 from .opt import LPStatus, solve_line_lp, solve_line_maximin, solve_lp
 from .status import StepStatus
 from .trajectory import sample_svaj, svaj_coefficients, time_grid
@@ -38,7 +39,8 @@ class PlanOptions:
     """Static choices (hashable): every field is a Python value, not an array.
 
     Attributes:
-      kind: "sliding", "rolling" or "tipping".
+      kind: the primitive's :class:`~ihm_jax.dynamics.primitives.Kind` ("sliding",
+        "rolling" or "tipping" are accepted and stored as the enum).
       ground_model: sliding only; "thesis" (reaction at the COM, moment row dropped) or
         "edges" (two corner contacts, N ≥ 0 at both: no tipping).
       derivatives: "analytic" (from the polynomials and differentiated IK) or
@@ -59,7 +61,7 @@ class PlanOptions:
       n_steps: static grid length (padded batches); None: from the total duration.
     """
 
-    kind: str = "sliding"
+    kind: Kind = Kind.SLIDING
     ground_model: str = "thesis"
     derivatives: str = "analytic"
     objective: str = "sum"
@@ -71,8 +73,10 @@ class PlanOptions:
     n_steps: int | None = None
 
     def __post_init__(self):
+        if self.kind not in mech.KINDS:
+            raise ValueError(f"PlanOptions.kind must be one of {mech.KINDS}, got {self.kind!r}")
+        object.__setattr__(self, "kind", Kind(self.kind))
         choices = {
-            "kind": mech.KINDS,
             "ground_model": mech.GROUND_MODELS,
             "derivatives": ("analytic", "finite_difference"),
             "objective": OBJECTIVES,
@@ -88,6 +92,11 @@ class PlanOptions:
                 )
         if not (self.dt > 0):
             raise ValueError(f"PlanOptions.dt must be > 0, got {self.dt!r}")
+
+    @property
+    def law(self) -> Law:
+        """The primitive's :class:`~ihm_jax.dynamics.primitives.Law` (kind, ground model)."""
+        return law(self.kind, self.ground_model)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,8 +120,70 @@ jax.tree_util.register_dataclass(
 )
 
 
+@dataclasses.dataclass(frozen=True)
+class PlanModel:
+    """What a plan is made of: the primitive's arrays, its path's SVAJ coefficients
+    (computed once, from the waypoints and durations) and the static options (the kind
+    among them). A pytree: the options are static, the rest are leaves, so a batch of
+    models is a vmapped :func:`make_model`.
+
+    Attributes:
+      primitive: the :class:`Primitive` (scene, waypoints (S+1,), durations (S,)).
+      coefficients: (S, order+1) per-segment polynomial coefficients in normalised time
+        (:func:`ihm_jax.trajectory.svaj_coefficients`).
+      options: the :class:`PlanOptions` (static).
+    """
+
+    primitive: Primitive
+    coefficients: Array
+    options: PlanOptions
+
+    @property
+    def law(self) -> Law:
+        """The primitive's :class:`~ihm_jax.dynamics.primitives.Law`."""
+        return self.options.law
+
+    @property
+    def n_steps(self) -> int | None:
+        """The grid's length (static), or None where the durations are traced."""
+        return self.options.n_steps
+
+    def path(self, t: Array):
+        """The path coordinate s and its rates v, a, j at times ``t`` (any shape):
+        the stored SVAJ sampled, the goal at rest past the motion
+        (:func:`ihm_jax.trajectory.sample_svaj`)."""
+        return sample_svaj(self.coefficients, self.primitive.durations, t)
+
+
+jax.tree_util.register_dataclass(
+    PlanModel, data_fields=["primitive", "coefficients"], meta_fields=["options"]
+)
+
+
+def make_model(source, opts: PlanOptions | None = None) -> PlanModel:
+    """The :class:`PlanModel` of a primitive planned with ``opts`` (jit- and vmap-safe;
+    differentiable in every leaf of the primitive).
+
+    ``source`` is a :class:`Primitive` (``opts`` default ``PlanOptions()``) or a config
+    (:class:`ihm_jax.config.Config`: its primitive and options; ``opts`` must be None).
+    Where ``opts.n_steps`` is None and the durations are concrete, the model's options
+    carry the grid's length by the grid rule (:func:`ihm_jax.trajectory.grid_size`);
+    traced durations (under jit or vmap) leave it None for the caller to set.
+    """
+    if not isinstance(source, Primitive):
+        if opts is not None:
+            raise ValueError("a config carries its options: call make_model(config)")
+        source, opts = source.primitive_arrays(), source.options()
+    opts = PlanOptions() if opts is None else opts
+    prim = source
+    if opts.n_steps is None and not isinstance(prim.durations, jax.core.Tracer):
+        opts = dataclasses.replace(opts, n_steps=_n_steps(prim, opts))
+    return PlanModel(prim, svaj_coefficients(prim.waypoints, prim.durations), opts)
+
+
 class Plan(NamedTuple):
-    """A planned primitive, one row per time step (n steps; batch axes lead).
+    """A planned primitive, one row per time step (n steps; batch axes lead), with the
+    :class:`PlanModel` it was planned from.
 
     Forces are in the world frame; ``F_ij`` acts on body i from body j.
     """
@@ -144,42 +215,16 @@ class Plan(NamedTuple):
     objective: Array
     ne_residual: Array  # (n,) max |A x − b| of the Newton–Euler rows
     status: Array  # (n,) StepStatus
+    # what was planned: the PlanModel (its options' n_steps the grid's length), so a
+    # consumer needs nothing else (plan(p.model) plans it again)
+    model: PlanModel | None = None
+
+    def steps(self) -> dict[str, Array]:
+        """The per-step fields by name (every field but ``model``)."""
+        return {f: getattr(self, f) for f in STEP_FIELDS}
 
 
-@dataclasses.dataclass(frozen=True)
-class PlanModel:
-    """What a plan is made of: the primitive's arrays, its path's SVAJ coefficients
-    (computed once, from the waypoints and durations) and the static options (the kind
-    among them). A pytree: the options are static, the rest are leaves, so a batch of
-    models is a vmapped :func:`make_model`.
-
-    Attributes:
-      primitive: the :class:`Primitive` (scene, waypoints (S+1,), durations (S,)).
-      coefficients: (S, order+1) per-segment polynomial coefficients in normalised time
-        (:func:`ihm_jax.trajectory.svaj_coefficients`).
-      options: the :class:`PlanOptions` (static).
-    """
-
-    primitive: Primitive
-    coefficients: Array
-    options: PlanOptions
-
-    def path(self, t: Array):
-        """The path coordinate s and its rates v, a, j at times ``t`` (any shape):
-        the stored SVAJ sampled, the goal at rest past the motion
-        (:func:`ihm_jax.trajectory.sample_svaj`)."""
-        return sample_svaj(self.coefficients, self.primitive.durations, t)
-
-
-jax.tree_util.register_dataclass(
-    PlanModel, data_fields=["primitive", "coefficients"], meta_fields=["options"]
-)
-
-
-def make_model(prim: Primitive, opts: PlanOptions = PlanOptions()) -> PlanModel:
-    """The :class:`PlanModel` of a primitive planned with ``opts`` (jit- and vmap-safe;
-    differentiable in every leaf of ``prim``)."""
-    return PlanModel(prim, svaj_coefficients(prim.waypoints, prim.durations), opts)
+STEP_FIELDS = tuple(f for f in Plan._fields if f != "model")
 
 
 def _central_diff(y: Array, dt: float) -> tuple[Array, Array]:
@@ -193,7 +238,7 @@ def _kinematics(model: PlanModel, t: Array):
     prim, opts = model.primitive, model.options
     path = model.path(t)
     scene = prim.scene
-    motion = jax.vmap(lambda s, v, a: mech.object_motion(opts.kind, scene, s, v, a))(
+    motion = jax.vmap(lambda s, v, a: opts.law.object_motion(scene, s, v, a))(
         path.s, path.v, path.a
     )
     fd = opts.derivatives == "finite_difference"
@@ -216,8 +261,7 @@ def _geometry(scene: mech.Scene, opts: PlanOptions, q, qd, qdd, motion) -> mech.
     pts = forward_kinematics(scene.finger, q)
     lk = link_kinematics(scene.finger, q, qd, qdd)
     return mech.step_geometry(
-        opts.kind,
-        opts.ground_model,
+        opts.law,
         opts.cone,
         scene,
         com1=lk.com1,
@@ -243,20 +287,16 @@ def step_lp(
 ) -> mech.StepLP:
     """The mechanism LP of one step from the joint state (q, q̇, q̈) (2,) and object motion."""
     geo = _geometry(scene, opts, q, qd, qdd, motion)
-    return mech.dense_lp(opts.kind, opts.ground_model, scene, geo, actuation)
+    return mech.dense_lp(opts.law, scene, geo, actuation)
 
 
-# Rows of mech.inequality_lhs that are friction cones (their slack is the margin μN − |F_t|):
-# the finger's two, and the ground's two where its friction is static.
-FRICTION_ROWS = {"sliding": (0, 1), "rolling": (0, 1, 2, 3), "tipping": (0, 1, 2, 3)}
-
-
-def _ipm_data(lp: mech.StepLP, objective: str, kind: str | None = None):
+def _ipm_data(lp: mech.StepLP, objective: str, friction_rows: tuple[int, ...] | None = None):
     """The step LP for ``solve_lp``: x̂ = [x (10), a1, a2], minimising the step's cost.
 
     sum: a1 + a2 with |T1| ≤ a1, |T2| ≤ a2. max: a1 with |Ti| ≤ a1 (a2 fixed at 0).
     lightest: the finger normal force n·F23 (a1, a2 fixed at 0). margin: −a1 with
-    a1 ≤ μN − |F_t| on every friction row of ``kind`` (a2 fixed at 0), i.e. the largest
+    a1 ≤ μN − |F_t| on every row of ``friction_rows`` (the law's friction cones; a2
+    fixed at 0), i.e. the largest
     smallest margin. Its cost is the one the exact path minimises (:func:`_line_choice`),
     so the two paths compare directly.
     """
@@ -281,9 +321,9 @@ def _ipm_data(lp: mech.StepLP, objective: str, kind: str | None = None):
         c = jnp.zeros(12, dt).at[4:6].set(lp.normal)
         ub = ub.at[10].set(0.0)
     elif objective == "margin":
-        if kind is None:
-            raise ValueError("_ipm_data: objective 'margin' needs the primitive's kind")
-        rows = FRICTION_ROWS[kind]
+        if friction_rows is None:
+            raise ValueError("_ipm_data: objective 'margin' needs the law's friction rows")
+        rows = friction_rows
         aux = jnp.stack([G[i] + e[10] for i in rows] + [z(12, dt)] * (4 - len(rows)))
         h_aux = jnp.concatenate([lp.h[jnp.asarray(rows)], jnp.full(4 - len(rows), 1e30, dt)])
         c = -e[10]
@@ -315,7 +355,7 @@ def _best_branch(results):
     return x, obj, st
 
 
-def _line_choice(objective: str, kind: str, geo, x0, d, g, r):
+def _line_choice(objective: str, friction_rows: tuple[int, ...], geo, x0, d, g, r):
     """The planned point t () on one branch's line x0 + t d (10,), its cost () and its
     LPStatus (); g, r (14,) are the inequality rows along the line (g t ≤ r).
 
@@ -341,7 +381,7 @@ def _line_choice(objective: str, kind: str, geo, x0, d, g, r):
         t = jnp.where(solved & bounded, t, 0.0)
         cost = fn0 + fnd * t
     else:
-        rows = jnp.asarray(FRICTION_ROWS[kind])
+        rows = jnp.asarray(friction_rows)
         mm = solve_line_maximin(g[rows], r[rows], lo, hi)
         bounded = mm.bounded
         t = jnp.where(solved & bounded, mm.t, 0.0)
@@ -353,14 +393,14 @@ def _line_choice(objective: str, kind: str, geo, x0, d, g, r):
 
 def _exact_step(scene: mech.Scene, opts: PlanOptions, geo: mech.StepGeometry, branches):
     """One step by the line LP: x (10,), cost (), LPStatus (); no matrices formed."""
-    kind, gm = opts.kind, opts.ground_model
-    x0, d, ok = mech.line_of_solutions(kind, gm, scene, geo)
-    h = mech.inequality_rhs(kind, gm, scene)
+    lw = opts.law
+    x0, d, ok = mech.line_of_solutions(lw, scene, geo)
+    h = mech.inequality_rhs(lw, scene)
     results = []
     for sa in branches:
-        g = mech.inequality_lhs(kind, gm, scene, geo, d, sa)
-        r = h - mech.inequality_lhs(kind, gm, scene, geo, x0, sa)
-        t, cost, status = _line_choice(opts.objective, kind, geo, x0, d, g, r)
+        g = mech.inequality_lhs(lw, scene, geo, d, sa)
+        r = h - mech.inequality_lhs(lw, scene, geo, x0, sa)
+        t, cost, status = _line_choice(opts.objective, lw.friction_rows, geo, x0, d, g, r)
         status = jnp.where(ok, status, LPStatus.NUMERICAL_ERROR)
         results.append((x0 + t * d, cost, status))
     return _best_branch(results)
@@ -375,9 +415,7 @@ def _ipm_steps(scene: mech.Scene, opts: PlanOptions, geos: mech.StepGeometry, br
 
         def data_of(g, sa=sa):
             return _ipm_data(
-                mech.dense_lp(opts.kind, opts.ground_model, scene, g, sa),
-                opts.objective,
-                opts.kind,
+                mech.dense_lp(opts.law, scene, g, sa), opts.objective, opts.law.friction_rows
             )
 
         data = jax.vmap(data_of)(geos)
@@ -456,6 +494,7 @@ def _plan_arrays(prim: Primitive, opts: PlanOptions, n_steps: int) -> Plan:
 
 
 def _plan_model(model: PlanModel, n_steps: int) -> Plan:
+    model = dataclasses.replace(model, options=dataclasses.replace(model.options, n_steps=n_steps))
     prim, opts = model.primitive, model.options
     total = jnp.sum(prim.durations)
     grid = time_grid(total, opts.dt, n_steps)
@@ -471,9 +510,8 @@ def _plan_model(model: PlanModel, n_steps: int) -> Plan:
     # Materialise the solution once: without the barrier XLA re-fuses (and recomputes)
     # the whole per-step solve into each of the Plan's many outputs (docs/benchmarks.md).
     x, obj, st, geos = jax.lax.optimization_barrier((x, obj, st, geos))
-    F23, F34 = jax.vmap(
-        lambda g, xx: mech.contact_forces(opts.kind, opts.ground_model, scene, g, xx)
-    )(geos, x)
+    lw = opts.law
+    F23, F34 = jax.vmap(lambda g, xx: mech.contact_forces(lw, scene, g, xx))(geos, x)
     tau = x[:, 8:10]
     T1, T2 = tau[:, 0], tau[:, 1]
     c_defined = jnp.abs(T2) > 1e-9 + 1e-6 * jnp.abs(T1)
@@ -481,13 +519,8 @@ def _plan_model(model: PlanModel, n_steps: int) -> Plan:
     n = geos.normal
     tang = jnp.stack([n[:, 1], -n[:, 0]], axis=1)
     finger_margin = scene.mu_finger * jnp.sum(n * F23, 1) - jnp.abs(jnp.sum(tang * F23, 1))
-    if opts.kind == "sliding":
-        ground_margin = jnp.minimum(x[:, 6], x[:, 7]) if opts.ground_model == "edges" else x[:, 7]
-        normals = x[:, 6:8] if opts.ground_model == "edges" else jnp.stack([x[:, 7]] * 2, 1)
-    else:
-        ground_margin = scene.mu_ground * F34[:, 1] - jnp.abs(F34[:, 0])
-        normals = jnp.stack([F34[:, 1]] * 2, 1)
-    lhs = jax.vmap(lambda g, xx: mech.equality_lhs(opts.kind, opts.ground_model, scene, g, xx))
+    ground_margin, normals = lw.ground_report(scene, x, F34)
+    lhs = jax.vmap(lambda g, xx: mech.equality_lhs(lw, scene, g, xx))
     resid = jnp.max(jnp.abs(lhs(geos, x) - geos.b), axis=1)
     status = _step_status(st, reachable, singular, grid.valid)
     return Plan(
@@ -514,6 +547,7 @@ def _plan_model(model: PlanModel, n_steps: int) -> Plan:
         objective=_reported(opts.objective, obj),
         ne_residual=resid,
         status=status,
+        model=model,
     )
 
 
@@ -538,7 +572,7 @@ class TorqueSegments(NamedTuple):
 
 
 def _torque_segments(prim: Primitive, opts: PlanOptions, n_steps: int) -> TorqueSegments:
-    kind, gm = opts.kind, opts.ground_model
+    lw = opts.law
     inf = jnp.full(2, jnp.inf, prim.scene.mass.dtype)
     scene = dataclasses.replace(prim.scene, c_range=jnp.stack([-inf[0], inf[1]]))
     grid = time_grid(jnp.sum(prim.durations), opts.dt, n_steps)
@@ -547,11 +581,9 @@ def _torque_segments(prim: Primitive, opts: PlanOptions, n_steps: int) -> Torque
     geos = jax.vmap(lambda a, b, c, m: _geometry(scene, opts, a, b, c, m))(q, qd, qdd, motion)
 
     def one(geo):
-        x0, d, regular = mech.line_of_solutions(kind, gm, scene, geo)
-        g = mech.inequality_lhs(kind, gm, scene, geo, d, 1.0)
-        r = mech.inequality_rhs(kind, gm, scene) - mech.inequality_lhs(
-            kind, gm, scene, geo, x0, 1.0
-        )
+        x0, d, regular = mech.line_of_solutions(lw, scene, geo)
+        g = mech.inequality_lhs(lw, scene, geo, d, 1.0)
+        r = mech.inequality_rhs(lw, scene) - mech.inequality_lhs(lw, scene, geo, x0, 1.0)
         sol = solve_line_lp(g, r, x0[8:10], d[8:10], "sum")  # the interval only
         return x0[8:10], d[8:10], sol.t_lower, sol.t_upper, regular, sol.status
 
@@ -583,7 +615,8 @@ def _n_steps(prim: Primitive, opts: PlanOptions) -> int:
 
     from .trajectory import grid_size
 
-    total = np.asarray(jnp.sum(prim.durations, axis=-1)).max()
+    with jax.ensure_compile_time_eval():  # concrete durations stay concrete under a trace
+        total = np.asarray(jnp.sum(prim.durations, axis=-1)).max()
     return grid_size(float(total), opts.dt)
 
 

@@ -60,7 +60,7 @@ def plan_report(cfg: Config, opts: PlanOptions | None = None, label: str = "") -
     p = plan(prim, opts)
     p.tau.block_until_ready()
     elapsed = time.perf_counter() - t0
-    d = {k: np.asarray(v) for k, v in p._asdict().items()}
+    d = {k: np.asarray(v) for k, v in p.steps().items()}
     status = d["status"]
     ok = status == StepStatus.OK
     bad = np.flatnonzero(status == StepStatus.UNREACHABLE)
@@ -113,7 +113,7 @@ def write_plan_report(r: PlanReport, out: str | Path, figures: bool = True) -> d
     if figures:
         from .plots import plan_figures
 
-        files = plan_figures(r.plan, r.primitive.scene, out, kind=r.options.kind)
+        files = plan_figures(r.plan, out)
         summary["figures"] = [f.name for f in files]
     write_json(out / "summary.json", summary)
     return summary

@@ -210,7 +210,7 @@ SPREAD = textwrap.dedent(
     prims, opts = randomized("sliding", 3, seed=2)
     pa, pb = plan_batch(prims, opts, chunk=1, devices=1), plan_batch(prims, opts, chunk=1)
     assert pb.tau.shape == pa.tau.shape
-    for a, b in zip(pa, pb):
+    for a, b in zip(pa.steps().values(), pb.steps().values()):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-12)
     # The same 3 and a fourth, split over both devices: the spread call's program (its
     # bucket is 4), run as the primitives lie.
@@ -223,7 +223,7 @@ SPREAD = textwrap.dedent(
         assert "does not split into 2 equal blocks" in str(e)
     ps = plan_batch(four, opts, chunk=1)
     assert len(ps.tau.sharding.device_set) == 2
-    for a, b in zip(pb, ps):
+    for a, b in zip(pb.steps().values(), ps.steps().values()):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:3])
     print("OK")
     """

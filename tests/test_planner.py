@@ -11,7 +11,8 @@ import pytest
 
 from ihm_jax.dynamics import inverse_dynamics
 from ihm_jax.planner import PlanOptions, StepStatus, plan, plan_batch
-from ihm_jax.presets import preset
+from ihm_jax.presets import preset, preset_config
+from ihm_jax.trajectory import grid_size
 
 from .lp_reference import highs
 
@@ -64,9 +65,19 @@ def test_the_model_holds_the_path_once_and_batches_as_a_pytree():
 
     prim, opts = preset("rolling")
     m = make_model(prim, opts)
-    assert isinstance(m, PlanModel) and m.options is opts
-    assert len(jax.tree.leaves(m)) == len(jax.tree.leaves(prim)) + 1
     p = plan(prim, opts)
+    # The static part: the options, with the grid's length by the one grid rule.
+    assert isinstance(m, PlanModel) and m.options == dataclasses.replace(opts, n_steps=101)
+    assert m.n_steps == p.t.shape[0] == grid_size(float(jnp.sum(prim.durations)), opts.dt)
+    assert len(jax.tree.leaves(m)) == len(jax.tree.leaves(prim)) + 1
+    # The plan carries its model: plan(p.model) plans it again, bit for bit as plan(m).
+    assert p.model.options == m.options
+    np.testing.assert_array_equal(np.asarray(p.model.coefficients), np.asarray(m.coefficients))
+    again, pm = plan(p.model), plan(m)
+    assert all(
+        np.array_equal(a, b, equal_nan=True)
+        for a, b in zip(again.steps().values(), pm.steps().values())
+    )
     got = m.path(p.t)
     np.testing.assert_allclose(
         np.stack([got.s, got.v, got.a, got.j], axis=-1), np.asarray(p.path), rtol=1e-13, atol=1e-13
@@ -74,15 +85,26 @@ def test_the_model_holds_the_path_once_and_batches_as_a_pytree():
     slow = dataclasses.replace(prim, durations=prim.durations * 1.5)
     both = jax.tree.map(lambda a, b: jnp.stack([a, b]), prim, slow)
     ms = jax.jit(jax.vmap(lambda q: make_model(q, opts)))(both)
-    assert ms.options == opts and ms.coefficients.shape == (2, *m.coefficients.shape)
+    # Traced durations leave the grid's length to the caller.
+    assert (
+        ms.options == opts
+        and ms.n_steps is None
+        and ms.coefficients.shape == (2, *m.coefficients.shape)
+    )
     one = make_model(slow, opts)
     np.testing.assert_allclose(ms.coefficients[1], one.coefficients, rtol=1e-14)
     # plan(model) plans the model as it is: the plan of plan(prim, opts), to rounding.
-    pm = plan(m)
     np.testing.assert_allclose(np.asarray(pm.tau), np.asarray(p.tau), rtol=1e-12, atol=1e-12)
     assert np.array_equal(np.asarray(pm.status), np.asarray(p.status))
     with pytest.raises(ValueError, match="carries its options"):
         plan(m, opts)
+    # make_model(config): the config's primitive and options, the same model.
+    mc = make_model(preset_config("rolling"))
+    assert mc.options == m.options
+    for a, b in zip(jax.tree.leaves(mc), jax.tree.leaves(m)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match="carries its options"):
+        make_model(preset_config("rolling"), opts)
 
 
 def test_torques_equal_lagrangian_inverse_dynamics(planned):
@@ -130,7 +152,7 @@ def test_plan_batch_equals_loop():
         np.testing.assert_array_equal(pb.status[i], p.status)
     # Chunked execution (2 + a remainder of 1) gives the same plans, to rounding.
     pc = plan_batch(batch, opts, chunk=2)
-    for a, b in zip(pc, pb):
+    for a, b in zip(pc.steps().values(), pb.steps().values()):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
     with pytest.raises(ValueError, match="chunk"):
         plan_batch(batch, opts, chunk=0)
@@ -253,7 +275,7 @@ def test_line_of_solutions_spans_the_equalities():
         for k in rng.choice(p.t.shape[0], 5, replace=False):
             motion = mech.ObjectMotion(p.object_pose[k], p.object_vel[k], p.object_acc[k])
             geo = _geometry(prim.scene, opts, p.q[k], p.qd[k], p.qdd[k], motion)
-            x0, d, ok = mech.line_of_solutions(opts.kind, opts.ground_model, prim.scene, geo)
+            x0, d, ok = mech.line_of_solutions(opts.law, prim.scene, geo)
             A = np.asarray(step_lp(prim.scene, opts, p.q[k], p.qd[k], p.qdd[k], motion, 1.0).A)
             assert bool(ok) and np.linalg.norm(d) > 0.5
             assert np.linalg.matrix_rank(A) == 9
@@ -288,7 +310,7 @@ def test_robust_objectives_exact_equal_ipm_and_highs(case, objective):
     """lightest and margin, with safety factors, a floor and torque limits: the exact
     line path, the IPM and HiGHS find the same optimum, and it is what it claims."""
     from ihm_jax.dynamics import mechanism as mech
-    from ihm_jax.planner import FRICTION_ROWS, _ipm_data, step_lp
+    from ihm_jax.planner import _ipm_data, step_lp
 
     name, ground = case
     prims, opts = _robust_variants(name)
@@ -334,13 +356,15 @@ def test_robust_objectives_exact_equal_ipm_and_highs(case, objective):
             best = np.inf
             for sa in (1.0, -1.0):
                 lp = step_lp(prim.scene, opts, p.q[i, k], p.qd[i, k], p.qdd[i, k], motion, sa)
-                d = {k2: np.asarray(v) for k2, v in _ipm_data(lp, objective, opts.kind).items()}
+                data = _ipm_data(lp, objective, opts.law.friction_rows)
+                d = {k2: np.asarray(v) for k2, v in data.items()}
                 status, obj = highs(d["c"], d["A_eq"], d["b_eq"], d["G"], d["h"], d["lb"], d["ub"])
                 if status == 0:
                     best = min(best, obj)
             ref = cost_sign * float(p.objective[i, k])
             assert abs(best - ref) <= 1e-7 * (1 + abs(best)), (i, k, best, ref)
-    assert FRICTION_ROWS[name] == ((0, 1) if name == "sliding" else (0, 1, 2, 3))
+    # The friction rows are the finger's cone, and the ground's where it is static.
+    assert opts.law.friction_rows == ((0, 1) if name == "sliding" else (0, 1, 2, 3))
 
 
 def test_safety_factor_and_floor_leave_physical_margin():

@@ -190,8 +190,8 @@ def test_open_loop_records_consistent_contacts(sliding, ground_contact):
         sopts = SimOptions(ground_contact="planar")
         sm = build_model(prim.scene, opts.kind, opts.elbow, sopts)
     n = 11
-    r = open_loop(sm, p._replace(**{k: getattr(p, k)[:n] for k in p._fields}))
-    m = tracking_metrics(r, p._replace(**{k: getattr(p, k)[:n] for k in p._fields}), sm)
+    r = open_loop(sm, p._replace(**{k: v[:n] for k, v in p.steps().items()}))
+    m = tracking_metrics(r, p._replace(**{k: v[:n] for k, v in p.steps().items()}), sm)
     assert m["finite"] and m["max_position_error_m"] < 1e-3
     # Vertical balance of the object averaged over the window (soft contacts chatter):
     # F34y − F23y·(−1)… i.e. ground = weight + finger push, F23 on the finger from it.
@@ -205,7 +205,7 @@ def test_c_engine_instability_is_flagged_not_reset(sliding):
     """MuJoCo resets the state after a bad qacc; the rollout must not read as finite."""
     _prim, _opts, p, sm = sliding
     n = 11
-    short = p._replace(**{k: getattr(p, k)[:n] for k in p._fields})
+    short = p._replace(**{k: v[:n] for k, v in p.steps().items()})
     r = open_loop(sm, short._replace(tau=short.tau * 1e9))
     m = tracking_metrics(r, short, sm)
     assert not m["finite"]
@@ -239,7 +239,7 @@ def mjx_batch(sliding):
 
     _prim, _opts, p, sm = sliding
     n = 4
-    short = p._replace(**{k: getattr(p, k)[:n] for k in p._fields})
+    short = p._replace(**{k: v[:n] for k, v in p.steps().items()})
     tau, pose, ok = plan_inputs(short)
     tau = np.repeat(tau, 4, 0)
     pose = np.repeat(pose, 4, 0)

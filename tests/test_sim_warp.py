@@ -35,7 +35,7 @@ def warp_batch():
     sm = build_model(prim.scene, opts.kind, opts.elbow)
     variants = randomize(prim, 3, seed=3, spread=0.3, vary_scene=False, keep_total_duration=True)
     p = plan_batch(variants, opts)
-    p = p._replace(**{k: np.asarray(getattr(p, k))[:, : STEPS + 1] for k in p._fields})
+    p = p._replace(**{k: np.asarray(v)[:, : STEPS + 1] for k, v in p.steps().items()})
     tau, pose, ok = plan_inputs(p)
     tau = np.concatenate([tau, tau[:1], tau[:1], tau[:1]])
     pose = np.concatenate([pose, pose[:1], pose[:1], pose[:1]])
@@ -66,7 +66,7 @@ def test_each_warp_world_agrees_with_jax_mjx_and_the_c_engine(warp_batch):
     assert np.max(d_jax[..., :2]) <= 1e-6
     assert np.max(d_jax[..., 2]) <= 1e-5
     for b in range(3):
-        pb = p._replace(**{k: np.asarray(getattr(p, k))[b] for k in p._fields})
+        pb = p._replace(**{k: np.asarray(v)[b] for k, v in p.steps().items()})
         r = open_loop(sm, pb)
         idx = np.searchsorted(r.t, np.asarray(pb.t) + 1e-9, side="right") - 1
         diff = np.abs(poses[b] - r.object_pose[idx])

@@ -119,7 +119,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.engine == "mujoco" and not args.no_figures:
         from ..sim.figures import simulation_figures
 
-        figures = simulation_figures(r, p, prim.scene, opts.kind, out)
+        figures = simulation_figures(r, p, out)
     elif not args.no_figures:
         summary["figures_note"] = "figures are drawn from C-engine rollouts (--engine mujoco)"
     summary["figures"] = [f.name for f in figures]

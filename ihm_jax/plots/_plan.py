@@ -35,6 +35,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib import animation
 
+from ..dynamics.primitives import Law
+from ..dynamics.primitives import law as primitive_law
 from ..io import atomic_target, save_figure
 from ..status import StepStatus
 from ._axes import tidy_ylim
@@ -48,7 +50,7 @@ _DPI = 100
 
 
 def _np(p) -> dict[str, np.ndarray]:
-    return {k: np.asarray(v) for k, v in p._asdict().items()}
+    return {k: np.asarray(v) for k, v in p.steps().items()}
 
 
 def _g(x: float) -> str:
@@ -100,28 +102,25 @@ def _mask_bad(d: dict) -> dict:
     return out
 
 
-def _fig_no(kind: str, i: int) -> str:
+def _fig_no(law: Law, i: int) -> str:
     """'Fig 2.N' for the i-th figure of a primitive (0: mechanism … 8: object kinematics)."""
-    return f"Fig 2.{_FIG0[kind] + i}"
+    return f"Fig 2.{_FIG0[law.kind] + i}"
 
 
 # ---------------------------------------------------------------- what the plan holds
 
 
-def _coordinate(kind: str) -> tuple[int, str, str]:
-    """(pose index, symbol, unit) of the primitive's path coordinate."""
-    return (2, "φ", "rad") if kind == "tipping" else (0, "x", "m")
-
-
-def svaj_curves(d: dict, kind: str):
+def svaj_curves(d: dict, law: Law | str):
     """Desired (analytic) and finite-difference s, v, a, j of the path coordinate.
 
     Returns ``(desired, fd, source)``: ``desired`` the plan's own SVAJ samples
     (``Plan.path``), ``fd`` the thesis's differences (``np.gradient`` of the sampled
     coordinate, then of v, then of a; central inside, one-sided at the ends), ``source``
-    a short label.
+    a short label. ``law``: the primitive's law, or its kind.
     """
-    i, _, _ = _coordinate(kind)
+    if isinstance(law, str):
+        law = primitive_law(law)
+    i = law.coordinate[0]
     t = d["t"]
     s = d["object_pose"][:, i]
     fd_v = np.gradient(s, t)
@@ -166,7 +165,7 @@ def _shade_bad(ax, t: np.ndarray, status: np.ndarray, label: bool = True) -> Non
         )
 
 
-def _panels(d, kind, i, title, panels, path: Path, ncols: int = 1, note: str = ""):
+def _panels(d, law, i, title, panels, path: Path, ncols: int = 1, note: str = ""):
     """A column (or grid) of time plots sharing t; panels = [(ylabel, [(label, y, kw)])]."""
     t, status = d["t"], d["status"]
     nrows = int(np.ceil(len(panels) / ncols))
@@ -199,7 +198,7 @@ def _panels(d, kind, i, title, panels, path: Path, ncols: int = 1, note: str = "
     sub = _status_note(status) + (f"; {note}" if note else "")
     if (status != StepStatus.OK).any() and i not in (1, 8):
         sub += "\n(results of not-OK steps are not drawn)"
-    fig.suptitle(f"{_fig_no(kind, i)}: {_NAME[kind]} — {title}\n{sub}", fontsize=10)
+    fig.suptitle(f"{_fig_no(law, i)}: {_NAME[law.kind]} — {title}\n{sub}", fontsize=10)
     fig.tight_layout()
     save_figure(fig, path, dpi=_DPI)
     plt.close(fig)
@@ -212,8 +211,8 @@ def _panels(d, kind, i, title, panels, path: Path, ncols: int = 1, note: str = "
 class _Geometry:
     """Everything needed to draw the mechanism at step k (numpy)."""
 
-    def __init__(self, d, scene, kind):
-        self.d, self.kind = d, kind
+    def __init__(self, d, scene, law: Law):
+        self.d, self.law = d, law
         self.l1 = float(np.asarray(scene.finger.l1))
         self.w, self.h = (float(v) for v in np.asarray(scene.size))
         self.start = np.asarray(scene.start, float)
@@ -248,7 +247,7 @@ class _Geometry:
 
     def _outline(self, k) -> np.ndarray:
         x, y, th = self.d["object_pose"][k]
-        if self.kind == "rolling":
+        if self.law.shape == "disk":
             a = np.linspace(0, 2 * np.pi, 60)
             return np.stack([x + 0.5 * self.h * np.cos(a), y + 0.5 * self.h * np.sin(a)], 1)
         w, h = self.w, self.h
@@ -257,9 +256,10 @@ class _Geometry:
         return box @ R.T + [x, y]
 
     def ground_point(self, k) -> np.ndarray:
-        """Where F34 acts in the drawing (the COM for thesis sliding)."""
+        """Where F34 is drawn from: the pivot, else the ground below the COM (for thesis
+        sliding it acts at the COM)."""
         x = self.d["object_pose"][k, 0]
-        if self.kind in ("sliding", "rolling"):  # sliding: acts at the COM, drawn below it
+        if not self.law.pivoted:
             return np.array([x, self.ground_y])
         return self.pivot
 
@@ -277,7 +277,7 @@ class _Geometry:
         ax.fill(ol[:, 0], ol[:, 1], color="tab:cyan", alpha=0.25 * alpha, zorder=2)
         ax.plot(ol[:, 0], ol[:, 1], color="tab:blue", lw=1.4, alpha=alpha, zorder=2)
         ax.plot([x], [y], marker="+", color="tab:blue", ms=7, alpha=alpha, zorder=3)
-        if self.kind == "rolling":  # body-fixed spokes show the roll
+        if self.law.shape == "disk":  # body-fixed spokes show the roll
             r = 0.5 * self.h
             for a0 in (0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi):
                 a = th + a0
@@ -289,7 +289,7 @@ class _Geometry:
                     alpha=0.6 * alpha,
                     zorder=2,
                 )
-        if self.kind == "tipping":
+        if self.law.pivoted:
             ax.plot(*self.pivot, marker="o", ms=5, mfc="w", mec="k", zorder=4)
         # finger
         j2, ft, tp = self.joint2[k], self.fingertip[k], self.tip[k]
@@ -338,7 +338,7 @@ def _snapshot_steps(d, n: int = 6) -> np.ndarray:
     return np.unique(np.linspace(0, d["t"].size - 1, n).round().astype(int))
 
 
-def _fig_mechanism(d, geo: _Geometry, kind: str, path: Path) -> Path:
+def _fig_mechanism(d, geo: _Geometry, law: Law, path: Path) -> Path:
     """Figs 2.5 / 2.15 / 2.25: the mechanism at six instants."""
     idx = _snapshot_steps(d)
     ncols = 3
@@ -360,13 +360,9 @@ def _fig_mechanism(d, geo: _Geometry, kind: str, path: Path) -> Path:
     fscale_cm = 100 * geo.fscale
     fig.legend(handles=_legend_handles(), loc="lower center", ncols=6, fontsize=7.5, frameon=False)
     fig.suptitle(
-        f"{_fig_no(kind, 0)}: {_NAME[kind]} motion primitive — finger and object "
+        f"{_fig_no(law, 0)}: {_NAME[law.kind]} motion primitive — finger and object "
         f"(arrows: 1 N = {fscale_cm:.2f} cm)\n{_status_note(d['status'])}"
-        + (
-            "; F34 acts at the COM (thesis model), drawn from the ground below it"
-            if kind == "sliding"
-            else ""
-        ),
+        + (f"; {law.ground_note}" if law.ground_note else ""),
         fontsize=10,
     )
     fig.tight_layout(rect=(0, 0.05, 1, 1))
@@ -375,7 +371,7 @@ def _fig_mechanism(d, geo: _Geometry, kind: str, path: Path) -> Path:
     return path
 
 
-def _fig_animation(d, geo: _Geometry, kind: str, path: Path, max_frames: int = 60) -> Path:
+def _fig_animation(d, geo: _Geometry, law: Law, path: Path, max_frames: int = 60) -> Path:
     """The mechanism over the whole motion, as an animated GIF (PillowWriter)."""
     n = d["t"].size
     stride = max(1, int(np.ceil(n / max_frames)))
@@ -390,7 +386,7 @@ def _fig_animation(d, geo: _Geometry, kind: str, path: Path, max_frames: int = 6
         geo.draw(ax, k)
         bad = d["status"][k] != StepStatus.OK
         ax.set_title(
-            f"{_fig_no(kind, 0)} {_NAME[kind]}: t = {d['t'][k]:.2f} s"
+            f"{_fig_no(law, 0)} {_NAME[law.kind]}: t = {d['t'][k]:.2f} s"
             + ("  NOT OK" if bad else ""),
             fontsize=9,
             color="red" if bad else "k",
@@ -412,10 +408,10 @@ def _fig_animation(d, geo: _Geometry, kind: str, path: Path, max_frames: int = 6
 # --------------------------------------------------------------------- time plots
 
 
-def _fig_trajectory(d, kind, path: Path) -> Path:
+def _fig_trajectory(d, law, path: Path) -> Path:
     """Figs 2.6 / 2.16 / 2.26: the desired SVAJ of the path coordinate, with the FD curves."""
-    desired, fd, source = svaj_curves(d, kind)
-    _, sym, unit = _coordinate(kind)
+    desired, fd, source = svaj_curves(d, law)
+    _, sym, unit = law.coordinate
     names = [
         ("s", f"{sym} [{unit}]"),
         ("v", f"v = d{sym}/dt [{unit}/s]"),
@@ -436,10 +432,10 @@ def _fig_trajectory(d, kind, path: Path) -> Path:
         dv = np.max(np.abs(desired["v"][inner] - fd["v"][inner]))
         da = np.max(np.abs(desired["a"][inner] - fd["a"][inner]))
         note = f"interior max |Δv| = {dv:.2g}, |Δa| = {da:.2g}"
-    return _panels(d, kind, 1, "desired trajectory (SVAJ)", panels, path, note=note)
+    return _panels(d, law, 1, "desired trajectory (SVAJ)", panels, path, note=note)
 
 
-def _fig_torques(d, kind, path: Path) -> Path:
+def _fig_torques(d, law, path: Path) -> Path:
     tau = d["tau"]
     panels = [
         (
@@ -455,10 +451,10 @@ def _fig_torques(d, kind, path: Path) -> Path:
         f"T1 ∈ [{_g(_lo(tau[:, 0]))}, {_g(_hi(tau[:, 0]))}], "
         f"T2 ∈ [{_g(_lo(tau[:, 1]))}, {_g(_hi(tau[:, 1]))}] N m"
     )
-    return _panels(d, kind, 2, "joint torques", panels, path, note=note)
+    return _panels(d, law, 2, "joint torques", panels, path, note=note)
 
 
-def _fig_transmission(d, kind, path: Path) -> Path:
+def _fig_transmission(d, law, path: Path) -> Path:
     t, c, ok = d["t"], d["c"], d["c_defined"]
     cm = np.where(ok, c, np.nan)
     fig, (ax, ax2) = plt.subplots(
@@ -482,7 +478,7 @@ def _fig_transmission(d, kind, path: Path) -> Path:
         else "c undefined everywhere"
     )
     fig.suptitle(
-        f"{_fig_no(kind, 2)}: {_NAME[kind]} — transmission coefficient "
+        f"{_fig_no(law, 2)}: {_NAME[law.kind]} — transmission coefficient "
         f"(c = T1/T2; the Fig 2.17 caption's T2/T1 is not used)\n{_status_note(d['status'])}; "
         f"{rng}",
         fontsize=10,
@@ -497,18 +493,18 @@ def _xy(name, F, c1="tab:blue", c2="tab:orange"):
     return [(f"{name}x", F[:, 0], dict(color=c1)), (f"{name}y", F[:, 1], dict(color=c2))]
 
 
-def _fig_link1(d, kind, path: Path) -> Path:
+def _fig_link1(d, law, path: Path) -> Path:
     panels = [
         ("force [N]", _xy("F14", d["F14"])),  # on link 1 from the base
         ("force [N]", _xy("F12", d["F12"])),  # on link 1 from link 2
     ]
-    return _panels(d, kind, 3, "link 1 forces (F14 from the base, F12 from link 2)", panels, path)
+    return _panels(d, law, 3, "link 1 forces (F14 from the base, F12 from link 2)", panels, path)
 
 
-def _fig_contact(d, kind, path: Path) -> Path:
+def _fig_contact(d, law, path: Path) -> Path:
     F34 = _xy("F34", d["F34"])
     gn = d["ground_normals"]
-    if kind == "sliding" and not np.allclose(gn[:, 0], gn[:, 1]):  # edges model
+    if law.corners:
         F34 += [
             ("N_L (left corner)", gn[:, 0], dict(color="tab:green", ls="--")),
             ("N_R (right corner)", gn[:, 1], dict(color="tab:red", ls="--")),
@@ -520,7 +516,7 @@ def _fig_contact(d, kind, path: Path) -> Path:
     note = f"min F23y = {_g(_lo(d['F23'][:, 1]))} N, min F34y = {_g(_lo(d['F34'][:, 1]))} N"
     return _panels(
         d,
-        kind,
+        law,
         4,
         "contact forces: F23 on the fingertip from the object, F34 on the object from the ground",
         panels,
@@ -529,7 +525,7 @@ def _fig_contact(d, kind, path: Path) -> Path:
     )
 
 
-def _fig_friction(d, scene, kind, path: Path) -> Path:
+def _fig_friction(d, scene, law, path: Path) -> Path:
     """Figs 2.10 / 2.20 / 2.30: the cones, the margins and the thesis's true/false check."""
     mu, mug = float(np.asarray(scene.mu_finger)), float(np.asarray(scene.mu_ground))
     F23, F34, th = d["F23"], d["F34"], d["object_pose"][:, 2]
@@ -552,7 +548,7 @@ def _fig_friction(d, scene, kind, path: Path) -> Path:
             dict(color="tab:purple", ls=":"),
         ),
     ]
-    if kind == "sliding":
+    if not law.static_ground:  # kinetic
         ground = [
             ("F34x (kinetic, −sign(v) μ_g F34y)", F34[:, 0], dict(color="tab:green")),
             ("±μ_g F34y", mug * F34[:, 1], dict(color="k", ls="--", lw=1)),
@@ -596,11 +592,11 @@ def _fig_friction(d, scene, kind, path: Path) -> Path:
         f"min finger margin = {_g(_lo(d['finger_margin']))} N, "
         f"min ground margin = {_g(_lo(d['ground_margin']))} N"
     )
-    path = _panels(d, kind, 5, "friction-cone constraint", panels, path, ncols=1, note=note)
+    path = _panels(d, law, 5, "friction-cone constraint", panels, path, ncols=1, note=note)
     return path
 
 
-def _fig_link_linear(d, scene, kind, path: Path) -> Path:
+def _fig_link_linear(d, scene, law, path: Path) -> Path:
     import jax
 
     from ..dynamics.finger import link_kinematics
@@ -616,11 +612,11 @@ def _fig_link_linear(d, scene, kind, path: Path) -> Path:
         ("link 2 COM a [m/s²]", _xy("a2", a2)),
     ]
     return _panels(
-        d, kind, 6, "links 1 and 2: COM linear velocity and acceleration", panels, path, ncols=2
+        d, law, 6, "links 1 and 2: COM linear velocity and acceleration", panels, path, ncols=2
     )
 
 
-def _fig_link_angular(d, kind, path: Path) -> Path:
+def _fig_link_angular(d, law, path: Path) -> Path:
     q, qd, qdd = d["q"], d["qd"], d["qdd"]
     panels = [
         (
@@ -647,45 +643,47 @@ def _fig_link_angular(d, kind, path: Path) -> Path:
         ),
     ]
     return _panels(
-        d, kind, 7, "links 1 and 2: angles, angular velocity and acceleration", panels, path
+        d, law, 7, "links 1 and 2: angles, angular velocity and acceleration", panels, path
     )
 
 
-def _fig_object(d, kind, path: Path) -> Path:
+def _fig_object(d, law, path: Path) -> Path:
     v, a = d["object_vel"], d["object_acc"]
     panels = [
         ("object COM v [m/s]", _xy("v3", v[:, :2])),
         ("object COM a [m/s²]", _xy("a3", a[:, :2])),
     ]
-    if kind != "sliding":
+    if law.rotates:
         panels += [
             ("ω3 [rad/s]", [("ω3", v[:, 2], dict(color="tab:green"))]),
             ("α3 [rad/s²]", [("α3", a[:, 2], dict(color="tab:green"))]),
         ]
     return _panels(
         d,
-        kind,
+        law,
         8,
         "object: COM linear (and angular) velocity and acceleration",
         panels,
         path,
-        ncols=2 if kind != "sliding" else 1,
+        ncols=2 if law.rotates else 1,
     )
 
 
 # ------------------------------------------------------------------------------- API
 
 
-def plan_figures(plan, scene, out: str | Path, *, kind: str, animate: bool = True) -> list[Path]:
+def plan_figures(plan, out: str | Path, *, animate: bool = True) -> list[Path]:
     """Write the thesis's figure set of one plan into ``out``; returns the written paths.
 
     Args:
-      plan: a single (unbatched) :class:`ihm_jax.planner.Plan`.
-      scene: the primitive's :class:`ihm_jax.dynamics.mechanism.Scene`.
+      plan: a single (unbatched) :class:`ihm_jax.planner.Plan`; its model gives the
+        scene and the primitive's law.
       out: folder (created if missing).
-      kind: the primitive's kind, "sliding", "rolling" or "tipping" (``PlanOptions.kind``).
       animate: also write ``mechanism.gif``.
     """
+    if plan.model is None:
+        raise ValueError("plan_figures needs a Plan that carries its model (from plan())")
+    scene, law = plan.model.primitive.scene, plan.model.law
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     d = _np(plan)
@@ -694,22 +692,20 @@ def plan_figures(plan, scene, out: str | Path, *, kind: str, animate: bool = Tru
     if "valid" in d and not d["valid"].all():  # drop padding
         keep = d["valid"]
         d = {k: (v[keep] if v.ndim and v.shape[0] == keep.shape[0] else v) for k, v in d.items()}
-    if kind not in _FIG0:
-        raise ValueError(f"kind must be one of {tuple(_FIG0)}, got {kind!r}")
-    geo = _Geometry(d, scene, kind)  # the drawing keeps q: a clipped finger shows why
+    geo = _Geometry(d, scene, law)  # the drawing keeps q: a clipped finger shows why
     d = _mask_bad(d)
     paths = [
-        _fig_mechanism(d, geo, kind, out / "mechanism.png"),
-        _fig_trajectory(d, kind, out / "trajectory.png"),
-        _fig_torques(d, kind, out / "torques.png"),
-        _fig_transmission(d, kind, out / "transmission.png"),
-        _fig_link1(d, kind, out / "link1_forces.png"),
-        _fig_contact(d, kind, out / "contact_forces.png"),
-        _fig_friction(d, scene, kind, out / "friction.png"),
-        _fig_link_linear(d, scene, kind, out / "link_linear.png"),
-        _fig_link_angular(d, kind, out / "link_angular.png"),
-        _fig_object(d, kind, out / "object_kinematics.png"),
+        _fig_mechanism(d, geo, law, out / "mechanism.png"),
+        _fig_trajectory(d, law, out / "trajectory.png"),
+        _fig_torques(d, law, out / "torques.png"),
+        _fig_transmission(d, law, out / "transmission.png"),
+        _fig_link1(d, law, out / "link1_forces.png"),
+        _fig_contact(d, law, out / "contact_forces.png"),
+        _fig_friction(d, scene, law, out / "friction.png"),
+        _fig_link_linear(d, scene, law, out / "link_linear.png"),
+        _fig_link_angular(d, law, out / "link_angular.png"),
+        _fig_object(d, law, out / "object_kinematics.png"),
     ]
     if animate:
-        paths.append(_fig_animation(d, geo, kind, out / "mechanism.gif"))
+        paths.append(_fig_animation(d, geo, law, out / "mechanism.gif"))
     return paths

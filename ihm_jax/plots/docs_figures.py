@@ -32,7 +32,7 @@ PRESETS = ("sliding", "rolling", "tipping")
 
 
 def _arrays(p) -> dict[str, np.ndarray]:
-    return {k: np.asarray(v) for k, v in p._asdict().items()}
+    return {k: np.asarray(v) for k, v in p.steps().items()}
 
 
 def _summary(d: dict) -> dict:
@@ -97,7 +97,7 @@ def write_docs_figures(dest: str | Path = "docs/figures") -> dict:
             base = _arrays(p)
             entry = {"options": dataclasses.asdict(opts), "base": _summary(base)}
             out = Path(tmp) / name
-            for f in plan_figures(p, prim.scene, out, kind=name):
+            for f in plan_figures(p, out):
                 target = dest / name / f.name
                 if f.suffix == ".png":
                     write_bytes(target, _quantised_png(f))
@@ -112,9 +112,7 @@ def write_docs_figures(dest: str | Path = "docs/figures") -> dict:
                 pe = plan(prim, eo)
                 e = _arrays(pe)
                 entry["edges"] = _summary(e) | {"max_abs_dtau_vs_base": _max_dtau(e, base)}
-                for f in plan_figures(
-                    pe, prim.scene, Path(tmp) / "edges", kind=name, animate=False
-                ):
+                for f in plan_figures(pe, Path(tmp) / "edges", animate=False):
                     if f.name in ("contact_forces.png", "friction.png"):
                         write_bytes(dest / "sliding_edges" / f.name, _quantised_png(f))
             numbers[name] = entry

@@ -39,6 +39,7 @@ import numpy as np
 from jax import Array
 
 from .. import _devices
+from ..dynamics.primitives import law
 from ..planner import Plan, PlanOptions, Primitive, StepStatus, make_model
 from .control import (
     ClosedLoopOptions,
@@ -123,7 +124,7 @@ class Thresholds:
         of physics steps, every control step OK, and the COM within 5 mm all along and
         1 mm at the end (sliding, rolling) or the tilt within 0.05 rad and 0.01 rad
         (tipping). Slip is recorded, not judged."""
-        if kind == "tipping":
+        if law(kind).angular:
             return cls(final_error=0.01, max_error=0.05, angle=True, max_slip=math.inf)
         return cls(final_error=1e-3, max_error=5e-3, max_slip=math.inf)
 

@@ -52,6 +52,7 @@ import numpy as np
 from jax import Array
 
 from ..dynamics import mechanism as mech
+from ..dynamics.primitives import law as primitive_law
 from ..planner import PlanModel, PlanOptions, StepStatus
 from ..planner import solve_step as planner_solve_step
 from ..trajectory import GRID_EPS, sample_svaj, svaj_coefficients, whole_steps
@@ -205,10 +206,9 @@ def initial_control_state(dtype=float) -> ControlState:
 
 
 def path_coordinate(kind: str, pose: Array, vel: Array) -> tuple[Array, Array]:
-    """(s, ṡ) of the primitive from the object pose and velocity (3,) each."""
-    if kind == "tipping":
-        return pose[2], vel[2]
-    return pose[0], vel[0]
+    """(s, ṡ) of the primitive from the object pose and velocity (3,) each (the law's
+    :meth:`~ihm_jax.dynamics.primitives.Law.path_coordinate`)."""
+    return primitive_law(kind).path_coordinate(pose, vel)
 
 
 def at_goal(kind: str, cl: ClosedLoopOptions, goal, pose_before, pose_now):
@@ -289,7 +289,7 @@ def control_step(
     # rate, so the kinetic-friction direction is the one the object will move in (at a
     # reversal the measured rate is ≈ 0 and its sign is chatter).
     v_mid = v + 0.5 * dt * a_cmd if cl.midpoint else v
-    motion = mech.object_motion(opts.kind, scene, s, v_mid, a_cmd)
+    motion = opts.law.object_motion(scene, s, v_mid, a_cmd)
     # Sliding direction with a dead band: the measured rate near a reversal or at
     # rest is contact chatter, and a sign flipping with it flips the planned forces.
     slide = None

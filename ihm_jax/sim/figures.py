@@ -26,6 +26,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib import animation
 
+from ..dynamics.primitives import law
 from ..io import atomic_target, save_figure
 from ..plots import tidy_ylim
 
@@ -36,7 +37,7 @@ _DPI = 90
 
 def _plan_arrays(p) -> dict[str, np.ndarray]:
     valid = np.asarray(p.valid)
-    return {k: np.asarray(v)[valid] for k, v in p._asdict().items()}
+    return {k: np.asarray(v)[valid] for k, v in p.steps().items()}
 
 
 def _fig(nrows, title, path, body):
@@ -57,16 +58,20 @@ def _decimate(r, every: int):
     return {k: np.asarray(v)[::every] for k, v in r._asdict().items()}
 
 
-def simulation_figures(r, p, scene, kind: str, out, label: str = "simulation") -> list[Path]:
-    """Write the figure set of one rollout ``r`` against its plan ``p`` into ``out``."""
+def simulation_figures(r, p, out, label: str = "simulation") -> list[Path]:
+    """Write the figure set of one rollout ``r`` against its plan ``p`` (a
+    :class:`~ihm_jax.planner.Plan` with its model: the scene and the kind) into ``out``."""
+    if p.model is None:
+        raise ValueError("simulation_figures needs a Plan that carries its model (from plan())")
+    scene, kind = p.model.primitive.scene, p.model.options.kind
     out = Path(out)
     pl = _plan_arrays(p)
     every = max(1, r.t.size // 2000)
     s = _decimate(r, every)
     t = s["t"]
-    col = 2 if kind == "tipping" else 0
-    unit = "rad" if kind == "tipping" else "m"
-    name = "θ" if kind == "tipping" else "x"
+    lw = law(kind)
+    col, _, unit = lw.coordinate
+    name = "θ" if lw.angular else "x"
     files = []
 
     def position(axes):
@@ -179,6 +184,7 @@ def mechanism_gif(r, scene, kind: str, path, max_frames: int = 50) -> Path:
     j2 = l1 * np.stack([np.cos(q[:, 0]), np.sin(q[:, 0])], 1)
     tip = j2 + l2 * np.stack([np.cos(q[:, 0] + q[:, 1]), np.sin(q[:, 0] + q[:, 1])], 1)
     pose = r.object_pose
+    disk = law(kind).shape == "disk"
     frames = np.unique(np.linspace(0, r.t.size - 1, max_frames).round().astype(int))
     pts = np.concatenate([np.zeros((1, 2)), j2, tip, pose[:, :2]])
     fin = np.all(np.isfinite(pts), axis=1)
@@ -189,7 +195,7 @@ def mechanism_gif(r, scene, kind: str, path, max_frames: int = 50) -> Path:
 
     def outline(k):
         x, y, th = pose[k]
-        if kind == "rolling":
+        if disk:
             a = np.linspace(0, 2 * np.pi, 50)
             return np.stack([x + 0.5 * h * np.cos(a), y + 0.5 * h * np.sin(a)], 1)
         box = np.array([[-w, -h], [w, -h], [w, h], [-w, h], [-w, -h]]) / 2
@@ -202,7 +208,7 @@ def mechanism_gif(r, scene, kind: str, path, max_frames: int = 50) -> Path:
         ol = outline(k)
         ax.fill(ol[:, 0], ol[:, 1], color="tab:cyan", alpha=0.3)
         ax.plot(ol[:, 0], ol[:, 1], color="tab:blue", lw=1.2)
-        if kind == "rolling":
+        if disk:
             x, y, th = pose[k]
             ax.plot([x, x + 0.5 * h * np.cos(th)], [y, y + 0.5 * h * np.sin(th)], color="tab:blue")
         ax.plot([0, j2[k, 0], tip[k, 0]], [0, j2[k, 1], tip[k, 1]], "-o", color="k", lw=3, ms=4)

@@ -69,7 +69,7 @@ from ..hand.config import HandConfig
 from ..hand.model import Grasp, Hand, contact_frame, finger_params, plane_normal, point_to_plane
 from ..hand.plan3d import SupportOptions, support_plans
 from ..hand.support import SupportProblem, SupportStatus, solve_support, support_status
-from ..planner import Plan, PlanOptions, Primitive, StepStatus, plan_batch
+from ..planner import PlanOptions, Primitive, StepStatus, plan_batch
 from ..trajectory import GRID_EPS, padded_steps
 from .config import SearchSection, SkillConfig
 from .task import Task, pose
@@ -831,7 +831,7 @@ def with_path(
 
 def _primitive(template, tab, c, plans, S, valid, base, leg, k, t0, cost):
     v = np.asarray(valid)
-    P = {f: np.asarray(getattr(plans, f))[c][v] for f in Plan._fields}
+    P = {f: np.asarray(a)[c][v] for f, a in plans.steps().items()}
     u0, u1, T, off = (float(x[c]) for x in (tab.u_start, tab.u_end, tab.duration, tab.offset))
     R = leg.poses[0][:3, :3]
     start = pose(base[:3, 3] + base[:3, :3] @ np.array([0.0, u0, leg.v]), R)

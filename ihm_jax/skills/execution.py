@@ -159,7 +159,7 @@ def execute(
             f"primitive {k}: {x0:.4f} → {goal:.4f} m, simulated end {end[0]:.4f} m "
             f"(error {err * 1e3:.3f} mm)"
         )
-        plan_np = {f: np.asarray(getattr(p, f))[valid] for f in p._fields}
+        plan_np = {f: np.asarray(a)[valid] for f, a in p.steps().items()}
         outcomes.append(PrimitiveOutcome(k, x0, goal, end, err, m, True, r, plan_np))
         carried = float(end[0]) if np.isfinite(end[0]) else math.nan
         if not np.isfinite(carried):

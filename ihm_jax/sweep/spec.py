@@ -48,6 +48,7 @@ from ..config import (
     parse_config,
     validation_message,
 )
+from ..dynamics.primitives import law
 from ..presets import PRESETS, preset_config
 
 __all__ = ["MAX_VARIANTS", "FieldRule", "SpecError", "SweepSpec", "load_spec", "parse_spec"]
@@ -209,7 +210,7 @@ class SweepSpec:
 
     def tied(self, field: str) -> tuple[str, ...]:
         """Fields that move with ``field``: a sliding/rolling start moves its whole path."""
-        if field == "object.position[0]" and self.kind in ("sliding", "rolling"):
+        if field == "object.position[0]" and law(self.kind).start_on_path:
             return tuple(
                 f"primitive.waypoints[{i}]" for i in range(len(self.base.primitive.waypoints))
             )
@@ -232,11 +233,11 @@ def _check_field(base: Config, field: str, rule: FieldRule) -> None:
         if unset:
             hint = f"; the base config leaves it at its default ({unset} to vary it)"
         raise SpecError(f"vary.{field}: not a continuous field of the base config{hint}")
-    kind = base.primitive.kind
+    on_path = law(base.primitive.kind).start_on_path
     if field == "primitive.waypoints[0]":
         where = (
             "it is the start, tied to object.position[0]; vary that and the path moves with it"
-            if kind in ("sliding", "rolling")
+            if on_path
             else "a tip starts from rest at angle 0"
         )
         raise SpecError(f"vary.{field}: cannot vary: {where}")
@@ -245,7 +246,7 @@ def _check_field(base: Config, field: str, rule: FieldRule) -> None:
     for value in rule.probes():
         d = {k: dict(v) for k, v in data.items()}
         assign_field(d, full, field, value)
-        if field == "object.position[0]" and kind in ("sliding", "rolling"):
+        if field == "object.position[0]" and on_path:
             shift = value - base.object.position[0]
             d.setdefault("primitive", {})["waypoints"] = [
                 w + shift for w in base.primitive.waypoints
