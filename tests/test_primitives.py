@@ -29,7 +29,7 @@ def test_every_kind_and_ground_model_has_its_law_and_bad_ones_are_named():
     # PlanOptions stores the enum; a string kind is accepted and compares equal.
     opts = PlanOptions(kind="tipping")
     assert opts.kind is Kind.TIPPING and opts.kind == "tipping" and opts.law is law("tipping")
-    with pytest.raises(ValueError, match="PlanOptions.kind"):
+    with pytest.raises(ValueError, match=r"PlanOptions\.kind"):
         PlanOptions(kind="pushing")
 
 
@@ -97,12 +97,13 @@ def test_the_config_asks_the_law():
 
     base = preset_config("rolling").model_dump(exclude_defaults=True)
     bad = {**base, "object": {**base["object"], "shape": "box", "size": [0.04, 0.04]}}
-    with pytest.raises((ConfigError, ValueError), match="needs object.shape = 'disk'"):
+    with pytest.raises((ConfigError, ValueError), match=r"needs object\.shape = 'disk'"):
         parse_config(bad)
     bad = {**base, "solver": {**base.get("solver", {}), "ground_model": "edges"}}
     with pytest.raises((ConfigError, ValueError), match="applies to sliding only"):
         parse_config(bad)
     tip = preset_config("tipping").model_dump(exclude_defaults=True)
-    bad = {**tip, "primitive": {**tip["primitive"], "waypoints": [0.1, 0.3]}}
+    way = [0.1, *tip["primitive"]["waypoints"][1:]]
+    bad = {**tip, "primitive": {**tip["primitive"], "waypoints": way}}
     with pytest.raises((ConfigError, ValueError), match="must be 0 for tipping"):
         parse_config(bad)
