@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from . import _devices
+from . import _devices, params
 from .dynamics import mechanism as mech
 from .dynamics.finger import (
     Elbow,
@@ -574,7 +574,7 @@ class TorqueSegments(NamedTuple):
 def _torque_segments(prim: Primitive, opts: PlanOptions, n_steps: int) -> TorqueSegments:
     lw = opts.law
     inf = jnp.full(2, jnp.inf, prim.scene.mass.dtype)
-    scene = dataclasses.replace(prim.scene, c_range=jnp.stack([-inf[0], inf[1]]))
+    scene = params.replace(prim.scene, {"c_range": jnp.stack([-inf[0], inf[1]])})
     grid = time_grid(jnp.sum(prim.durations), opts.dt, n_steps)
     kin = _kinematics(make_model(prim, opts), grid.times)
     _path, motion, _pk, q, qd, qdd, reachable, singular = kin

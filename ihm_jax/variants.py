@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import params
 from .planner import Primitive
 
 __all__ = ["randomize"]
@@ -53,27 +52,14 @@ def randomize(
     durations = stack.durations * factor(stack.durations.shape[1:])
     if keep_total_duration:
         durations = durations * (stack.durations.sum(1) / durations.sum(1))[:, None]
-    scene = stack.scene
+    out = params.replace(stack, {"waypoints": waypoints, "durations": durations})
     if vary_scene:
-        f = scene.finger
-        k1, k2, k3 = factor(), factor(), factor()
-        finger = dataclasses.replace(f, m1=f.m1 * k1, i1=f.i1 * k1, m2=f.m2 * k2, i2=f.i2 * k2)
-        scene = dataclasses.replace(
-            scene,
-            finger=finger,
-            mass=scene.mass * k3,
-            inertia=scene.inertia * k3,
-            mu_finger=scene.mu_finger * factor(),
-            mu_ground=scene.mu_ground * factor(),
-        )
+        k1, k2, k3, k_mu, k_mug = (factor() for _ in range(5))
+        by = {"finger.m1": k1, "finger.i1": k1, "finger.m2": k2, "finger.i2": k2}
+        by |= {"mass": k3, "inertia": k3, "mu_finger": k_mu, "mu_ground": k_mug}
+        out = params.replace(out, {f"scene.{a}": (lambda v, k=k: v * k) for a, k in by.items()})
     if vary_size:
         k = factor()
-        start = scene.start.at[:, 1].multiply(k)
-        scene = dataclasses.replace(
-            scene,
-            size=scene.size * k[:, None],
-            contact=scene.contact * k[:, None],
-            start=start,
-            inertia=scene.inertia * k**2,
-        )
-    return dataclasses.replace(stack, scene=scene, waypoints=waypoints, durations=durations)
+        by = {"size": k[:, None], "contact": k[:, None], "start[1]": k, "inertia": k**2}
+        out = params.replace(out, {f"scene.{a}": (lambda v, k=k: v * k) for a, k in by.items()})
+    return out

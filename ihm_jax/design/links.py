@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import params
 from ..planner import PlanOptions, Primitive
 from . import optimise
 from .metrics import Temperatures, design_steps, plan_metrics
@@ -86,17 +87,10 @@ class LinkDesignResult(NamedTuple):
 def scale_links(prims: Primitive, z: jax.Array) -> Primitive:
     """Primitives whose finger links are scaled by e^z (2,): lengths, COMs, rod inertias."""
     k1, k2 = jnp.exp(z[0]), jnp.exp(z[1])
-    f = prims.scene.finger
-    finger = dataclasses.replace(
-        f,
-        l1=f.l1 * k1,
-        l2=f.l2 * k2,
-        lc1=f.lc1 * k1,
-        lc2=f.lc2 * k2,
-        i1=f.i1 * k1**2,
-        i2=f.i2 * k2**2,
+    by = {"l1": k1, "l2": k2, "lc1": k1, "lc2": k2, "i1": k1**2, "i2": k2**2}
+    return params.replace(
+        prims, {f"scene.finger.{name}": (lambda v, k=k: v * k) for name, k in by.items()}
     )
-    return dataclasses.replace(prims, scene=dataclasses.replace(prims.scene, finger=finger))
 
 
 def coverage(

@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import params
 from ..planner import PlanOptions, Primitive, StepStatus, plan_batch
 from ..presets import PRESETS, randomized
 
@@ -200,15 +201,9 @@ def check_range(
     """
     from .metrics import design_steps
 
-    scene = dataclasses.replace(
-        prims.scene,
-        c_range=jnp.broadcast_to(
-            jnp.asarray(c_range, prims.scene.c_range.dtype), prims.scene.c_range.shape
-        ),
-    )
     total = float(np.asarray(jnp.sum(prims.durations, axis=1)).max())
     o = dataclasses.replace(opts, n_steps=design_steps(total, opts.dt))
-    p = plan_batch(dataclasses.replace(prims, scene=scene), o)
+    p = plan_batch(params.replace(prims, {"scene.c_range": c_range}), o)
     st = np.asarray(p.status)
     feas = np.all((st == StepStatus.OK) | ~np.asarray(p.valid), axis=1)
     return {

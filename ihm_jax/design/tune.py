@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import params
 from ..planner import PlanOptions, Primitive
 from . import optimise
 from .metrics import PlanMetrics, Temperatures, design_steps, plan_metrics
@@ -105,10 +106,9 @@ def _loss(z, prim: Primitive, opts: PlanOptions, n_steps: int, aux):
     w, budget, peak0, width0, limit, temp = aux
     free = w[2] > 0
     T = jnp.where(free, jnp.exp(z), budget * jax.nn.softmax(z))
-    scene = dataclasses.replace(
-        prim.scene, torque_limit=jnp.minimum(prim.scene.torque_limit, limit)
+    p = params.replace(
+        prim, {"durations": T, "scene.torque_limit": lambda lim: jnp.minimum(lim, limit)}
     )
-    p = dataclasses.replace(prim, durations=T, scene=scene)
     c_scale = jnp.maximum(width0, 1.0)
     m = plan_metrics(p, opts, n_steps, Temperatures(torque=temp * peak0, c=temp * c_scale))
     peak = m.peak_torque / peak0
@@ -212,11 +212,13 @@ def tune(
     best_z = state.best_params
     free = options.objective == "time"
     T = np.asarray(jnp.exp(best_z) if free else budget[:, None] * jax.nn.softmax(best_z, axis=1))
-    scene = dataclasses.replace(
-        prims.scene,
-        torque_limit=jnp.minimum(prims.scene.torque_limit, jnp.asarray(limit)[:, None]),
+    tuned = params.replace(
+        prims,
+        {
+            "durations": T,
+            "scene.torque_limit": lambda lim: jnp.minimum(lim, jnp.asarray(limit)[:, None]),
+        },
     )
-    tuned = dataclasses.replace(prims, durations=jnp.asarray(T), scene=scene)
     after = _exact_metrics(tuned, opts, n_steps)
     return TuneResult(
         durations=T,

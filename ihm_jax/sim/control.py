@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from .. import params
 from ..dynamics import mechanism as mech
 from ..dynamics.primitives import law as primitive_law
 from ..planner import PlanModel, PlanOptions, StepStatus
@@ -304,7 +305,7 @@ def control_step(
         # The step with the loop's extra margin from the cones' edges where it is
         # feasible, else the primitive's own.
         extra = jnp.asarray(cl.friction_safety, scene.friction_safety.dtype)
-        safer = dataclasses.replace(scene, friction_safety=scene.friction_safety * extra)
+        safer = params.replace(scene, {"friction_safety": lambda s: s * extra})
         tau_s, status_s = solve_step(safer, opts, motion, slide)
         use = status_s == StepStatus.OK
         tau = jnp.where(use, tau_s, tau)
