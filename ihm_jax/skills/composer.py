@@ -1,53 +1,28 @@
 r"""Task → a feasible sequence of 1-DoF primitives with finger roles, by batched search.
 
-The composer turns a :class:`~ihm_jax.skills.task.Task` into primitives, each with a
+:func:`compose` turns a :class:`~ihm_jax.skills.task.Task` into primitives, each with a
 manipulating finger, supporting fingers, a contact point, a duration and the switches
-between them, and keeps the best candidate. Data flow, one way:
+between them (docs/skills.md, "The composer", has the whole method):
 
-1. **Roles.** A finger can manipulate a leg if its plane holds the leg's motion, the
-   hand's gravity and the object's COM, the object's body axes are the plane's
-   (body x along the plane normal), and the object rests on the plane's ground line
-   (COM height h/2). The other fingers support the box on its bottom face, at the
-   points where their planes cross it, spread along the motion by ``support_spreads``
-   × w/2. Fingers that cannot manipulate are reported with the reason.
-2. **Candidates.** Each leg is cut at ``grid`` equally spaced split points
-   :math:`u_0 < u_1 < \dots < u_N` (along the motion); every segment
-   :math:`(u_i, u_j)`, i < j, is a candidate primitive for every contact offset
-   (a point on the top face, ``contact_offsets`` × w/2 from its centre) and mean speed
-   (``speeds``; duration :math:`T = \max(|u_j - u_i| / v, T_{min})` rounded up to whole
-   control steps; a segment that would take longer than :math:`T_{max}` at speed v is
-   not a candidate, so a long, slow leg is split). A translation of a box is a
-   **sliding** primitive: one rest-to-rest 3-4-5 segment.
-3. **Batched evaluation.** All candidates of all legs are planned in one
-   :func:`~ihm_jax.planner.plan_batch` call (every step's LP, the hand's transmission
-   range and torque limits as constraints). The support fingers' forces are SOCPs
-   (:func:`~ihm_jax.hand.plan3d.support_plan`, every step), solved lazily in fixed-size
-   vmapped batches: only for candidates on a best path (next point). A candidate is
-   feasible when every step's LP and SOCP is solved and the finger's links stay clear
-   of the box and the support plane (:func:`~ihm_jax.dynamics.clearance.link_clearance`;
-   the LP has no link geometry).
-4. **Composition.** Primitives are rest to rest, so they decouple: the best
-   composition of a leg is a shortest path over the split points, a segment costing
-   its best feasible candidate's
+1. **Roles**: the fingers whose plane holds a leg's motion can manipulate it; the others
+   support the box on its bottom face.
+2. **Candidates** (:func:`candidates`, a :class:`CandidateTable`): every segment
+   :math:`(u_i, u_j)` of a leg's split points, every contact offset and mean speed, as
+   one batched :class:`~ihm_jax.planner.Primitive` (a translation is a sliding
+   primitive).
+3. **Evaluation**: all candidates in one :func:`~ihm_jax.planner.plan_batch` call; the
+   support fingers' SOCPs solved lazily, only for candidates on a best path; links
+   clear of the box and the support plane.
+4. **Composition**: rest-to-rest primitives decouple, so a leg's best composition is a
+   shortest path over the split points, each segment costing
+   :math:`J = w_t T + w_\tau \max_k \|\tau_k\|_\infty + w_f \max_k F^{max}_k`, plus
+   :math:`w_t T_{regrasp}` per switch; found on lower bounds first, its SOCPs then
+   verified, until the best path is verified throughout (exact over the grid).
 
-   .. math:: J = w_t\,T + w_\tau \max_k \|\tau_k\|_\infty + w_f \max_k F^{max}_k
-
-   plus :math:`w_t\,T_{regrasp}` per switch, with at most ``max_primitives``
-   primitives. The search is exact over the grid. At a switch the object is at rest:
-   the manipulating finger lifts off and re-establishes contact at the next
-   primitive's contact point while the supports alone hold the object (a static
-   SOCP, checked). The role assignment (manipulator, support spread) is chosen per
-   task, the cheapest feasible one.
-
-   The shortest path is first found on lower-bound costs (candidates whose supports are
-   not yet verified count as support-feasible with zero support force); the SOCPs of
-   its candidates are solved, failures struck out and verified costs made exact, and
-   the search repeats until the best path is verified throughout. This is exact, and
-   solves the SOCPs of a few candidates instead of all of them.
-
-An impossible task (beyond the finger's reach, outside every finger's plane, too heavy
-for the transmission range…) returns ``feasible = False`` and a reason naming the
-furthest point reached and the failure that stops it.
+An impossible task returns ``feasible = False`` and a reason naming the furthest point
+reached and the failure that stops it. Each chosen primitive carries its
+:class:`~ihm_jax.planner.PlanModel` (the candidate's own leaves), which the execution
+re-plans and simulates without a config in between.
 """
 
 from __future__ import annotations
@@ -69,7 +44,7 @@ from ..hand.config import HandConfig
 from ..hand.model import Grasp, Hand, contact_frame, finger_params, plane_normal, point_to_plane
 from ..hand.plan3d import SupportOptions, support_plans
 from ..hand.support import SupportProblem, SupportStatus, solve_support, support_status
-from ..planner import PlanOptions, Primitive, StepStatus, plan_batch
+from ..planner import PlanModel, PlanOptions, Primitive, StepStatus, make_model, plan_batch
 from ..trajectory import GRID_EPS, padded_steps
 from .config import SearchSection, SkillConfig
 from .task import Task, pose
@@ -125,7 +100,8 @@ class ComposedPrimitive:
     goal: np.ndarray  # (4, 4)
     contact: np.ndarray  # (2,) planar contact point in the object's COM frame
     speed: float  # mean speed [m/s] of the candidate
-    config: Config  # the planar primitive (for re-planning and simulation)
+    config: Config  # the planar primitive as a config (written with the composition)
+    model: PlanModel  # the planar primitive planned (its own grid): re-planned, simulated
     plan: dict  # Plan fields, numpy, valid steps
     support: dict  # SupportPlan fields, numpy, valid steps
     peak_torque: float  # max |T_i| [N m]
@@ -837,6 +813,9 @@ def _primitive(template, tab, c, plans, S, valid, base, leg, k, t0, cost):
     start = pose(base[:3, 3] + base[:3, :3] @ np.array([0.0, u0, leg.v]), R)
     goal = pose(base[:3, 3] + base[:3, :3] @ np.array([0.0, u1, leg.v]), R)
     cfg = with_path(template, u0, u1, T, off)
+    # The candidate's own primitive (the batch's row c), on the grid of its duration.
+    prim = jax.tree.map(lambda a: a[c], plans.model.primitive)
+    model = make_model(prim, dataclasses.replace(plans.model.options, n_steps=None))
     cdef = P["c_defined"]
     cr = (
         (float(np.min(P["c"][cdef])), float(np.max(P["c"][cdef])))
@@ -853,6 +832,7 @@ def _primitive(template, tab, c, plans, S, valid, base, leg, k, t0, cost):
         contact=np.array([off, template.contact.position[1]]),
         speed=abs(u1 - u0) / T,
         config=cfg,
+        model=model,
         plan=P,
         support=S,
         peak_torque=float(np.abs(P["tau"]).max()),

@@ -24,12 +24,13 @@ import time
 
 import numpy as np
 
+from .. import params
 from ..hand.rigid import rot_x
 from ..planner import StepStatus, make_model, plan
 from ..sim.control import ClosedLoopOptions
 from ..sim.model import SimOptions, build_model
 from ..sim.rollout import Rollout, closed_loop, open_loop, tracking_metrics
-from .composer import Composition, with_path
+from .composer import Composition
 from .config import SkillConfig
 
 __all__ = ["PrimitiveOutcome", "TaskOutcome", "execute"]
@@ -119,13 +120,13 @@ def execute(
     outcomes: list[PrimitiveOutcome] = []
     carried: float | None = None
     for k, cp in enumerate(comp.primitives):
-        c = cp.config
-        x0, goal = c.primitive.waypoints[0], c.primitive.waypoints[-1]
+        model = cp.model
+        prim, opts = model.primitive, model.options
+        x0, goal = float(prim.waypoints[0]), float(prim.waypoints[-1])
         if carried is not None:  # task-level feedback: start from the simulated end
             x0 = carried
-            c = with_path(c, x0, goal)
-        prim, opts = c.primitive_arrays(), c.options()
-        model = make_model(prim, opts)
+            prim = params.replace(prim, {"waypoints[0]": x0, "scene.start[0]": x0})
+            model = make_model(prim, opts)
         p = plan(model)
         valid = np.asarray(p.valid)
         st = np.asarray(p.status)[valid]
