@@ -301,7 +301,7 @@ def _closed_loop(a) -> int:
     import numpy as np
 
     from ihm_jax.io import write_json
-    from ihm_jax.planner import plan_batch
+    from ihm_jax.planner import make_model, plan_batch
     from ihm_jax.presets import preset
     from ihm_jax.sim.batch import (
         Thresholds,
@@ -330,7 +330,8 @@ def _closed_loop(a) -> int:
     reps = -(-a.n // k)
     tile = lambda x: np.concatenate([np.asarray(x)] * reps)[: a.n]  # noqa: E731
     tau, pose, ok = (tile(x) for x in plan_inputs(p))
-    world_prims = jax.tree.map(tile, prims)
+    world_models = jax.tree.map(tile, p.model)  # each world's, as planned
+    model = make_model(prim, opts)
     world_fields = {f: tile(v) for f, v in fields.items()}
     cl = ClosedLoopOptions(period=opts.dt)
     n_periods = loop_periods(prims.durations, cl)
@@ -338,14 +339,14 @@ def _closed_loop(a) -> int:
     dtype = np.float64 if a.float64 else np.float32
     if not a.float64:
         jax.config.update("jax_enable_x64", False)
-        world_prims = jax.tree.map(lambda x: np.asarray(x, np.float32), world_prims)
+        world_models = jax.tree.map(lambda x: np.asarray(x, np.float32), world_models)
         world_fields = {f: np.asarray(v, np.float32) for f, v in world_fields.items()}
         tau, pose = tau.astype(np.float32), pose.astype(np.float32)
-        prim = jax.tree.map(lambda x: np.asarray(x, np.float32), prim)
+        model = jax.tree.map(lambda x: np.asarray(x, np.float32), model)
     mx = put_model(sm.model)
     th = Thresholds.execution(a.kind)
-    roll = make_batch_rollout(sm, mx, sub, th, closed_loop=(prim, opts, cl, n_periods))
-    arrays, tree, names = roll.inputs(tau, pose, ok, world_prims, world_fields)
+    roll = make_batch_rollout(sm, mx, sub, th, closed_loop=(model, cl, n_periods))
+    arrays, tree, names = roll.inputs(tau, pose, ok, world_models, world_fields)
     args, shards = roll.place(arrays)
     t0 = time.perf_counter()
     with jax.default_matmul_precision(None if a.matmul_precision == "default" else "highest"):

@@ -117,9 +117,10 @@ def test_failures_are_reported_as_such_in_both_engines():
         mjx.put_model(sm.model),
         physics_substeps(opts.dt, sopts.timestep),
         th,
-        closed_loop=(prim0, opts, cl, loop_periods(prim0.durations, cl)),
+        closed_loop=(make_model(prim0, opts), cl, loop_periods(prim0.durations, cl)),
     )
-    res = fn(tau, pose, ok, prims=prims, model_fields=fields)
+    models = jax.vmap(lambda q: make_model(q, opts))(prims)  # world 1's is poisoned
+    res = fn(tau, pose, ok, models=models, model_fields=fields)
     v = [Verdict(int(x)) for x in np.asarray(res.verdict)]
     assert v[0] in failed and v[1] == Verdict.CONTROL_FAILED, v
     assert np.all(np.asarray(res.control_failure_steps) > 0)
@@ -146,10 +147,10 @@ def test_mjx_closed_loop_with_variant_models_agrees_with_the_c_engine():
         mjx.put_model(sm.model),
         physics_substeps(opts.dt, sopts.timestep),
         Thresholds.execution("rolling"),
-        closed_loop=(prim0, opts, cl, loop_periods(prims.durations, cl)),
+        closed_loop=(make_model(prim0, opts), cl, loop_periods(prims.durations, cl)),
     )
-    res = fn(tau, pose, ok, prims=prims, model_fields=fields)
-    nominal = fn(tau, pose, ok, prims=prims)  # the same program, the nominal model
+    res = fn(tau, pose, ok, models=pb.model, model_fields=fields)  # each world's, as planned
+    nominal = fn(tau, pose, ok, models=pb.model)  # the same program, the nominal MuJoCo model
     off = []
     for i in range(3):
         prim = jax.tree.map(lambda a, i=i: a[i], prims)

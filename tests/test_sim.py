@@ -418,7 +418,7 @@ def test_mjx_closed_loop_stops_at_the_goal_like_the_c_loop(sliding):
     assert c_final <= 1e-3
     n_periods = round((0.3 + cl.settle_time) / cl.period)
     fn = make_batch_rollout(
-        sm, mjx.put_model(sm.model), 20, closed_loop=(prim, opts, cl, n_periods)
+        sm, mjx.put_model(sm.model), 20, closed_loop=(make_model(prim, opts), cl, n_periods)
     )
     tau, pose, ok = plan_inputs(p)
     res = fn(tau, pose, ok)

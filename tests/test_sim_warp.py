@@ -180,7 +180,7 @@ def test_warp_closed_loop_stops_at_the_goal_like_jax_mjx():
 
     import jax.numpy as jnp
 
-    from ihm_jax.planner import plan
+    from ihm_jax.planner import make_model, plan
     from ihm_jax.sim.control import ClosedLoopOptions
     from ihm_jax.sim.mjx import load_mjx
 
@@ -195,7 +195,7 @@ def test_warp_closed_loop_stops_at_the_goal_like_jax_mjx():
     x = {}
     for impl in ("jax", "warp"):
         mx = mjx.put_model(sm.model, impl=impl)
-        fn = make_batch_rollout(sm, mx, 20, closed_loop=(prim, opts, cl, n_periods))
+        fn = make_batch_rollout(sm, mx, 20, closed_loop=(make_model(prim, opts), cl, n_periods))
         x[impl] = np.asarray(fn(tau, pose, ok).object_pose[:, :, 0])
     for w in x["warp"]:
         assert abs(w[-1] - 0.06) <= 1e-3

@@ -72,7 +72,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from ..sim.mjx import put_model
 
         tau, pose, ok = plan_inputs(p)
-        loop = (prim, opts, cl, loop_periods(prim.durations, cl)) if args.closed_loop else None
+        loop = (model, cl, loop_periods(prim.durations, cl)) if args.closed_loop else None
         fn = make_batch_rollout(
             sm,
             put_model(sm.model, args.impl),
@@ -164,7 +164,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..io import write_json, write_npz
-    from ..planner import plan_batch
+    from ..planner import make_model, plan_batch
     from ..sim.batch import (
         Thresholds,
         Verdict,
@@ -231,10 +231,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
             mx,
             sub,
             thresholds,
-            closed_loop=(prim, opts, cl, n_periods),
+            closed_loop=(make_model(prim, opts), cl, n_periods),
             progress=_progress("validate --closed-loop", "control periods"),
         )
-        extra = dict(prims=prims, model_fields=fields)
+        extra = dict(models=p.model, model_fields=fields)  # each world's, as planned
         chunk = args.chunk or args.n
     else:
         thresholds = Thresholds(final_error=2e-3 if args.tolerance is None else args.tolerance)
@@ -252,7 +252,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
         kw = {}
         if closed:
-            kw["prims"] = jax.tree.map(cut, extra["prims"])
+            kw["models"] = jax.tree.map(cut, extra["models"])
             if extra["model_fields"] is not None:
                 kw["model_fields"] = {k: cut(v) for k, v in extra["model_fields"].items()}
         res = fn(*(cut(x) for x in (tau, pose, ok)), **kw)

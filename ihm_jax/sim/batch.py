@@ -40,7 +40,7 @@ from jax import Array
 
 from .. import _devices
 from ..dynamics.primitives import law
-from ..planner import Plan, PlanOptions, Primitive, StepStatus, make_model
+from ..planner import Plan, PlanModel, StepStatus
 from .control import (
     ClosedLoopOptions,
     at_goal,
@@ -314,13 +314,13 @@ def make_batch_rollout(
     mx,
     substeps: int,
     thresholds: Thresholds = Thresholds(),
-    closed_loop: tuple[Primitive, PlanOptions, ClosedLoopOptions, int] | None = None,
+    closed_loop: tuple[PlanModel, ClosedLoopOptions, int] | None = None,
     stop_at_goal: bool = True,
     devices: int | None = None,
     progress: Callable | None = None,
 ):
     """A :class:`BatchRollout`: ``(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,),
-    prims=None, model_fields=None) → BatchResult``.
+    models=None, model_fields=None) → BatchResult``.
 
     The worlds are split over at most ``devices`` local devices (None: all; CPU cores
     count after :func:`ihm_jax.use_cpu_cores`), one jitted, vmapped block per device.
@@ -331,10 +331,12 @@ def make_batch_rollout(
         ``put_model(sm.model, impl="warp")`` (float32).
       substeps: physics steps per plan step (plan dt / timestep).
       thresholds: verdict limits.
-      closed_loop: ``(prim, opts, cl, n_periods)``: close the loop every plan step from
-        the simulated state for ``n_periods`` periods (:mod:`ihm_jax.sim.control`;
-        torques then come from the controller, ``tau`` only sizes the batch). ``prims``
-        passed to the call (a leading batch axis) give every world its own primitive.
+      closed_loop: ``(model, cl, n_periods)``: close the loop every plan step from
+        the simulated state for ``n_periods`` periods, tracking the
+        :class:`~ihm_jax.planner.PlanModel` (:mod:`ihm_jax.sim.control`; torques then
+        come from the controller, ``tau`` only sizes the batch). ``models`` passed to
+        the call (a batch of models with a leading axis, as a batched plan carries
+        them: ``plan_batch(...).model``) give every world its own.
       stop_at_goal: closed loop only: a world whose object is at the last waypoint
         within ``cl.goal_tolerance`` and at rest (mean rate over the period) after the
         primitive's time is frozen there, as :func:`ihm_jax.sim.rollout.closed_loop`
@@ -348,7 +350,7 @@ def make_batch_rollout(
     from .mjx import load_mjx
 
     if closed_loop is not None:
-        cl_period, plan_dt = closed_loop[2].period, closed_loop[1].dt
+        cl_period, plan_dt = closed_loop[1].period, closed_loop[0].options.dt
         h = float(sm.model.opt.timestep)
         if physics_substeps(cl_period, h) != substeps:
             raise ValueError(
@@ -530,15 +532,16 @@ def make_batch_rollout(
         zero = jnp.zeros((), jnp.int32)
         return judge(obs, pose_ref, ok, finite, vmax, None, zero, n - 1, dtype)
 
-    def closed_block(tau, pose_ref, ok, counts, d0, prims, fields):
+    def closed_block(tau, pose_ref, ok, counts, d0, models, fields):
         """The closed loop of a block of worlds: a scan over periods around a vmap."""
         assert closed_loop is not None
-        prim0, popts, cl, n_periods = closed_loop
+        model0, cl, n_periods = closed_loop
         dtype = mx.opt.timestep.dtype
         b = tau.shape[0]
         cast = lambda x: jnp.asarray(x, dtype)  # noqa: E731
-        prim_axis = None if prims is None else 0
-        prims = jax.tree.map(cast, prim0 if prims is None else prims)
+        model_axis = None if models is None else 0
+        # Each world's model (its path's coefficients, computed once, by the planner).
+        models = jax.tree.map(cast, model0 if models is None else models)
         mxb, m_axes = mx, None
         if fields:
             mxb = mx.replace(**{k: jnp.asarray(v, dtype) for k, v in fields.items()})
@@ -551,12 +554,6 @@ def make_batch_rollout(
             lambda x: jnp.broadcast_to(x, (b, *x.shape)), initial_control_state(dtype)
         )
         period_s = jnp.asarray(cl.period, dtype)
-        # Each world's path coefficients, once for the whole run.
-        models = (
-            make_model(prims, popts)
-            if prim_axis is None
-            else jax.vmap(lambda p: make_model(p, popts))(prims)
-        )
 
         def world(m, model, ok, count, d, cs, done, seen, prev, k):
             """One period of one world; a world past its own periods (or at its goal)
@@ -590,7 +587,7 @@ def make_batch_rollout(
             obs = jax.tree.map(lambda a, b: jnp.where(stopped, a, b), seen, obs)
             if stop_at_goal:
                 end = jnp.concatenate([start + d_next.qpos[2:4], d_next.qpos[4:5]])
-                goal = at_goal(popts.kind, cl, model.primitive.waypoints[-1], pose, end)
+                goal = at_goal(model.options.kind, cl, model.primitive.waypoints[-1], pose, end)
                 reached = (k + 1 >= count[1]) & goal
                 done = done | (running & reached)
             return d_next, cs, done, obs, pose, lost, steps, failed
@@ -598,7 +595,7 @@ def make_batch_rollout(
         def period(carry, k):
             d, acc, cs, done, seen, prev, lost, steps, failed = carry
             d, cs, done, obs, prev, dl, ds, df = jax.vmap(
-                world, in_axes=(m_axes, prim_axis, 0, 0, 0, 0, 0, 0, 0, None)
+                world, in_axes=(m_axes, model_axis, 0, 0, 0, 0, 0, 0, 0, None)
             )(mxb, models, ok, counts, d, cs, done, seen, prev, k)
             acc = jax.vmap(health)(d, acc)
             if progress is not None:
@@ -626,7 +623,7 @@ def make_batch_rollout(
 
         return jax.vmap(judged)(obs, pose_ref, ok, finite, vmax, lost_frac, failed, periods, counts)
 
-    def batched(tau, pose_ref, ok, counts, prim_leaves, field_leaves, prim_tree, field_names):
+    def batched(tau, pose_ref, ok, counts, model_leaves, field_leaves, model_tree, field_names):
         """One block of worlds (one device's)."""
         b = tau.shape[0]
         if warp:  # sized for this block: every world's contacts in one list
@@ -637,30 +634,30 @@ def make_batch_rollout(
             d0 = mjx.make_data(mx)
         if closed_loop is None:
             return jax.vmap(open_world, in_axes=(0, 0, 0, None))(tau, pose_ref, ok, d0)
-        prims = None if prim_tree is None else jax.tree.unflatten(prim_tree, prim_leaves)
+        models = None if model_tree is None else jax.tree.unflatten(model_tree, model_leaves)
         fields = dict(zip(field_names, field_leaves))
-        return closed_block(tau, pose_ref, ok, counts, d0, prims, fields)
+        return closed_block(tau, pose_ref, ok, counts, d0, models, fields)
 
-    def program(arrays, shards, prim_tree, field_names):
-        n_prim = 0 if prim_tree is None else prim_tree.num_leaves
+    def program(arrays, shards, model_tree, field_names):
+        n_model = 0 if model_tree is None else model_tree.num_leaves
 
         def block(tau, pose_ref, ok, counts, *rest):
-            fixed = (rest[:n_prim], rest[n_prim:], prim_tree, field_names)
+            fixed = (rest[:n_model], rest[n_model:], model_tree, field_names)
             return batched(tau, pose_ref, ok, counts, *fixed)
 
         return _devices.over_shards(block, arrays, (0,) * len(arrays), shards)
 
     jitted = jax.jit(program, static_argnums=(1, 2, 3))
-    loop = None if closed_loop is None else (closed_loop[0].durations, closed_loop[2])
+    loop = None if closed_loop is None else (closed_loop[0].primitive.durations, closed_loop[1])
     return BatchRollout(jitted, devices, warp, loop)
 
 
 @dataclasses.dataclass(frozen=True)
 class BatchRollout:
-    """``fn(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,), prims=None,
+    """``fn(tau (B, n, 2), pose_ref (B, n, 3), plan_ok (B,), models=None,
     model_fields=None) → BatchResult``.
 
-    ``jitted(arrays, shards, prim_tree, field_names)`` is the compiled program (for
+    ``jitted(arrays, shards, model_tree, field_names)`` is the compiled program (for
     ``.lower`` ahead of time), fed by ``place(arrays) → (arrays, shards)`` with
     ``arrays = inputs(...)``.
     """
@@ -670,14 +667,18 @@ class BatchRollout:
     warp: bool = False
     loop: tuple | None = None  # closed loop: (nominal durations (S,), ClosedLoopOptions)
 
-    def inputs(self, tau, pose_ref, plan_ok, prims=None, model_fields=None):
-        """(arrays, prim_tree, field_names): the flat batched inputs of one call."""
+    def inputs(self, tau, pose_ref, plan_ok, models=None, model_fields=None):
+        """(arrays, model_tree, field_names): the flat batched inputs of one call."""
         if model_fields and self.warp:
             raise ValueError(
                 "per-world models (model_fields) need MJX's JAX implementation; the Warp "
                 "implementation runs one model for every world"
             )
-        prim_leaves, prim_tree = ([], None) if prims is None else jax.tree.flatten(prims)
+        if models is not None and not isinstance(models, PlanModel):
+            raise TypeError(
+                f"models must be a batch of PlanModel (plan_batch(...).model), got {type(models)}"
+            )
+        model_leaves, model_tree = ([], None) if models is None else jax.tree.flatten(models)
         names = tuple(sorted(model_fields or {}))
         fields = [np.asarray(model_fields[k]) for k in names]
         b = len(tau)
@@ -686,24 +687,24 @@ class BatchRollout:
             nominal, cl = self.loop
             durations = (
                 np.broadcast_to(nominal, (b, np.shape(nominal)[-1]))
-                if prims is None
-                else np.asarray(prims.durations)
+                if models is None
+                else np.asarray(models.primitive.durations)
             )
             counts = np.stack(loop_counts(durations, cl), axis=-1).astype(np.int32)
-        arrays = (tau, pose_ref, plan_ok, counts, *prim_leaves, *fields)
+        arrays = (tau, pose_ref, plan_ok, counts, *model_leaves, *fields)
         for a in arrays[1:]:
             if np.shape(a)[:1] != (b,):
                 raise ValueError(
                     f"every batched input needs the leading batch axis of tau ({b}), "
                     f"got shape {np.shape(a)}"
                 )
-        return arrays, prim_tree, names
+        return arrays, model_tree, names
 
     def place(self, arrays) -> tuple[tuple, int]:
         return _devices.place(arrays, (0,) * len(arrays), len(arrays[0]), 1, self.devices)
 
-    def __call__(self, tau, pose_ref, plan_ok, prims=None, model_fields=None) -> BatchResult:
-        arrays, tree, names = self.inputs(tau, pose_ref, plan_ok, prims, model_fields)
+    def __call__(self, tau, pose_ref, plan_ok, models=None, model_fields=None) -> BatchResult:
+        arrays, tree, names = self.inputs(tau, pose_ref, plan_ok, models, model_fields)
 
         def call(arrs, shards):
             return self.jitted(arrs, shards, tree, names)

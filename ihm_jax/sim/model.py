@@ -41,10 +41,9 @@ import numpy as np
 
 from ..dynamics.finger import Elbow, forward_kinematics, inverse_kinematics
 from ..dynamics.mechanism import Scene
+from ..dynamics.primitives import law
 
 __all__ = ["SimModel", "SimOptions", "build_mjcf", "build_model", "contact_point"]
-
-_SHAPES = {"sliding": "box", "tipping": "box", "rolling": "cylinder"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -219,7 +218,7 @@ def _ground_contact(kind: str, w: float, h: float, opts: SimOptions, attrs: str)
     """(object geoms to add, the object–ground pairs) for ``opts.ground_contact``."""
     if opts.ground_contact == "solid":
         return "", f'<pair name="object_ground" geom1="ground" geom2="object" {attrs}/>'
-    if _SHAPES[kind] == "box":
+    if law(kind).shape == "box":
         r = opts.edge_radius
         if not r < 0.5 * min(w, h):
             raise ValueError(
@@ -261,8 +260,7 @@ def build_mjcf(scene: Scene, kind: str, elbow: Elbow = "up", opts: SimOptions = 
       ValueError: unknown kind, a non-physical parameter, or a contact point the
         finger cannot reach at t = 0.
     """
-    if kind not in _SHAPES:
-        raise ValueError(f"kind must be one of {tuple(_SHAPES)}, got {kind!r}")
+    law(kind)  # ValueError naming the kinds for an unknown one
     p = _check_scene(scene)
     f = scene.finger
     l1, l2 = p["finger.l1"], p["finger.l2"]
@@ -296,7 +294,7 @@ def build_mjcf(scene: Scene, kind: str, elbow: Elbow = "up", opts: SimOptions = 
         i = max(i, 1e-12)  # MuJoCo needs positive principal moments
         return _f([i, i, i])
 
-    if _SHAPES[kind] == "box":
+    if law(kind).shape == "box":
         obj_geom = f'<geom name="object" type="box" size="{_f([w / 2, d / 2, h / 2])}"'
     else:
         obj_geom = (
