@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from ..hand.model import Grasp, Hand
-from .model import SimOptions
+from .model import SimOptions, mjcf_preamble
 
 __all__ = ["HandSimModel", "build_hand_model", "hand_tip_positions"]
 
@@ -166,16 +166,7 @@ def build_hand_model(
     g = np.asarray(hand.gravity, float)
     nl = "\n"
     xml = f"""<mujoco model="ihm_hand">
-  <compiler angle="radian" autolimits="true"/>
-  <option timestep="{_f(so.timestep)}" gravity="{_f(g)}"
-          integrator="{so.integrator}" cone="{so.cone}" solver="{so.solver}"
-          iterations="{so.iterations}" ls_iterations="{so.ls_iterations}"
-          tolerance="{_f(so.tolerance)}" impratio="{_f(so.impratio)}"/>
-  <default>
-    <geom contype="0" conaffinity="0" condim="3"/>
-    <joint damping="0" armature="0" frictionloss="0" limited="false"/>
-  </default>
-  <worldbody>
+{mjcf_preamble(so, g)}  <worldbody>
 {nl.join(bodies)}
     <body name="object" pos="{_f(com0)}" quat="{_f(_quat(R0))}">
       <freejoint name="object"/>

@@ -172,6 +172,22 @@ def _f(x) -> str:
     return " ".join(f"{float(v):.17g}" for v in np.atleast_1d(np.asarray(x, dtype=float)))
 
 
+def mjcf_preamble(opts: SimOptions, gravity) -> str:
+    """The compiler, option and default elements of every model built here: the
+    timestep, the MuJoCo ``gravity`` (3,) and the solver settings of ``opts``; geoms
+    collide only through explicit pairs; joints are frictionless, undamped, unlimited."""
+    return f"""  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{_f(opts.timestep)}" gravity="{_f(gravity)}"
+          integrator="{opts.integrator}" cone="{opts.cone}" solver="{opts.solver}"
+          iterations="{opts.iterations}" ls_iterations="{opts.ls_iterations}"
+          tolerance="{_f(opts.tolerance)}" impratio="{_f(opts.impratio)}"/>
+  <default>
+    <geom contype="0" conaffinity="0" condim="3"/>
+    <joint damping="0" armature="0" frictionloss="0" limited="false"/>
+  </default>
+"""
+
+
 def contact_point(scene: Scene, pose) -> np.ndarray:
     """World contact point (2,) of the object at pose (x, y, θ): c + R(θ) r."""
     pose = np.asarray(pose, float)
@@ -320,16 +336,7 @@ def build_mjcf(scene: Scene, kind: str, elbow: Elbow = "up", opts: SimOptions = 
         )
         actuators = '<motor name="u" tendon="coupling" gear="1"/>'
     xml = f"""<mujoco model="ihm_{kind}">
-  <compiler angle="radian" autolimits="true"/>
-  <option timestep="{_f(opts.timestep)}" gravity="{_f([g[0], 0.0, g[1]])}"
-          integrator="{opts.integrator}" cone="{opts.cone}" solver="{opts.solver}"
-          iterations="{opts.iterations}" ls_iterations="{opts.ls_iterations}"
-          tolerance="{_f(opts.tolerance)}" impratio="{_f(opts.impratio)}"/>
-  <default>
-    <geom contype="0" conaffinity="0" condim="3"/>
-    <joint damping="0" armature="0" frictionloss="0" limited="false"/>
-  </default>
-  <worldbody>
+{mjcf_preamble(opts, [g[0], 0.0, g[1]])}  <worldbody>
     <geom name="ground" type="plane" size="1 1 0.01" pos="0 0 {_f(ground_y)}" rgba=".8 .8 .8 1"/>
     <body name="link1" pos="0 0 0">
       <joint name="q1" type="hinge" axis="0 -1 0"/>
