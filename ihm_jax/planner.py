@@ -174,8 +174,7 @@ def make_model(source, opts: PlanOptions | None = None) -> PlanModel:
         if opts is not None:
             raise ValueError("a config carries its options: call make_model(config)")
         source, opts = source.primitive_arrays(), source.options()
-    opts = PlanOptions() if opts is None else opts
-    prim = source
+    prim, opts = source, PlanOptions() if opts is None else opts
     if opts.n_steps is None and not isinstance(prim.durations, jax.core.Tracer):
         opts = dataclasses.replace(opts, n_steps=_n_steps(prim, opts))
     return PlanModel(prim, svaj_coefficients(prim.waypoints, prim.durations), opts)

@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from ..hand.model import Grasp, Hand
-from .model import SimOptions, mjcf_preamble
+from .model import SimOptions, _f, mjcf_preamble
 
 __all__ = ["HandSimModel", "build_hand_model", "hand_tip_positions"]
 
@@ -49,10 +49,6 @@ class HandSimModel(NamedTuple):
     supports: tuple[int, ...]  # hand index of each support finger (grasp order)
     contacts0: np.ndarray  # (F, 3) each finger's planned contact point at step 0, world
     options: SimOptions
-
-
-def _f(v) -> str:
-    return " ".join(f"{float(x):.17g}" for x in np.ravel(v))
 
 
 def _rot_x(a: float) -> np.ndarray:
@@ -120,9 +116,10 @@ def build_hand_model(
     fingers = hand.fingers
     solref, solimp = _f(so.solref), _f(so.solimp)
     bodies, pairs, actuators = [], [], []
-    for i, name in enumerate(hand.names):
-        if i != grasp.manipulator and i not in grasp.supports:
-            continue  # a finger with no role is not in the grasp: left out
+    # The grasp's fingers, in hand order (a finger with no role is left out).
+    kept = [i for i in range(n_f) if i == grasp.manipulator or i in grasp.supports]
+    for i in kept:
+        name = hand.names[i]
         l1, l2 = float(fingers.l1[i]), float(fingers.l2[i])
         lc1, lc2 = float(fingers.lc1[i]), float(fingers.lc2[i])
         m1, m2 = float(fingers.m1[i]), float(fingers.m2[i])
@@ -184,7 +181,6 @@ def build_hand_model(
 </mujoco>
 """
     model = mujoco.MjModel.from_xml_string(xml)
-    kept = [i for i in range(n_f) if i == grasp.manipulator or i in grasp.supports]
     qpos0 = np.concatenate([q0[kept].ravel(), com0, _quat(R0)])
     hm = HandSimModel(
         model=model,

@@ -169,7 +169,7 @@ class SimModel(NamedTuple):
 
 
 def _f(x) -> str:
-    return " ".join(f"{float(v):.17g}" for v in np.atleast_1d(np.asarray(x, dtype=float)))
+    return " ".join(f"{float(v):.17g}" for v in np.ravel(np.asarray(x, dtype=float)))
 
 
 def mjcf_preamble(opts: SimOptions, gravity) -> str:
