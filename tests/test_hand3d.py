@@ -15,7 +15,9 @@ from ihm_jax.hand.config import hand_preset
 from ihm_jax.hand.model import point_to_world
 from ihm_jax.hand.plan3d import support_plan
 from ihm_jax.planner import plan
-from ihm_jax.sim.hand3d import build_hand_model, hand_tip_positions
+from ihm_jax.sim.hand3d import build_hand_model, hand_tip_positions, object_inertia
+from ihm_jax.sim.hand_control import HandLoopOptions, hand_plant
+from ihm_jax.sim.hand_rollout import hand_closed_loop, hand_metrics, hand_success
 
 jax.config.update("jax_enable_x64", True)
 
@@ -88,9 +90,15 @@ def test_at_t0_every_fingertip_is_on_its_contact_point(default_hand):
         body = R.T @ (h.hm.contacts0[k] - com)
         assert np.max(np.abs(body) / half) == pytest.approx(1.0, abs=1e-9)  # on a face
         centre = d.geom(f"{name}_tip").xpos
-        assert np.linalg.norm(centre - h.hm.contacts0[k]) == pytest.approx(rho, rel=1e-9)
+        # The sphere touches the box at the contact, 1 µm into it (every contact found).
+        assert np.linalg.norm(centre - h.hm.contacts0[k]) == pytest.approx(rho - 1e-6, rel=1e-9)
         inside = np.all(np.abs(R.T @ (centre - com)) < half)
-        assert not inside  # the sphere is outside the box, touching it
+        assert not inside
+    mujoco.mj_forward(m, d)
+    touching = set()
+    for c in d.contact[: d.ncon]:
+        touching |= {m.geom(int(g)).name for g in c.geom} - {"object"}
+    assert touching == {f"{n}_tip" for n in h.hm.names}
 
 
 def test_hinges_turn_as_the_planar_model(default_hand):
@@ -116,3 +124,54 @@ def test_an_unreachable_support_is_refused(default_hand):
     bad = h.sp._replace(reachable=h.sp.reachable.at[0, 1].set(False))
     with pytest.raises(ValueError, match="support_front"):
         build_hand_model(bad, h.prim.scene, h.hand, h.grasp)
+
+
+@pytest.fixture(scope="module")
+def executed(default_hand):
+    """The default hand's sliding primitive run closed loop on the whole hand."""
+    h = default_hand
+    p = plan(h.prim, h.pc.options())
+    plant = hand_plant(h.hand, h.grasp, h.prim.scene, object_inertia(h.prim.scene, h.grasp))
+    r = hand_closed_loop(h.hm, p.model, plant, HandLoopOptions(), p)
+    return SimpleNamespace(p=p, plant=plant, r=r, metrics=hand_metrics(r, h.hm, h.sp, p))
+
+
+def test_the_hand_executes_its_primitive_closed_loop(executed):
+    """The object ends on the plan's last pose (≤ 2 mm, ≤ 0.02 rad), every finger keeps
+    its contact throughout, and nothing diverges."""
+    m = executed.metrics
+    assert m["finite"] and hand_success(m)
+    assert m["final_position_error_m"] <= 2e-3
+    assert m["final_orientation_error_rad"] <= 0.02
+    assert m["control_failure_steps"] == 0 and m["support_failure_steps"] == 0
+    for f in m["fingers"]:
+        assert f["contact_loss_steps"] == 0, f["name"]
+        assert f["max_penetration_m"] < 1e-4, f["name"]
+
+
+def test_simulated_support_forces_match_the_socp(executed):
+    """Each support finger's contact force, averaged over the primitive, is the
+    support SOCP's (its mean over the plan's steps) within 10 %."""
+    sup = [f for f in executed.metrics["fingers"] if f["role"] == "support"]
+    assert len(sup) == 2
+    for f in sup:
+        assert f["force_error"] <= 0.10, (f["name"], f["force_error"])
+        assert np.linalg.norm(f["mean_force_planned_n"]) > 1.0  # a real load, not ~0
+
+
+def test_a_removed_support_finger_is_a_failed_task(default_hand, executed):
+    """With one support finger unable to touch the object, the same controller and
+    plan are reported failed, never a success."""
+    h = default_hand
+    hm = build_hand_model(h.sp, h.prim.scene, h.hand, h.grasp, without=("support_front",))
+    r = hand_closed_loop(hm, executed.p.model, executed.plant, HandLoopOptions(), executed.p)
+    m = hand_metrics(r, hm, h.sp, executed.p)
+    assert not hand_success(m)
+    lost = {f["name"]: f["contact_loss_fraction"] for f in m["fingers"]}
+    assert lost["support_front"] == 1.0
+
+
+def test_without_names_a_finger_of_the_hand(default_hand):
+    h = default_hand
+    with pytest.raises(ValueError, match="no finger named"):
+        build_hand_model(h.sp, h.prim.scene, h.hand, h.grasp, without=("thumb",))

@@ -120,9 +120,10 @@ def test_replan_step_reproduces_planner_torques(sliding):
     prim, opts, p, _ = sliding
     for k in (5, 40, 77, 120):
         motion = ObjectMotion(p.object_pose[k], p.object_vel[k], p.object_acc[k])
-        tau, status = solve_step(prim.scene, opts, motion)
+        tau, status, f23 = solve_step(prim.scene, opts, motion)
         assert int(status) == 0
         np.testing.assert_allclose(tau, p.tau[k], atol=1e-9)
+        np.testing.assert_allclose(f23, p.F23[k], atol=1e-9)
 
 
 def _infeasible():

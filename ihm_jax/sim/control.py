@@ -154,6 +154,7 @@ class ControlState(NamedTuple):
     v_prev: Array  # ṡ measured at the last period's start
     disturbance: Array  # d̂
     tau: Array  # (2,) torques applied last period
+    F23: Array  # (2,) the contact force on the fingertip of the step applied (planar)
 
 
 class LoopCounts(NamedTuple):
@@ -203,7 +204,7 @@ def physics_substeps(period: float, timestep: float) -> int:
 
 def initial_control_state(dtype=float) -> ControlState:
     z = jnp.zeros((), dtype)
-    return ControlState(z, z, z, z, jnp.zeros(2, dtype))
+    return ControlState(z, z, z, z, jnp.zeros(2, dtype), jnp.zeros(2, dtype))
 
 
 def path_coordinate(kind: str, pose: Array, vel: Array) -> tuple[Array, Array]:
@@ -226,9 +227,10 @@ def at_goal(kind: str, cl: ClosedLoopOptions, goal, pose_before, pose_now):
 
 
 def solve_step(scene: mech.Scene, opts: PlanOptions, motion: mech.ObjectMotion, slide_sign=None):
-    """Torques (2,) and StepStatus of one mechanism LP, as the planner solves it."""
+    """Torques (2,), StepStatus and contact force F23 (2,) of one mechanism LP, as the
+    planner solves it."""
     sol = planner_solve_step(scene, opts, motion, slide_sign)
-    return sol.tau, sol.status
+    return sol.tau, sol.status, sol.x[4:6]
 
 
 def control_step(
@@ -300,22 +302,24 @@ def control_step(
             jnp.sign(motion.vel[0]),
             jnp.where(jnp.abs(motion.acc[0]) >= cl.rest_acceleration, jnp.sign(motion.acc[0]), 0.0),
         )
-    tau, status = solve_step(scene, opts, motion, slide)
+    tau, status, f23 = solve_step(scene, opts, motion, slide)
     if cl.friction_safety != (1.0, 1.0):
         # The step with the loop's extra margin from the cones' edges where it is
         # feasible, else the primitive's own.
         extra = jnp.asarray(cl.friction_safety, scene.friction_safety.dtype)
         safer = params.replace(scene, {"friction_safety": lambda s: s * extra})
-        tau_s, status_s = solve_step(safer, opts, motion, slide)
+        tau_s, status_s, f23_s = solve_step(safer, opts, motion, slide)
         use = status_s == StepStatus.OK
         tau = jnp.where(use, tau_s, tau)
         status = jnp.where(use, status_s, status)
+        f23 = jnp.where(use, f23_s, f23)
     ok = status == StepStatus.OK
     tau = jnp.where(ok, tau, state.tau)
+    f23 = jnp.where(ok, f23, state.F23)
     # Where the step failed the previous torques are held, and with them the previous
     # command: the observer must compare the next measurement with that one.
     a_cmd = jnp.where(ok, a_cmd, state.a_cmd)
-    new = ControlState(a_ref=a_ref, a_cmd=a_cmd, v_prev=v, disturbance=dist, tau=tau)
+    new = ControlState(a_ref=a_ref, a_cmd=a_cmd, v_prev=v, disturbance=dist, tau=tau, F23=f23)
     return tau, status, new, goal
 
 

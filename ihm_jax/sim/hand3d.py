@@ -12,7 +12,8 @@ Built from the same hand, grasp and plan the support planner reads
   distances and planar inertias (their other principal moments are the same: only the
   hinge axis can be excited). A torque motor drives each joint.
 - **Fingertips.** A sphere of radius ρ on link 2 whose surface point along the first
-  step's outward contact normal is the link's end, i.e. the planned contact point.
+  step's outward contact normal is the link's end, i.e. the planned contact point (less
+  a 1 µm preload into the object, so that every contact is found at t = 0).
 - **Object.** A box with a free joint (6 DoF): its depth along body x (the grasp's
   ``object_depth``), its width and height along y and z. It has the scene's mass, its
   planar inertia about body x and the box's own moments about y and z. It starts at the
@@ -35,7 +36,7 @@ import numpy as np
 from ..hand.model import Grasp, Hand
 from .model import SimOptions, _f, mjcf_preamble
 
-__all__ = ["HandSimModel", "build_hand_model", "hand_tip_positions"]
+__all__ = ["HandSimModel", "build_hand_model", "hand_tip_positions", "object_inertia"]
 
 
 class HandSimModel(NamedTuple):
@@ -51,6 +52,24 @@ class HandSimModel(NamedTuple):
     options: SimOptions
 
 
+# Each fingertip sphere starts this far [m] inside the object, so that every contact is
+# found at t = 0 (exactly touching, round-off decides; a contact margin would inflate
+# the geometry instead: MuJoCo's explicit pairs do not subtract a gap from it).
+_PRELOAD = 1e-6
+
+
+def object_inertia(scene, grasp: Grasp) -> np.ndarray:
+    """Principal moments (3,) of the simulated box about body x, y, z: the scene's
+    planar inertia about x, and the box's own about y and z (its depth d along x, width
+    w along y, height h along z): m (d² + h²)/12, m (d² + w²)/12."""
+    d = float(np.asarray(grasp.depth))
+    w, h = (float(v) for v in np.asarray(scene.size))
+    m = float(np.asarray(scene.mass))
+    return np.array(
+        [float(np.asarray(scene.inertia)), m * (d**2 + h**2) / 12, m * (d**2 + w**2) / 12]
+    )
+
+
 def _rot_x(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
@@ -63,7 +82,12 @@ def _quat(R: np.ndarray) -> np.ndarray:
 
 
 def build_hand_model(
-    support_plan, scene, hand: Hand, grasp: Grasp, opts: SimOptions | None = None
+    support_plan,
+    scene,
+    hand: Hand,
+    grasp: Grasp,
+    opts: SimOptions | None = None,
+    without: tuple[str, ...] = (),
 ) -> HandSimModel:
     """Compile the hand, the fingers' and the object's state at the plan's first step.
 
@@ -76,6 +100,8 @@ def build_hand_model(
         :class:`~ihm_jax.hand.model.Grasp`.
       opts: :class:`~ihm_jax.sim.model.SimOptions` (timestep, contact settings,
         fingertip radius, solver; ``depth`` is the grasp's here).
+      without: fingers whose fingertip–object pair is left out: the finger is built and
+        driven, but cannot touch the object (a planted failure for tests).
 
     Raises:
       ValueError: a support contact outside its finger's workspace or plane at step 0
@@ -84,6 +110,9 @@ def build_hand_model(
     """
     sp = support_plan
     so = SimOptions() if opts is None else opts
+    unknown = sorted(set(without) - set(hand.names))
+    if unknown:
+        raise ValueError(f"without: no finger named {unknown} in the hand {list(hand.names)}")
     if not bool(np.all(np.asarray(sp.reachable)[0])):
         bad = [
             hand.names[i] for i, ok in zip(grasp.supports, np.asarray(sp.reachable)[0]) if not ok
@@ -126,8 +155,9 @@ def build_hand_model(
         i1, i2 = max(float(fingers.i1[i]), 1e-12), max(float(fingers.i2[i]), 1e-12)
         RB, pB = bases[i, :3, :3], bases[i, :3, 3]
         th2 = float(q0[i, 0] + q0[i, 1])
-        # Sphere centre in link 2's frame: the link end plus ρ along the outward normal.
-        centre = np.array([0.0, l2, 0.0]) + rho * (_rot_x(th2).T @ RB.T @ outward[i])
+        # Sphere centre in link 2's frame: the link end plus ρ along the outward normal
+        # (less the preload).
+        centre = np.array([0.0, l2, 0.0]) + (rho - _PRELOAD) * (_rot_x(th2).T @ RB.T @ outward[i])
         bodies.append(
             f"""    <body name="{name}_base" pos="{_f(pB)}" quat="{_f(_quat(RB))}">
       <body name="{name}_link1">
@@ -147,10 +177,14 @@ def build_hand_model(
       </body>
     </body>"""
         )
-        pairs.append(
-            f'    <pair name="{name}_object" geom1="{name}_tip" geom2="object" condim="3" '
-            f'friction="{_f([mu[i], mu[i], 0.005, 1e-4, 1e-4])}" solref="{solref}" '
-            f'solimp="{solimp}"/>'
+        pairs += (
+            []
+            if name in without
+            else [
+                f'    <pair name="{name}_object" geom1="{name}_tip" geom2="object" condim="3" '
+                f'friction="{_f([mu[i], mu[i], 0.005, 1e-4, 1e-4])}" solref="{solref}" '
+                f'solimp="{solimp}"/>'
+            ]
         )
         actuators.append(
             f'    <motor name="{name}_T1" joint="{name}_q1" gear="1"/>\n'
@@ -159,7 +193,7 @@ def build_hand_model(
     d = float(np.asarray(grasp.depth))
     w, h = (float(v) for v in np.asarray(scene.size))
     m = float(np.asarray(scene.mass))
-    inertia = [float(np.asarray(scene.inertia)), m * (d**2 + h**2) / 12, m * (d**2 + w**2) / 12]
+    inertia = object_inertia(scene, grasp)
     g = np.asarray(hand.gravity, float)
     nl = "\n"
     xml = f"""<mujoco model="ihm_hand">
