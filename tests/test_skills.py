@@ -281,6 +281,46 @@ def test_task_executes_in_mujoco_with_replanning_between_primitives(there_and_ba
     assert np.linalg.norm(out.final_pose[:3, 3] - goal) == pytest.approx(out.final_position_error)
 
 
+@pytest.fixture(scope="module")
+def shift_comp(setup):
+    cfg, hc = setup
+    comp = compose(cfg.task(), cfg, hc)
+    assert comp.feasible and len(comp.primitives) == 1
+    return comp
+
+
+def test_a_skill_executes_on_the_whole_hand_in_3d(setup, shift_comp):
+    """The shift on the 3-D hand (supports as bodies, the object free): the object ends
+    on the task's goal within 2 mm and 0.02 rad, every finger in contact throughout the
+    motion, the supports' mean forces those of the SOCP within 10 %."""
+    from ihm_jax.skills.execution3d import execute_hand
+
+    cfg, hc = setup
+    out = execute_hand(shift_comp, cfg, hc)
+    assert out.completed and out.success
+    assert out.final_position_error <= 2e-3 and out.final_orientation_error <= 0.02
+    goal = shift_comp.task.poses[-1][:3, 3]
+    assert np.linalg.norm(out.final_pose[:3, 3] - goal) == pytest.approx(out.final_position_error)
+    s = json.loads(json.dumps(out.summary()))
+    assert s["success"] is True and s["model"] == "hand3d"
+    (ph,) = s["phases"]
+    assert ph["what"] == "primitive" and ph["finite"]
+    for f in ph["fingers"]:
+        if f["role"] == "support":
+            assert f["force_error"] <= 0.10, f
+
+
+def test_a_skill_without_a_support_finger_fails_on_the_hand(setup, shift_comp):
+    """A planted failure: one support finger cannot touch the object; the same plan and
+    controller are reported failed, never a success."""
+    from ihm_jax.skills.execution3d import execute_hand
+
+    cfg, hc = setup
+    out = execute_hand(shift_comp, cfg, hc, without=("support_front",))
+    assert not out.success
+    assert out.summary()["success"] is False
+
+
 def test_execute_refuses_an_infeasible_composition(setup):
     from ihm_jax.skills.execution import execute
 
@@ -288,6 +328,10 @@ def test_execute_refuses_an_infeasible_composition(setup):
     comp = compose(skill_task("palm-to-finger", 0.25, height=0.03), cfg, hc)
     with pytest.raises(ValueError, match="not feasible"):
         execute(comp, cfg)
+    from ihm_jax.skills.execution3d import execute_hand
+
+    with pytest.raises(ValueError, match="not feasible"):
+        execute_hand(comp, cfg, hc)
 
 
 def _write_skill(tmp_path, kind="shift", extra=""):

@@ -35,7 +35,9 @@ Two rates (:class:`HandLoopOptions`):
   fingertip's apparent inertia :math:`\Lambda_j = (J_j M_j^{-1} J_j^T)^+` carried by
   the object's twist, :math:`T_j^T \Lambda_j T_j`, :math:`T_j = [I,\ -\hat r_j]`. The
   fingers' links are heavy beside the object (0.8 kg against 0.05 kg in the default
-  hand): with the object's inertia alone the gains would be 10–50 × too weak.
+  hand): with the object's inertia alone the gains would be 10–50 × too weak. Once the
+  primitive's motion is over, an integral term :math:`-W\omega_s^2\omega_i\int P e\,dt`
+  removes the offset a held friction force leaves.
 
 Both functions are pure and jit/vmap-friendly; :mod:`ihm_jax.sim.hand_rollout` drives
 them from MuJoCo's C engine, and reads the observations (:class:`HandObservation`).
@@ -65,13 +67,14 @@ __all__ = [
     "HandPlant",
     "hand_plant",
     "manipulator_period",
+    "support_hold",
     "support_torques",
 ]
 
 
 @dataclasses.dataclass(frozen=True)
 class HandLoopOptions:
-    """Settings of the hand's closed loop (static, hashable).
+    r"""Settings of the hand's closed loop (static, hashable).
 
     Attributes:
       loop: the manipulating finger's :class:`~ihm_jax.sim.control.ClosedLoopOptions`
@@ -80,6 +83,10 @@ class HandLoopOptions:
         physics steps that divides Δ.
       support_bandwidth: ω_s [rad/s] of the pose-error dynamics the supports impose.
       support_damping: ζ_s.
+      support_integral: ω_i [rad/s], the corner of the feedback's integral action on
+        the projected pose error, :math:`-W \omega_s^2 \omega_i \int P e\,dt` (0: none).
+        It removes the offsets a held friction force leaves (a 0.017 rad tilt at rest
+        after the default shift without it).
       lost_force: a finger's normal force below it [N] counts as a lost contact.
     """
 
@@ -87,6 +94,7 @@ class HandLoopOptions:
     support_period: float = 1e-3
     support_bandwidth: float = 60.0
     support_damping: float = 1.0
+    support_integral: float = 15.0
     lost_force: float = 1e-3
 
     def __post_init__(self):
@@ -94,6 +102,9 @@ class HandLoopOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ValueError(f"HandLoopOptions.{name} must be a finite number > 0, got {v!r}")
+        v = self.support_integral
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+            raise ValueError(f"HandLoopOptions.support_integral must be finite and ≥ 0, got {v!r}")
 
 
 class HandPlant(NamedTuple):
@@ -237,13 +248,20 @@ def support_torques(
     supports: tuple[int, ...],
     obs: HandObservation,
     f_nominal: Array,
-) -> tuple[Array, Array]:
-    """The support fingers' joint torques (M, 2) for one support period, and the world
-    forces (M, 3) they aim to apply (module docstring).
+    integral: Array,
+    integrate: Array,
+) -> tuple[Array, Array, Array]:
+    """The support fingers' joint torques (M, 2) for one support period, the world
+    forces (M, 3) they aim to apply and the updated error integral (6,) (module
+    docstring).
 
     Args:
       supports: index of each support finger in the observation's F (static).
       f_nominal: (M, 3) the period's nominal forces (:func:`manipulator_period`).
+      integral: (6,) the projected pose error integrated so far (zeros at the start).
+      integrate: () bool, whether this period adds to it: once the primitive's motion
+        is over (integrating through the motion winds it up: a support then lost its
+        contact for 30 ms in the default hand's sliding).
     """
     scene, law = model.primitive.scene, model.options.law
     pose, vel = _in_plane(plant, obs)
@@ -252,6 +270,50 @@ def support_torques(
     c_d, R_d, v_d, w_d, _, _ = _placed(plant, ref.pose, ref.vel, ref.vel * 0)
     unit = law.object_motion(scene, pose[0], jnp.ones((), pose.dtype), zero)
     _, _, v_t, w_t, _, _ = _placed(plant, unit.pose, unit.vel, unit.vel * 0)
+    tangent = jnp.concatenate([v_t, w_t])
+    ref6 = (c_d, R_d, v_d, w_d)
+    return _feedback(opts, plant, supports, obs, f_nominal, ref6, tangent, integral, integrate)
+
+
+def support_hold(
+    opts: HandLoopOptions,
+    plant: HandPlant,
+    supports: tuple[int, ...],
+    obs: HandObservation,
+    com: Array,
+    R: Array,
+    integral: Array,
+) -> tuple[Array, Array, Array, Array]:
+    """The support fingers holding the object alone at rest at (com (3,), R (3, 3)), as
+    in a switch between primitives: nominal forces from the SOCP against gravity at that
+    pose, and the feedback on the whole pose error (no direction left to a manipulating
+    finger).
+
+    Returns:
+      (tau (M, 2), the world forces (M, 3) aimed at, the updated error integral (6,),
+      SupportStatus () of the SOCP).
+    """
+    dt = jnp.result_type(obs.com)
+    pr = SupportProblem(
+        p=plant.contacts @ R.T,
+        Q=jnp.einsum("ij,mjk->mik", R, plant.frames),
+        mu=plant.mu,
+        wrench=jnp.concatenate([plant.mass * plant.gravity, jnp.zeros(3, dt)]),
+        plane_normal=plant.plane_normals,
+    )
+    sol = solve_support(pr, "load")
+    sup = support_status(sol.socp_status)
+    f_nom = jnp.where(sup == SupportStatus.OK, sol.f_world, 0.0)
+    z = jnp.zeros(3, dt)
+    ref6 = (com, R, z, z)
+    tau, f, integral = _feedback(opts, plant, supports, obs, f_nom, ref6, None, integral, True)
+    return tau, f, integral, sup
+
+
+def _feedback(opts, plant, supports, obs, f_nominal, reference, tangent, integral, integrate):
+    """τ_j = J_jᵀ (f_nominal + Δf)_j + b_j with Δf = G⁺ w_fb (module docstring);
+    ``tangent`` (6,) is the direction left out of the error (None: none)."""
+    c_d, R_d, v_d, w_d = reference
     Re = obs.R @ R_d.T
     skew_part = 0.5 * (Re - Re.T)
     e = jnp.concatenate(
@@ -259,22 +321,26 @@ def support_torques(
     )
     de = jnp.concatenate([obs.vel - v_d, obs.omega - w_d])
     r = plant.contacts @ obs.R.T  # (M, 3) contacts from the COM, world
-    eye = jnp.eye(3, dtype=pose.dtype)
+    eye = jnp.eye(3, dtype=e.dtype)
     W = jax.scipy.linalg.block_diag(plant.mass * eye, obs.R @ jnp.diag(plant.inertia) @ obs.R.T)
     for j, i in enumerate(supports):
         J = obs.jac[i]
         lam = jnp.linalg.pinv(J @ jnp.linalg.solve(obs.mass[i], J.T), hermitian=True)
         T = jnp.concatenate([eye, -skew(r[j])], axis=1)
         W = W + T.T @ lam @ T
-    t6 = jnp.concatenate([v_t, w_t])
-    P = jnp.eye(6, dtype=pose.dtype) - jnp.outer(t6, t6 @ W) / (t6 @ W @ t6)
+    P = jnp.eye(6, dtype=e.dtype)
+    if tangent is not None:
+        P = P - jnp.outer(tangent, tangent @ W) / (tangent @ W @ tangent)
     w_s, z_s = opts.support_bandwidth, opts.support_damping
-    w_fb = -W @ P @ (w_s * w_s * e + 2.0 * z_s * w_s * de)
+    integral = integral + jnp.where(integrate, opts.support_period, 0.0) * (P @ e)
+    k_i = w_s * w_s * opts.support_integral
+    w_fb = -W @ P @ (w_s * w_s * e + 2.0 * z_s * w_s * de) - W @ (k_i * integral)
     G = jnp.concatenate([jnp.concatenate([eye, skew(rj)], axis=0) for rj in r], axis=1)
     f = f_nominal + (jnp.linalg.pinv(G) @ w_fb).reshape(-1, 3)
     tau = jnp.stack([obs.jac[i].T @ f[j] + obs.bias[i] for j, i in enumerate(supports)])
-    return tau, f
+    return tau, f, integral
 
 
 manipulator_period_jit = jax.jit(manipulator_period, static_argnames=("cl",))
 support_torques_jit = jax.jit(support_torques, static_argnames=("opts", "supports"))
+support_hold_jit = jax.jit(support_hold, static_argnames=("opts", "supports"))

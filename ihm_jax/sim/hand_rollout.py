@@ -33,11 +33,20 @@ from .hand_control import (
     HandObservation,
     HandPlant,
     manipulator_period_jit,
+    support_hold_jit,
     support_torques_jit,
 )
 from .rollout import _UNSTABLE, check_plan
 
-__all__ = ["HandRollout", "hand_closed_loop", "hand_metrics", "hand_success"]
+__all__ = [
+    "HandRollout",
+    "fingertip_ik",
+    "hand_closed_loop",
+    "hand_hold",
+    "hand_metrics",
+    "hand_success",
+    "rotation_angle",
+]
 
 
 class HandRollout(NamedTuple):
@@ -222,13 +231,15 @@ def hand_closed_loop(
     opts: HandLoopOptions | None = None,
     p: Plan | None = None,
     qpos0: np.ndarray | None = None,
+    qvel0: np.ndarray | None = None,
     stop_at_goal: bool = True,
 ) -> HandRollout:
     """Run one primitive on the whole hand under the closed loop (module docstring).
 
     Runs until the object is at the last waypoint and at rest once the primitive's time
     is over (the planar loop's test, :func:`~ihm_jax.sim.control.at_goal`, on the
-    measured path coordinate), or for its duration plus the settling time.
+    measured path coordinate, and its turn over the last period within the same rate
+    bound in rad), or for its duration plus the settling time.
 
     Args:
       hm: the compiled hand (:func:`~ihm_jax.sim.hand3d.build_hand_model`).
@@ -236,7 +247,8 @@ def hand_closed_loop(
       plant: :func:`~ihm_jax.sim.hand_control.hand_plant` of the grasp.
       opts: :class:`~ihm_jax.sim.hand_control.HandLoopOptions`.
       p: the nominal plan, if given checked feasible first.
-      qpos0: the state to start from (default: the model's step-0 state).
+      qpos0, qvel0: the state to start from (default: the model's step-0 state, at
+        rest).
 
     Returns:
       :class:`HandRollout`.
@@ -257,9 +269,7 @@ def hand_closed_loop(
         )
     counts = loop_counts(prim.durations, cl)
     goal = float(np.asarray(prim.waypoints)[-1])
-    d = mujoco.MjData(m)
-    d.qpos[:] = hm.qpos0 if qpos0 is None else qpos0
-    mujoco.mj_forward(m, d)
+    d = _start(hm, qpos0, qvel0)
     hand = _Hand(hm)
     supports = tuple(hm.supports)
     state = initial_control_state()
@@ -267,9 +277,12 @@ def hand_closed_loop(
     hand.record(d, int(StepStatus.OK), int(SupportStatus.OK), np.zeros((M, 3)))
     ctrl = np.zeros(m.nu)
     mi = 2 * hm.manipulator
+    integral = np.zeros(6)
+    motion_end = float(np.sum(np.asarray(prim.durations)))
     for k in range(int(counts.periods)):
         obs = hand.observe(d)
         pose_before = _planar_pose(plant, obs)
+        R_before = np.asarray(obs.R)
         tau_m, f_nom, status, sup, state = manipulator_period_jit(
             model, cl, plant, jnp.asarray(k * cl.period), obs, state, jnp.asarray(k == 0)
         )
@@ -279,7 +292,10 @@ def hand_closed_loop(
             if i % inner == 0:
                 if i:
                     obs = hand.observe(d)
-                tau_s, f_aim = support_torques_jit(model, opts, plant, supports, obs, f_nom)
+                settling = k * cl.period + i * h >= motion_end
+                tau_s, f_aim, integral = support_torques_jit(
+                    model, opts, plant, supports, obs, f_nom, integral, settling
+                )
                 tau_s, f_aim = np.asarray(tau_s), np.asarray(f_aim)
                 for j, fi in enumerate(supports):
                     ctrl[2 * fi : 2 * fi + 2] = tau_s[j]
@@ -291,10 +307,112 @@ def hand_closed_loop(
         if hand.diverged:
             break
         if stop_at_goal and k + 1 >= counts.goal_from:
-            now = _planar_pose(plant, hand.observe(d))
-            if at_goal(popts.kind, cl, goal, pose_before, now):
+            obs = hand.observe(d)
+            # At the goal and at rest, the turn over the last period included (the
+            # planar test's rate bound, tolerance / 0.1 s, in rad).
+            turned = float(rotation_angle(np.asarray(obs.R), R_before))
+            if at_goal(popts.kind, cl, goal, pose_before, _planar_pose(plant, obs)) and (
+                turned <= cl.goal_tolerance / 0.1 * cl.period
+            ):
                 break
     return hand.result()
+
+
+def _start(hm: HandSimModel, qpos0, qvel0) -> mujoco.MjData:
+    d = mujoco.MjData(hm.model)
+    d.qpos[:] = hm.qpos0 if qpos0 is None else qpos0
+    d.qvel[:] = 0.0 if qvel0 is None else qvel0
+    mujoco.mj_forward(hm.model, d)
+    return d
+
+
+def hand_hold(
+    hm: HandSimModel,
+    plant: HandPlant,
+    duration: float,
+    com: np.ndarray,
+    R: np.ndarray,
+    opts: HandLoopOptions | None = None,
+    qpos0: np.ndarray | None = None,
+    qvel0: np.ndarray | None = None,
+    lift: float = 3e-3,
+    t0: float = 0.0,
+) -> HandRollout:
+    """The support fingers hold the object alone for ``duration`` [s] at (com, R) while
+    the manipulating finger lifts off (a switch between primitives).
+
+    The supports run :func:`~ihm_jax.sim.hand_control.support_hold` every support
+    period. The manipulating finger moves its link end ``lift`` [m] along its contact's
+    outward normal under joint-space PD in its own inertia (bandwidth 30 rad/s, critical
+    damping, gravity compensated), and so leaves the object.
+
+    Returns:
+      :class:`HandRollout` (times from ``t0``; status OK, the SOCP's support status).
+    """
+    opts = HandLoopOptions() if opts is None else opts
+    m = hm.model
+    h = m.opt.timestep
+    inner = physics_substeps(opts.support_period, h)
+    d = _start(hm, qpos0, qvel0)
+    d.time = t0
+    hand = _Hand(hm)
+    supports = tuple(hm.supports)
+    M = len(supports)
+    mi = 2 * hm.manipulator
+    site = hand.sites[hm.manipulator]
+    mujoco.mj_forward(m, d)
+    tip = d.site_xpos[site].copy()
+    # The outward normal at the contact: from the object's centre through the tip,
+    # snapped to the face it lies on.
+    body = np.asarray(R).T @ (tip - np.asarray(com))
+    half = m.geom("object").size
+    face = int(np.argmax(np.abs(body) / half))
+    normal = np.asarray(R)[:, face] * np.sign(body[face])
+    target = tip + lift * normal
+    q_target = fingertip_ik(hm, d, hm.manipulator, target)
+    hand.record(d, int(StepStatus.OK), int(SupportStatus.OK), np.zeros((M, 3)))
+    ctrl = np.zeros(m.nu)
+    n = round(duration / h)
+    w = 30.0
+    integral = np.zeros(6)
+    for i in range(n):
+        if i % inner == 0:
+            obs = hand.observe(d)
+            tau_s, f_aim, integral, sup = support_hold_jit(
+                opts, plant, supports, obs, com, R, integral
+            )
+            tau_s, f_aim, sup = np.asarray(tau_s), np.asarray(f_aim), int(sup)
+            for j, fi in enumerate(supports):
+                ctrl[2 * fi : 2 * fi + 2] = tau_s[j]
+        q, qd = d.qpos[mi : mi + 2], d.qvel[mi : mi + 2]
+        Mm = np.asarray(obs.mass)[hm.manipulator]
+        ctrl[mi : mi + 2] = d.qfrc_bias[mi : mi + 2] + Mm @ (w * w * (q_target - q) - 2.0 * w * qd)
+        d.ctrl[:] = ctrl
+        mujoco.mj_step(m, d)
+        hand.record(d, int(StepStatus.OK), sup, f_aim)
+        if hand.diverged:
+            break
+    return hand.result()
+
+
+def fingertip_ik(hm: HandSimModel, d: mujoco.MjData, i: int, target: np.ndarray) -> np.ndarray:
+    """Joint angles (2,) of finger i that put its link end at ``target`` (in its plane),
+    by Gauss–Newton on MuJoCo's kinematics from the current angles."""
+    m = hm.model
+    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{hm.names[i]}_tip")
+    dd = mujoco.MjData(m)
+    dd.qpos[:] = d.qpos
+    J = np.zeros((3, m.nv))
+    for _ in range(20):
+        mujoco.mj_kinematics(m, dd)
+        mujoco.mj_comPos(m, dd)
+        err = target - dd.site_xpos[site]
+        if np.linalg.norm(err) < 1e-12:
+            break
+        mujoco.mj_jacSite(m, dd, J, None, site)
+        Ji = J[:, 2 * i : 2 * i + 2]
+        dd.qpos[2 * i : 2 * i + 2] += np.linalg.lstsq(Ji, err, rcond=None)[0]
+    return dd.qpos[2 * i : 2 * i + 2].copy()
 
 
 def _default_loop(model: PlanModel):
@@ -309,7 +427,7 @@ def _planar_pose(plant: HandPlant, obs: HandObservation) -> np.ndarray:
     return np.asarray(_in_plane(plant, obs)[0])
 
 
-def _angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     """Rotation angle (...,) of Ra Rbᵀ."""
     c = (np.einsum("...ij,...ij->...", Ra, Rb) - 1.0) / 2.0
     return np.arccos(np.clip(c, -1.0, 1.0))
@@ -341,7 +459,7 @@ def hand_metrics(r: HandRollout, hm: HandSimModel, sp, p: Plan, lost_force: floa
     finite = np.all(np.isfinite(r.qpos), axis=1)
     bad = np.flatnonzero(~finite)
     pos_err = np.linalg.norm(r.com[idx] - com_plan, axis=1)
-    ang_err = _angle(r.R[idx], R_plan)
+    ang_err = rotation_angle(r.R[idx], R_plan)
 
     def top(x):
         x = np.asarray(x)[np.isfinite(x)]
@@ -379,7 +497,7 @@ def hand_metrics(r: HandRollout, hm: HandSimModel, sp, p: Plan, lost_force: floa
         ),
         "max_orientation_error_rad": top(ang_err),
         "final_orientation_error_rad": (
-            float(_angle(r.R[last], R_plan[-1])) if last is not None else math.nan
+            float(rotation_angle(r.R[last], R_plan[-1])) if last is not None else math.nan
         ),
         "finite": bool(bad.size == 0),
         "diverged_at_s": float(r.t[bad[0]]) if bad.size else math.nan,
