@@ -84,9 +84,8 @@ class HandLoopOptions:
       support_bandwidth: ω_s [rad/s] of the pose-error dynamics the supports impose.
       support_damping: ζ_s.
       support_integral: ω_i [rad/s], the corner of the feedback's integral action on
-        the projected pose error, :math:`-W \omega_s^2 \omega_i \int P e\,dt` (0: none).
-        It removes the offsets a held friction force leaves (a 0.017 rad tilt at rest
-        after the default shift without it).
+        the projected pose error, :math:`-W \omega_s^2 \omega_i \int P e\,dt` (0: none),
+        once the motion is over: it removes the offset a held friction force leaves.
       lost_force: a finger's normal force below it [N] counts as a lost contact.
     """
 
@@ -259,9 +258,8 @@ def support_torques(
       supports: index of each support finger in the observation's F (static).
       f_nominal: (M, 3) the period's nominal forces (:func:`manipulator_period`).
       integral: (6,) the projected pose error integrated so far (zeros at the start).
-      integrate: () bool, whether this period adds to it: once the primitive's motion
-        is over (integrating through the motion winds it up: a support then lost its
-        contact for 30 ms in the default hand's sliding).
+      integrate: () bool, whether this period adds to it (the callers: once the
+        primitive's motion is over; through the motion the integral winds up).
     """
     scene, law = model.primitive.scene, model.options.law
     pose, vel = _in_plane(plant, obs)

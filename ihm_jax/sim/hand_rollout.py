@@ -26,12 +26,19 @@ import numpy as np
 
 from ..planner import Plan, PlanModel, StepStatus
 from ..status import SupportStatus
-from .control import at_goal, initial_control_state, loop_counts, physics_substeps
+from .control import (
+    ClosedLoopOptions,
+    at_goal,
+    initial_control_state,
+    loop_counts,
+    physics_substeps,
+)
 from .hand3d import HandSimModel
 from .hand_control import (
     HandLoopOptions,
     HandObservation,
     HandPlant,
+    _in_plane,
     manipulator_period_jit,
     support_hold_jit,
     support_torques_jit,
@@ -415,15 +422,11 @@ def fingertip_ik(hm: HandSimModel, d: mujoco.MjData, i: int, target: np.ndarray)
     return dd.qpos[2 * i : 2 * i + 2].copy()
 
 
-def _default_loop(model: PlanModel):
-    from .control import ClosedLoopOptions
-
+def _default_loop(model: PlanModel) -> ClosedLoopOptions:
     return ClosedLoopOptions(period=float(model.options.dt))
 
 
 def _planar_pose(plant: HandPlant, obs: HandObservation) -> np.ndarray:
-    from .hand_control import _in_plane
-
     return np.asarray(_in_plane(plant, obs)[0])
 
 

@@ -32,6 +32,7 @@ from ..hand.config import HandConfig
 from ..hand.model import Grasp
 from ..hand.plan3d import support_plan
 from ..planner import StepStatus, make_model, plan
+from ..sim.control import ClosedLoopOptions
 from ..sim.hand3d import build_hand_model, object_inertia
 from ..sim.hand_control import HandLoopOptions, hand_plant
 from ..sim.hand_rollout import (
@@ -76,17 +77,13 @@ class HandTaskOutcome:
     seconds: float
 
     def summary(self) -> dict:
-        def clean(v):
-            if isinstance(v, float) and not math.isfinite(v):
-                return None
-            return v
-
+        """A JSON-ready dict (non-finite numbers as None)."""
         return {
             "model": "hand3d",
             "success": self.success,
             "completed": self.completed,
-            "final_position_error_m": clean(self.final_position_error),
-            "final_orientation_error_rad": clean(self.final_orientation_error),
+            "final_position_error_m": _json(self.final_position_error),
+            "final_orientation_error_rad": _json(self.final_orientation_error),
             "tolerances": {
                 "position_m": self.tolerances[0],
                 "orientation_rad": self.tolerances[1],
@@ -159,8 +156,6 @@ def execute_hand(
     """
     if not comp.feasible:
         raise ValueError(f"the composition is not feasible, nothing to simulate: {comp.reason}")
-    from ..sim.control import ClosedLoopOptions
-
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
     hand = hc.hand_arrays()
