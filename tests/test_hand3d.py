@@ -184,3 +184,27 @@ def test_without_names_a_finger_of_the_hand(default_hand):
     h = default_hand
     with pytest.raises(ValueError, match="no finger named"):
         build_hand_model(h.sp, h.prim.scene, h.hand, h.grasp, without=("thumb",))
+
+
+def test_the_hand_model_runs_on_mjx(default_hand):
+    """The same compiled hand steps in MJX as in MuJoCo's C engine: 40 physics steps
+    (20 ms) from step 0 under the plan's step-0 torques (manipulator, supports' Jᵀf plus
+    their own dynamics), all three contacts active, qpos equal within 1e-9."""
+    from ihm_jax.sim.mjx import load_mjx
+
+    mjx = load_mjx()
+    h = default_hand
+    m = h.hm.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = h.hm.qpos0
+    d.ctrl[:] = np.concatenate(
+        [np.asarray(h.sp.manip_tau[0]), np.asarray(h.sp.tau_dynamic[0]).ravel()]
+    )
+    mx, dx = mjx.put_model(m), mjx.put_data(m, d)
+    step = jax.jit(mjx.step)
+    for _ in range(40):
+        dx = step(mx, dx)
+        mujoco.mj_step(m, d)
+    assert d.ncon == 3
+    np.testing.assert_allclose(np.asarray(dx.qpos), d.qpos, atol=1e-9)
+    assert np.linalg.norm(d.qpos[-7:-4] - h.hm.qpos0[-7:-4]) > 1e-9  # it moved
