@@ -52,6 +52,7 @@ __all__ = [
     "hand_hold",
     "hand_metrics",
     "hand_success",
+    "quat_rotation",
     "rotation_angle",
 ]
 
@@ -89,7 +90,8 @@ class HandRollout(NamedTuple):
     f_support: np.ndarray
 
 
-def _rotation(quat: np.ndarray) -> np.ndarray:
+def quat_rotation(quat: np.ndarray) -> np.ndarray:
+    """The rotation matrix (3, 3) of a MuJoCo quaternion (w, x, y, z)."""
     R = np.zeros(9)
     mujoco.mju_quat2Mat(R, quat)
     return R.reshape(3, 3)
@@ -122,7 +124,7 @@ class _Hand:
 
     def observe(self, d: mujoco.MjData) -> HandObservation:
         m, io = self.hm.model, self.io
-        R = _rotation(d.qpos[io + 3 : io + 7])
+        R = quat_rotation(d.qpos[io + 3 : io + 7])
         mujoco.mj_fullM(m, d, self.M)
         jac, mass, bias = [], [], []
         for i, site in enumerate(self.sites):
@@ -213,7 +215,7 @@ class _Hand:
         R = np.full((qpos.shape[0], 3, 3), np.nan)
         for k, q in enumerate(qpos):
             if np.all(np.isfinite(q)):
-                R[k] = _rotation(q[io + 3 : io + 7])
+                R[k] = quat_rotation(q[io + 3 : io + 7])
         return HandRollout(
             t=np.array(cols[0]),
             qpos=qpos,

@@ -41,6 +41,7 @@ from ..sim.hand_rollout import (
     hand_closed_loop,
     hand_hold,
     hand_metrics,
+    quat_rotation,
     rotation_angle,
 )
 from ..sim.model import SimOptions
@@ -246,7 +247,7 @@ def execute_hand(
     if state is not None and np.all(np.isfinite(state[0])):
         io = 2 * len(hm.names)  # type: ignore[union-attr]
         final[:3, 3] = state[0][io : io + 3]
-        final[:3, :3] = _rot(state[0][io + 3 : io + 7])
+        final[:3, :3] = quat_rotation(state[0][io + 3 : io + 7])
     else:
         completed = False
     completed = completed and len([ph for ph in phases if ph.what == "primitive"]) == len(
@@ -259,14 +260,6 @@ def execute_hand(
     return HandTaskOutcome(
         phases, final, pos_err, ang_err, completed, success, tolerances, time.perf_counter() - t0
     )
-
-
-def _rot(quat) -> np.ndarray:
-    import mujoco
-
-    R = np.zeros(9)
-    mujoco.mju_quat2Mat(R, np.asarray(quat, float))
-    return R.reshape(3, 3)
 
 
 def _pose_error(hm, r: HandRollout, goal: np.ndarray) -> dict:
@@ -303,8 +296,8 @@ def _continue(hm, state):
     qpos[2 * i : 2 * i + 2] = hm.qpos0[2 * i : 2 * i + 2]
     qvel[2 * i : 2 * i + 2] = 0.0
     # The planned contact, carried from the planned object pose to the simulated one.
-    com0, R0 = hm.qpos0[io : io + 3], _rot(hm.qpos0[io + 3 : io + 7])
-    com, R = qpos[io : io + 3], _rot(qpos[io + 3 : io + 7])
+    com0, R0 = hm.qpos0[io : io + 3], quat_rotation(hm.qpos0[io + 3 : io + 7])
+    com, R = qpos[io : io + 3], quat_rotation(qpos[io + 3 : io + 7])
     target = com + R @ (R0.T @ (hm.contacts0[i] - com0))
     d = mujoco.MjData(hm.model)
     d.qpos[:] = qpos
